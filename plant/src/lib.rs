@@ -1,0 +1,2 @@
+#![forbid(unsafe_code)]
+//! Planar serial manipulator models.

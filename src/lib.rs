@@ -1,0 +1,1 @@
+//! Armada scenario wiring.
