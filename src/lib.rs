@@ -1,1 +1,15 @@
-//! Armada scenario wiring.
+//! Armada: distributed adaptive leader-following control of robot-arm teams
+//! (the paper in `leader-following-finite-time.txt`, resolved in MODEL.md)
+//! as a deterministic 1 kHz runtime.
+//!
+//! This crate wires the algorithms ([`armada_agents`]) and the arm models
+//! ([`armada_plant`]) to the runtime's ports ([`armada_runtime`]): scenarios,
+//! wire messages, the leader, agent and plant tasks, lockstep simulation,
+//! recording and summaries.
+
+pub mod messages;
+pub mod record;
+pub mod scenario;
+pub mod sim;
+pub mod summary;
+pub mod system;

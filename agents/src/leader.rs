@@ -1,0 +1,142 @@
+//! The leader: a command generator that tracks a per-joint sum of
+//! sinusoids with its own exact model (feedback linearisation),
+//! τ_0 = M_0(q̈_d + K_d(q̇_d − q̇_0) + K_p(q_d − q_0)) + C_0 q̇_0 + G_0.
+
+use armada_plant::ArmModel;
+
+use crate::math::{Real, Vector};
+
+/// One term a·sin(ω t + φ) of a joint reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SineTerm {
+    /// Amplitude a, rad.
+    pub amplitude: Real,
+    /// Angular frequency ω, rad/s.
+    pub omega: Real,
+    /// Phase φ, rad.
+    pub phase: Real,
+}
+
+/// Reference of one joint: offset + Σ terms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointReference {
+    /// Offset, rad.
+    pub offset: Real,
+    pub terms: Vec<SineTerm>,
+}
+
+/// The leader's reference q_d(t) for every joint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference<const N: usize> {
+    joints: [JointReference; N],
+}
+
+/// Why a leader could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LeaderError {
+    #[error("leader.reference joint {joint}: {field} must be finite, got {value}")]
+    NonFinite { joint: usize, field: &'static str, value: Real },
+    #[error("leader.{field} must be finite and > 0, got {value}")]
+    NotPositive { field: &'static str, value: Real },
+}
+
+impl<const N: usize> Reference<N> {
+    pub fn new(joints: [JointReference; N]) -> Result<Self, LeaderError> {
+        for (j, r) in joints.iter().enumerate() {
+            let joint = j + 1;
+            let check = |field, value: Real| {
+                if value.is_finite() {
+                    Ok(())
+                } else {
+                    Err(LeaderError::NonFinite { joint, field, value })
+                }
+            };
+            check("offset", r.offset)?;
+            for t in &r.terms {
+                check("amplitude", t.amplitude)?;
+                check("omega", t.omega)?;
+                check("phase", t.phase)?;
+            }
+        }
+        Ok(Self { joints })
+    }
+
+    /// (q_d, q̇_d, q̈_d) at time t (s).
+    pub fn sample(&self, t: Real) -> (Vector<N>, Vector<N>, Vector<N>) {
+        let mut q = Vector::<N>::zeros();
+        let mut dq = Vector::<N>::zeros();
+        let mut ddq = Vector::<N>::zeros();
+        for (j, r) in self.joints.iter().enumerate() {
+            q[j] = r.offset;
+            for s in &r.terms {
+                let (sin, cos) = (s.omega * t + s.phase).sin_cos();
+                q[j] += s.amplitude * sin;
+                dq[j] += s.amplitude * s.omega * cos;
+                ddq[j] -= s.amplitude * s.omega * s.omega * sin;
+            }
+        }
+        (q, dq, ddq)
+    }
+
+    /// Bound on ‖q̈_d‖ over all time (Σ a ω² per joint, Euclidean over joints).
+    pub fn acceleration_bound(&self) -> Real {
+        self.joints
+            .iter()
+            .map(|r| r.terms.iter().map(|s| (s.amplitude * s.omega * s.omega).abs()).sum::<Real>())
+            .map(|a| a * a)
+            .sum::<Real>()
+            .sqrt()
+    }
+}
+
+/// Leader gains (diagonal PD of the feedback-linearising loop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeaderGains {
+    pub kp: Real,
+    pub kd: Real,
+}
+
+/// The leader's controller.
+#[derive(Debug, Clone)]
+pub struct Leader<const N: usize> {
+    model: ArmModel<N>,
+    reference: Reference<N>,
+    gains: LeaderGains,
+}
+
+impl<const N: usize> Leader<N> {
+    pub fn new(
+        model: ArmModel<N>,
+        reference: Reference<N>,
+        gains: LeaderGains,
+    ) -> Result<Self, LeaderError> {
+        for (field, value) in [("kp", gains.kp), ("kd", gains.kd)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(LeaderError::NotPositive { field, value });
+            }
+        }
+        Ok(Self { model, reference, gains })
+    }
+
+    pub fn reference(&self) -> &Reference<N> {
+        &self.reference
+    }
+
+    pub fn model(&self) -> &ArmModel<N> {
+        &self.model
+    }
+
+    /// The leader's starting state: on the reference at t = 0.
+    pub fn initial_state(&self) -> (Vector<N>, Vector<N>) {
+        let (q, dq, _) = self.reference.sample(0.0);
+        (q, dq)
+    }
+
+    /// τ_0 at time t (s) for the leader's measured state.
+    pub fn command(&self, t: Real, q: &Vector<N>, dq: &Vector<N>) -> Vector<N> {
+        let (qd, dqd, ddqd) = self.reference.sample(t);
+        let v = ddqd + (dqd - dq) * self.gains.kd + (qd - q) * self.gains.kp;
+        let d = self.model.dynamics(q, dq);
+        d.mass_matrix * v + d.coriolis + d.gravity
+    }
+}

@@ -1,0 +1,52 @@
+//! One RK4 step of the arm under a torque held constant over the step.
+
+use crate::math::{Real, Vector};
+use crate::model::ArmModel;
+
+/// The arm's state: joint angles `q` (rad) and velocities `dq` (rad/s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmState<const N: usize> {
+    /// Joint angles (rad); `q_1` from +x, `q_j` relative to link j−1.
+    pub q: Vector<N>,
+    /// Joint velocities (rad/s).
+    pub dq: Vector<N>,
+}
+
+impl<const N: usize> ArmState<N> {
+    /// At rest at `q` (rad).
+    pub fn at_rest(q: Vector<N>) -> Self {
+        Self {
+            q,
+            dq: Vector::zeros(),
+        }
+    }
+}
+
+/// Advances `state` by `dt` (s) with classical RK4, the torque `tau` (N·m)
+/// held constant (zero-order hold) and viscous `damping` (N·m·s/rad).
+pub fn rk4_step<const N: usize>(
+    model: &ArmModel<N>,
+    state: &ArmState<N>,
+    tau: &Vector<N>,
+    damping: &Vector<N>,
+    dt: Real,
+) -> ArmState<N> {
+    let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics(q, dq, tau, damping);
+    let (q, dq) = (&state.q, &state.dq);
+    let h = 0.5 * dt;
+
+    let k1_q = *dq;
+    let k1_v = accel(q, dq);
+    let k2_q = dq + k1_v * h;
+    let k2_v = accel(&(q + k1_q * h), &k2_q);
+    let k3_q = dq + k2_v * h;
+    let k3_v = accel(&(q + k2_q * h), &k3_q);
+    let k4_q = dq + k3_v * dt;
+    let k4_v = accel(&(q + k3_q * dt), &k4_q);
+
+    let sixth = dt / 6.0;
+    ArmState {
+        q: q + (k1_q + (k2_q + k3_q) * 2.0 + k4_q) * sixth,
+        dq: dq + (k1_v + (k2_v + k3_v) * 2.0 + k4_v) * sixth,
+    }
+}

@@ -1,0 +1,26 @@
+//! Scalar and fixed-size linear-algebra aliases shared by the crate.
+
+/// The scalar type of every physical quantity.
+pub type Real = f64;
+
+/// Largest supported number of joints.
+pub const MAX_DOF: usize = 7;
+
+/// Standard gravity in m/s², used by [`crate::Geometry::point_masses`] and
+/// [`crate::Geometry::uniform_rods`].
+pub const STANDARD_GRAVITY: Real = 9.81;
+
+/// A joint-space vector (rad, rad/s, rad/s², N·m or kg depending on use).
+pub type Vector<const N: usize> = nalgebra::SVector<Real, N>;
+
+/// A joint-space square matrix (mass matrix in kg·m², regressors, …).
+pub type Matrix<const N: usize> = nalgebra::SMatrix<Real, N, N>;
+
+/// A vector in the arm's plane (m, m/s or m/s²; base frame, x right, y up).
+pub(crate) type Vec2 = nalgebra::Vector2<Real>;
+
+/// Planar cross product `a × b` (the z component), e.g. moment arm × force.
+#[inline]
+pub(crate) fn cross(a: &Vec2, b: &Vec2) -> Real {
+    a.x * b.y - a.y * b.x
+}

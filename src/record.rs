@@ -1,0 +1,166 @@
+//! Per-tick records, assembled into `trajectory.csv` rows and run metrics.
+//!
+//! Tasks emit [`Record`]s (fixed-size, `Copy`); in real-time runs they cross
+//! a crossbeam queue to the writer thread, in `sim` they are pushed directly.
+//! The [`Recorder`] joins the records of one tick into a row, writes it and
+//! feeds the [`Metrics`]. Rows are written in tick order whatever order the
+//! records arrive in.
+
+use std::collections::BTreeMap;
+use std::io::{self, Write};
+
+use crate::messages::Joints;
+use crate::scenario::Scenario;
+use crate::summary::{Metrics, Summary};
+
+/// One task's contribution to a trajectory row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Record {
+    /// Arm `arm` (0 = leader): state sampled at t_k, torque held over [t_k, t_k+T).
+    Plant { tick: u64, arm: u32, q: Joints, dq: Joints, tau: Joints },
+    /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A.
+    Agent { tick: u64, agent: u32, tau_c: Joints, theta: Joints, e_a: Joints },
+}
+
+impl Record {
+    pub fn tick(&self) -> u64 {
+        match self {
+            Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Row {
+    plants: Vec<Option<[Joints; 3]>>,
+    agents: Vec<Option<[Joints; 3]>>,
+    missing: usize,
+}
+
+/// The `trajectory.csv` header for N agents of `dof` joints.
+pub fn csv_header(agents: usize, dof: usize) -> String {
+    let mut h = String::from("t");
+    for i in 0..=agents {
+        for j in 1..=dof {
+            h.push_str(&format!(",q{i}_{j},dq{i}_{j},tau{i}_{j}"));
+        }
+    }
+    for i in 1..=agents {
+        for j in 1..=dof {
+            h.push_str(&format!(",tauc{i}_{j},theta{i}_{j},eA{i}_{j}"));
+        }
+    }
+    h
+}
+
+/// Joins records into rows, writes them and keeps the metrics.
+pub struct Recorder {
+    agents: usize,
+    dof: usize,
+    period: f64,
+    pending: BTreeMap<u64, Row>,
+    next: u64,
+    out: Option<Box<dyn Write + Send>>,
+    line: String,
+    metrics: Metrics,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder").field("next", &self.next).finish_non_exhaustive()
+    }
+}
+
+impl Recorder {
+    /// A recorder for `scenario`; `csv` receives `trajectory.csv` when given.
+    pub fn new(scenario: &Scenario, csv: Option<Box<dyn Write + Send>>) -> io::Result<Self> {
+        let (agents, dof) = (scenario.agent_count(), scenario.dof);
+        let mut out = csv;
+        if let Some(w) = out.as_mut() {
+            writeln!(w, "{}", csv_header(agents, dof))?;
+        }
+        Ok(Self {
+            agents,
+            dof,
+            period: scenario.period,
+            pending: BTreeMap::new(),
+            next: 0,
+            out,
+            line: String::with_capacity(64 * (agents + 1) * dof),
+            metrics: Metrics::new(scenario),
+        })
+    }
+
+    /// Adds one record; completed rows are written in tick order.
+    pub fn push(&mut self, r: Record) -> io::Result<()> {
+        let tick = r.tick();
+        if tick < self.next {
+            return Ok(()); // a row already written; cannot happen with one record per task and tick
+        }
+        let (agents, dof) = (self.agents, self.dof);
+        let row = self.pending.entry(tick).or_insert_with(|| Row {
+            plants: vec![None; agents + 1],
+            agents: vec![None; agents],
+            missing: 2 * agents + 1,
+        });
+        let _ = dof;
+        let slot = match r {
+            Record::Plant { arm, q, dq, tau, .. } => {
+                row.plants.get_mut(arm as usize).map(|s| (s, [q, dq, tau]))
+            }
+            Record::Agent { agent, tau_c, theta, e_a, .. } => row
+                .agents
+                .get_mut((agent as usize).wrapping_sub(1))
+                .map(|s| (s, [tau_c, theta, e_a])),
+        };
+        if let Some((slot, v)) = slot
+            && slot.replace(v).is_none()
+        {
+            row.missing -= 1;
+        }
+        while self.pending.first_key_value().is_some_and(|(&k, r)| k == self.next && r.missing == 0)
+        {
+            if let Some((k, row)) = self.pending.pop_first() {
+                self.write_row(k, &row)?;
+                self.next += 1;
+            }
+        }
+        Ok(())
+    }
+
+    fn write_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
+        let plants: Vec<&[Joints; 3]> = row.plants.iter().flatten().collect();
+        let agents: Vec<&[Joints; 3]> = row.agents.iter().flatten().collect();
+        self.metrics.add(tick, &plants, &agents);
+        let Some(out) = self.out.as_mut() else { return Ok(()) };
+        use std::fmt::Write as _;
+        let line = &mut self.line;
+        line.clear();
+        let _ = write!(line, "{}", tick as f64 * self.period);
+        for p in &plants {
+            for j in 0..self.dof {
+                let _ = write!(line, ",{},{},{}", p[0][j], p[1][j], p[2][j]);
+            }
+        }
+        for a in &agents {
+            for j in 0..self.dof {
+                let _ = write!(line, ",{},{},{}", a[0][j], a[1][j], a[2][j]);
+            }
+        }
+        line.push('\n');
+        out.write_all(line.as_bytes())
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> u64 {
+        self.next
+    }
+
+    /// Flushes the CSV and computes the summary over the rows written.
+    pub fn finish(mut self, scenario: &Scenario) -> io::Result<Summary> {
+        if let Some(out) = self.out.as_mut() {
+            out.flush()?;
+        }
+        Ok(self.metrics.summary(scenario, self.next))
+    }
+}

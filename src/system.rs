@@ -1,0 +1,329 @@
+//! A scenario built into typed, fixed-size tasks for a const dof `N`:
+//! one [`PlantTask`] per arm (index 0 = the leader's arm), the
+//! [`LeaderTask`] and one [`AgentTask`] per follower. The same task code
+//! runs in lockstep `sim` and in the real-time runtime, so both produce the
+//! same bits from the same messages.
+
+use armada_agents::estimator::EstimatorParams;
+use armada_agents::{
+    AgentController, AgentGains, AgentInputs, AgentOutput, ExchangePolicy, JointReference,
+    Leader, LeaderGains, NeighbourSample, Reference, SineTerm, SlidingGains,
+};
+use armada_plant::math::{MAX_DOF, Vector};
+use armada_plant::{ArmModel, ArmState, Geometry, SimulatedArm};
+
+use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack, unpack};
+use crate::scenario::{AgentSpec, Scenario, ScenarioError};
+
+fn vector<const N: usize>(v: &[f64]) -> Vector<N> {
+    Vector::<N>::from_column_slice(v)
+}
+
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    let mut a = [0.0; N];
+    a.copy_from_slice(v);
+    a
+}
+
+/// Calls `visit::<N>` with the scenario's dof as a const generic.
+pub trait DofVisitor {
+    type Output;
+    fn visit<const N: usize>(self, scenario: &Scenario) -> Self::Output;
+}
+
+/// Dispatches on `scenario.dof` (validated to be in 1..=MAX_DOF).
+pub fn with_dof<V: DofVisitor>(scenario: &Scenario, v: V) -> V::Output {
+    const _: () = assert!(MAX_DOF == 7);
+    match scenario.dof {
+        1 => v.visit::<1>(scenario),
+        2 => v.visit::<2>(scenario),
+        3 => v.visit::<3>(scenario),
+        4 => v.visit::<4>(scenario),
+        5 => v.visit::<5>(scenario),
+        6 => v.visit::<6>(scenario),
+        _ => v.visit::<7>(scenario),
+    }
+}
+
+/// A simulated arm behind the plant's ports.
+#[derive(Debug, Clone)]
+pub struct PlantTask<const N: usize> {
+    /// Arm index: 0 = leader, i = agent i.
+    pub id: u32,
+    arm: SimulatedArm<N>,
+    applied: Vector<N>,
+    period: f64,
+}
+
+impl<const N: usize> PlantTask<N> {
+    /// The sample at t_k and the torque applied over the previous tick.
+    pub fn measure(&self, tick: u64) -> Measurement {
+        let s = self.arm.state();
+        Measurement {
+            tick,
+            sender: self.id,
+            dof: N as u32,
+            q: pack(&s.q),
+            dq: pack(&s.dq),
+            tau_applied: pack(&self.applied),
+        }
+    }
+
+    /// Holds the command's torque (clamped to the actuator limit) over one
+    /// period, advancing the arm to t_{k+1}; returns the applied torque.
+    pub fn apply(&mut self, command: &Command) -> Vector<N> {
+        self.applied = self.arm.step(&unpack(&command.tau), self.period);
+        self.applied
+    }
+
+    pub fn arm(&self) -> &SimulatedArm<N> {
+        &self.arm
+    }
+}
+
+/// The leader's controller behind its ports.
+#[derive(Debug, Clone)]
+pub struct LeaderTask<const N: usize> {
+    leader: Leader<N>,
+    period: f64,
+}
+
+impl<const N: usize> LeaderTask<N> {
+    /// The leader's published state and the command for its own arm.
+    pub fn step(&self, m: &Measurement) -> (LeaderState, Command) {
+        let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
+        let tau = self.leader.command(m.tick as f64 * self.period, &q, &dq);
+        let state = LeaderState { tick: m.tick, sender: 0, dof: N as u32, q: m.q, dq: m.dq };
+        (state, Command { tick: m.tick, sender: 0, dof: N as u32, tau: pack(&tau) })
+    }
+
+    pub fn leader(&self) -> &Leader<N> {
+        &self.leader
+    }
+}
+
+/// One agent's controller behind its ports.
+#[derive(Debug, Clone)]
+pub struct AgentTask<const N: usize> {
+    /// Agent number i (1-based).
+    pub id: u32,
+    controller: AgentController<N>,
+    /// In-neighbours' agent numbers, in the controller's order.
+    neighbours: Vec<u32>,
+    samples: Vec<NeighbourSample<N>>,
+    before_start: Vec<NeighbourSample<N>>,
+    leader_before_start: NeighbourSample<N>,
+    exchange: ExchangePolicy,
+    period: f64,
+}
+
+impl<const N: usize> AgentTask<N> {
+    /// In-neighbours' agent numbers.
+    pub fn neighbours(&self) -> &[u32] {
+        &self.neighbours
+    }
+
+    pub fn pinned(&self) -> bool {
+        self.controller.pinned()
+    }
+
+    pub fn controller(&self) -> &AgentController<N> {
+        &self.controller
+    }
+
+    pub fn controller_mut(&mut self) -> &mut AgentController<N> {
+        &mut self.controller
+    }
+
+    pub fn exchange(&self) -> ExchangePolicy {
+        self.exchange
+    }
+
+    /// One tick. `neighbours[n]` is the message of `self.neighbours()[n]` of
+    /// the tick the exchange policy needs ([`NeighbourSample::needed_tick`]);
+    /// `leader` likewise. Under previous-tick at k = 0 both are ignored and
+    /// the scenario's initial states stand in for tick −1.
+    pub fn step(
+        &mut self,
+        m: &Measurement,
+        leader: Option<&LeaderState>,
+        neighbours: &[NeighbourState],
+    ) -> (Command, NeighbourState, AgentOutput<N>) {
+        let first = m.tick == 0;
+        let before = self.exchange == ExchangePolicy::PreviousTick && first;
+        let leader_sample = if before {
+            self.leader_before_start
+        } else {
+            leader.map_or(self.leader_before_start, |l| NeighbourSample {
+                q: unpack(&l.q),
+                dq: unpack(&l.dq),
+                tau_c: Vector::<N>::zeros(),
+            })
+        };
+        let leader_used = leader_sample.as_used(self.exchange, self.period);
+        for (n, slot) in self.samples.iter_mut().enumerate() {
+            let sample = match neighbours.get(n) {
+                Some(msg) if !before => NeighbourSample {
+                    q: unpack(&msg.q),
+                    dq: unpack(&msg.dq),
+                    tau_c: unpack(&msg.tau_c),
+                },
+                _ => self.before_start[n],
+            };
+            *slot = sample.as_used(self.exchange, self.period);
+        }
+        let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
+        let tau_prev = unpack::<N>(&m.tau_applied);
+        let out = self.controller.step(&AgentInputs {
+            q: &q,
+            dq: &dq,
+            tau_applied_prev: if first { None } else { Some(&tau_prev) },
+            leader: Some((&leader_used.q, &leader_used.dq)),
+            neighbours: &self.samples,
+        });
+        let dof = N as u32;
+        let command = Command { tick: m.tick, sender: self.id, dof, tau: pack(&out.tau) };
+        let state = NeighbourState {
+            tick: m.tick,
+            sender: self.id,
+            dof,
+            q: m.q,
+            dq: m.dq,
+            tau_c: pack(&out.tau_c),
+        };
+        (command, state, out)
+    }
+}
+
+/// Every task of a scenario.
+#[derive(Debug, Clone)]
+pub struct System<const N: usize> {
+    pub period: f64,
+    pub exchange: ExchangePolicy,
+    pub leader: LeaderTask<N>,
+    /// `agents[i]` is agent i+1.
+    pub agents: Vec<AgentTask<N>>,
+    /// `plants[0]` is the leader's arm, `plants[i]` agent i's.
+    pub plants: Vec<PlantTask<N>>,
+}
+
+fn geometry<const N: usize>(s: &Scenario) -> Result<Geometry<N>, ScenarioError> {
+    Geometry::new(array(&s.arm.length), array(&s.arm.com), array(&s.arm.inertia), s.arm.gravity)
+        .map_err(|e| ScenarioError::field("arm", e.to_string()))
+}
+
+fn plant<const N: usize>(
+    s: &Scenario,
+    id: u32,
+    masses: &[f64],
+    q0: Vector<N>,
+    dq0: Vector<N>,
+    field: &str,
+) -> Result<PlantTask<N>, ScenarioError> {
+    let model = ArmModel::new(geometry::<N>(s)?, vector(masses))
+        .map_err(|e| ScenarioError::field(field, e.to_string()))?;
+    let bad = |e: armada_plant::ModelError| ScenarioError::field("arm", e.to_string());
+    let mut arm = SimulatedArm::new(model, ArmState { q: q0, dq: dq0 })
+        .with_substeps(s.substeps)
+        .map_err(bad)?
+        .with_damping(vector(&s.arm.damping))
+        .map_err(bad)?;
+    if let Some(limit) = &s.arm.torque_limit {
+        arm = arm.with_torque_limit(vector(limit)).map_err(bad)?;
+    }
+    Ok(PlantTask { id, arm, applied: Vector::<N>::zeros(), period: s.period })
+}
+
+fn agent_task<const N: usize>(
+    s: &Scenario,
+    index: usize,
+    spec: &AgentSpec,
+    leader_start: NeighbourSample<N>,
+) -> Result<AgentTask<N>, ScenarioError> {
+    let field = format!("agents[{index}]");
+    let g = &spec.gains;
+    let gains = AgentGains {
+        sliding: SlidingGains { rho: g.rho, lambda: vector(&g.lambda) },
+        k: vector(&g.k),
+        eta: g.eta,
+        sign_mode: s.sign_mode,
+        torque_limit: g.torque_limit.as_ref().map(|t| vector(t)),
+    };
+    let e = &spec.estimator;
+    let params = EstimatorParams {
+        kappa: e.kappa,
+        kff: e.kff,
+        w0: e.w,
+        gamma: vector(&e.gamma),
+        omega1: e.omega1,
+        omega2: e.omega2,
+        theta0: vector(&e.theta0),
+        discretisation: e.discretisation,
+    };
+    let controller = AgentController::new(index, &s.graph, geometry(s)?, gains, params, s.period)
+        .map_err(|err| ScenarioError::field(field, err.to_string()))?;
+    let in_n = s.graph.in_neighbours(index);
+    let before_start = in_n
+        .iter()
+        .map(|&(j, _)| {
+            let a = &s.agents[j];
+            NeighbourSample::before_start(&vector(&a.q0), &vector(&a.dq0), s.period)
+        })
+        .collect::<Vec<_>>();
+    Ok(AgentTask {
+        id: index as u32 + 1,
+        controller,
+        neighbours: in_n.iter().map(|&(j, _)| j as u32 + 1).collect(),
+        samples: before_start.clone(),
+        before_start,
+        leader_before_start: leader_start,
+        exchange: s.exchange,
+        period: s.period,
+    })
+}
+
+impl<const N: usize> System<N> {
+    /// Builds every task; fails with the field at fault.
+    pub fn new(s: &Scenario) -> Result<Self, ScenarioError> {
+        if s.dof != N {
+            return Err(ScenarioError::field("dof", format!("is {}, built for {N}", s.dof)));
+        }
+        let joints: Vec<JointReference> = s
+            .leader
+            .reference
+            .iter()
+            .map(|(offset, terms)| JointReference {
+                offset: *offset,
+                terms: terms
+                    .iter()
+                    .map(|t| SineTerm { amplitude: t.amplitude, omega: t.omega, phase: t.phase })
+                    .collect(),
+            })
+            .collect();
+        let joints: [JointReference; N] = joints
+            .try_into()
+            .map_err(|_| ScenarioError::field("leader.reference", "wrong number of joints"))?;
+        let reference = Reference::new(joints)
+            .map_err(|e| ScenarioError::field("leader.reference", e.to_string()))?;
+        let leader_model = ArmModel::new(geometry::<N>(s)?, vector(&s.leader.masses))
+            .map_err(|e| ScenarioError::field("leader.masses", e.to_string()))?;
+        let leader = Leader::new(leader_model, reference, LeaderGains { kp: s.leader.kp, kd: s.leader.kd })
+            .map_err(|e| ScenarioError::field("leader", e.to_string()))?;
+        let (lq, ldq) = leader.initial_state();
+        let mut plants = vec![plant(s, 0, &s.leader.masses, lq, ldq, "leader.masses")?];
+        let leader_start = NeighbourSample::before_start(&lq, &ldq, s.period);
+        let mut agents = Vec::with_capacity(s.agents.len());
+        for (i, a) in s.agents.iter().enumerate() {
+            let field = format!("agents[{i}].masses");
+            plants.push(plant(s, i as u32 + 1, &a.masses, vector(&a.q0), vector(&a.dq0), &field)?);
+            agents.push(agent_task(s, i, a, leader_start)?);
+        }
+        Ok(Self {
+            period: s.period,
+            exchange: s.exchange,
+            leader: LeaderTask { leader, period: s.period },
+            agents,
+            plants,
+        })
+    }
+}
