@@ -7,7 +7,9 @@
 //! wire messages, the leader, agent and plant tasks, lockstep simulation,
 //! recording and summaries.
 
+pub mod check;
 pub mod messages;
+pub mod output;
 pub mod record;
 pub mod scenario;
 pub mod sim;

@@ -77,11 +77,23 @@ pub enum MessageError {
     #[error("message from sender {got}, expected sender {expected}")]
     WrongSender { expected: u32, got: u32 },
     #[error("sender {sender}: dof {got}, expected {expected}")]
-    WrongDof { sender: u32, expected: u32, got: u32 },
+    WrongDof {
+        sender: u32,
+        expected: u32,
+        got: u32,
+    },
     #[error("sender {sender}: tick {got}, expected tick {expected}")]
-    WrongTick { sender: u32, expected: u64, got: u64 },
+    WrongTick {
+        sender: u32,
+        expected: u64,
+        got: u64,
+    },
     #[error("sender {sender}: field `{field}` joint {joint} is not finite")]
-    NonFinite { sender: u32, field: &'static str, joint: usize },
+    NonFinite {
+        sender: u32,
+        field: &'static str,
+        joint: usize,
+    },
 }
 
 /// Common checks of every message kind.
@@ -95,17 +107,32 @@ pub trait Stamped {
     /// Validates sender, dof, tick and finiteness of the first `dof` entries.
     fn check(&self, sender: u32, dof: u32, tick: u64) -> Result<(), MessageError> {
         if self.sender() != sender {
-            return Err(MessageError::WrongSender { expected: sender, got: self.sender() });
+            return Err(MessageError::WrongSender {
+                expected: sender,
+                got: self.sender(),
+            });
         }
         if self.dof() != dof {
-            return Err(MessageError::WrongDof { sender, expected: dof, got: self.dof() });
+            return Err(MessageError::WrongDof {
+                sender,
+                expected: dof,
+                got: self.dof(),
+            });
         }
         if self.tick() != tick {
-            return Err(MessageError::WrongTick { sender, expected: tick, got: self.tick() });
+            return Err(MessageError::WrongTick {
+                sender,
+                expected: tick,
+                got: self.tick(),
+            });
         }
         for (field, values) in self.fields() {
             if let Some(joint) = values[..dof as usize].iter().position(|v| !v.is_finite()) {
-                return Err(MessageError::NonFinite { sender, field, joint: joint + 1 });
+                return Err(MessageError::NonFinite {
+                    sender,
+                    field,
+                    joint: joint + 1,
+                });
             }
         }
         Ok(())
@@ -125,7 +152,11 @@ macro_rules! stamped {
                 self.dof
             }
             fn fields(&self) -> [(&'static str, &Joints); 3] {
-                [(stringify!($a), &self.$a), (stringify!($b), &self.$b), (stringify!($c), &self.$c)]
+                [
+                    (stringify!($a), &self.$a),
+                    (stringify!($b), &self.$b),
+                    (stringify!($c), &self.$c),
+                ]
             }
         }
     };
@@ -156,14 +187,30 @@ mod tests {
         assert_eq!(state().check(2, 2, 7), Ok(()));
         assert_eq!(
             state().check(3, 2, 7),
-            Err(MessageError::WrongSender { expected: 3, got: 2 })
+            Err(MessageError::WrongSender {
+                expected: 3,
+                got: 2
+            })
         );
-        assert!(matches!(state().check(2, 3, 7), Err(MessageError::WrongDof { .. })));
-        assert!(matches!(state().check(2, 2, 8), Err(MessageError::WrongTick { .. })));
+        assert!(matches!(
+            state().check(2, 3, 7),
+            Err(MessageError::WrongDof { .. })
+        ));
+        assert!(matches!(
+            state().check(2, 2, 8),
+            Err(MessageError::WrongTick { .. })
+        ));
         let mut m = state();
         m.tau_c[1] = f64::NAN;
         let e = m.check(2, 2, 7).unwrap_err();
-        assert_eq!(e, MessageError::NonFinite { sender: 2, field: "tau_c", joint: 2 });
+        assert_eq!(
+            e,
+            MessageError::NonFinite {
+                sender: 2,
+                field: "tau_c",
+                joint: 2
+            }
+        );
         // Entries past dof are not looked at.
         let mut m = state();
         m.q[5] = f64::INFINITY;

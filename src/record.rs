@@ -17,9 +17,21 @@ use crate::summary::{Metrics, Summary};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Record {
     /// Arm `arm` (0 = leader): state sampled at t_k, torque held over [t_k, t_k+T).
-    Plant { tick: u64, arm: u32, q: Joints, dq: Joints, tau: Joints },
+    Plant {
+        tick: u64,
+        arm: u32,
+        q: Joints,
+        dq: Joints,
+        tau: Joints,
+    },
     /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A.
-    Agent { tick: u64, agent: u32, tau_c: Joints, theta: Joints, e_a: Joints },
+    Agent {
+        tick: u64,
+        agent: u32,
+        tau_c: Joints,
+        theta: Joints,
+        e_a: Joints,
+    },
 }
 
 impl Record {
@@ -67,7 +79,9 @@ pub struct Recorder {
 
 impl std::fmt::Debug for Recorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Recorder").field("next", &self.next).finish_non_exhaustive()
+        f.debug_struct("Recorder")
+            .field("next", &self.next)
+            .finish_non_exhaustive()
     }
 }
 
@@ -105,10 +119,16 @@ impl Recorder {
         });
         let _ = dof;
         let slot = match r {
-            Record::Plant { arm, q, dq, tau, .. } => {
-                row.plants.get_mut(arm as usize).map(|s| (s, [q, dq, tau]))
-            }
-            Record::Agent { agent, tau_c, theta, e_a, .. } => row
+            Record::Plant {
+                arm, q, dq, tau, ..
+            } => row.plants.get_mut(arm as usize).map(|s| (s, [q, dq, tau])),
+            Record::Agent {
+                agent,
+                tau_c,
+                theta,
+                e_a,
+                ..
+            } => row
                 .agents
                 .get_mut((agent as usize).wrapping_sub(1))
                 .map(|s| (s, [tau_c, theta, e_a])),
@@ -118,7 +138,10 @@ impl Recorder {
         {
             row.missing -= 1;
         }
-        while self.pending.first_key_value().is_some_and(|(&k, r)| k == self.next && r.missing == 0)
+        while self
+            .pending
+            .first_key_value()
+            .is_some_and(|(&k, r)| k == self.next && r.missing == 0)
         {
             if let Some((k, row)) = self.pending.pop_first() {
                 self.write_row(k, &row)?;
@@ -132,7 +155,9 @@ impl Recorder {
         let plants: Vec<&[Joints; 3]> = row.plants.iter().flatten().collect();
         let agents: Vec<&[Joints; 3]> = row.agents.iter().flatten().collect();
         self.metrics.add(tick, &plants, &agents);
-        let Some(out) = self.out.as_mut() else { return Ok(()) };
+        let Some(out) = self.out.as_mut() else {
+            return Ok(());
+        };
         use std::fmt::Write as _;
         let line = &mut self.line;
         line.clear();

@@ -48,9 +48,25 @@ impl<const N: usize> System<N> {
             dq: [0.0; MAX_DOF],
             tau_c: [0.0; MAX_DOF],
         };
-        let zero_leader = LeaderState { tick: 0, sender: 0, dof: N as u32, q: [0.0; MAX_DOF], dq: [0.0; MAX_DOF] };
-        let zero_command = Command { tick: 0, sender: 0, dof: N as u32, tau: [0.0; MAX_DOF] };
-        let max_in = self.agents.iter().map(|a| a.neighbours().len()).max().unwrap_or(0);
+        let zero_leader = LeaderState {
+            tick: 0,
+            sender: 0,
+            dof: N as u32,
+            q: [0.0; MAX_DOF],
+            dq: [0.0; MAX_DOF],
+        };
+        let zero_command = Command {
+            tick: 0,
+            sender: 0,
+            dof: N as u32,
+            tau: [0.0; MAX_DOF],
+        };
+        let max_in = self
+            .agents
+            .iter()
+            .map(|a| a.neighbours().len())
+            .max()
+            .unwrap_or(0);
         let mut mb = Mailboxes {
             leader: zero_leader,
             leader_prev: zero_leader,
@@ -72,7 +88,12 @@ impl<const N: usize> System<N> {
         Ok(())
     }
 
-    fn frame(&mut self, k: u64, mb: &mut Mailboxes, mut rec: Option<&mut Recorder>) -> io::Result<()> {
+    fn frame(
+        &mut self,
+        k: u64,
+        mb: &mut Mailboxes,
+        mut rec: Option<&mut Recorder>,
+    ) -> io::Result<()> {
         for (m, p) in mb.measurements.iter_mut().zip(&self.plants) {
             *m = p.measure(k);
         }
@@ -112,7 +133,13 @@ impl<const N: usize> System<N> {
             let applied = plant.apply(&mb.commands[i]);
             if let Some(r) = rec.as_deref_mut() {
                 let m = &mb.measurements[i];
-                r.push(Record::Plant { tick: k, arm: i as u32, q: m.q, dq: m.dq, tau: pack(&applied) })?;
+                r.push(Record::Plant {
+                    tick: k,
+                    arm: i as u32,
+                    q: m.q,
+                    dq: m.dq,
+                    tau: pack(&applied),
+                })?;
             }
         }
         Ok(())

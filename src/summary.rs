@@ -87,14 +87,20 @@ impl Metrics {
         let n = self.dof;
         let q0 = &plants[0][0];
         for (i, m) in self.agents.iter_mut().enumerate() {
-            let (Some(p), Some(a)) = (plants.get(i + 1), agents.get(i)) else { continue };
-            let err = (0..n).map(|j| (p[0][j] - q0[j]).powi(2)).sum::<f64>().sqrt();
+            let (Some(p), Some(a)) = (plants.get(i + 1), agents.get(i)) else {
+                continue;
+            };
+            let err = (0..n)
+                .map(|j| (p[0][j] - q0[j]).powi(2))
+                .sum::<f64>()
+                .sqrt();
             m.tracking = err;
-            // `!(err < band)` also counts NaN as outside.
-            if !(err < 1e-2) {
+            // A NaN error counts as outside.
+            let inside = |band: f64| err.partial_cmp(&band) == Some(std::cmp::Ordering::Less);
+            if !inside(1e-2) {
                 m.outside_1e2 = Some(tick);
             }
-            if !(err < 1e-3) {
+            if !inside(1e-3) {
                 m.outside_1e3 = Some(tick);
             }
             let mut inside = true;
@@ -174,7 +180,9 @@ mod tests {
 
     #[test]
     fn ripple_of_bang_bang_is_its_amplitude_and_of_a_ramp_zero() {
-        let bang: Vec<f64> = (0..1000).map(|k| if k % 2 == 0 { 3.0 } else { -3.0 }).collect();
+        let bang: Vec<f64> = (0..1000)
+            .map(|k| if k % 2 == 0 { 3.0 } else { -3.0 })
+            .collect();
         let r = ripple_rms(&bang);
         assert!((r - 3.0).abs() < 0.2, "{r}");
         let ramp: Vec<f64> = (0..1000).map(|k| k as f64 * 0.01).collect();

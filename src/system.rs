@@ -6,8 +6,8 @@
 
 use armada_agents::estimator::EstimatorParams;
 use armada_agents::{
-    AgentController, AgentGains, AgentInputs, AgentOutput, ExchangePolicy, JointReference,
-    Leader, LeaderGains, NeighbourSample, Reference, SineTerm, SlidingGains,
+    AgentController, AgentGains, AgentInputs, AgentOutput, ExchangePolicy, JointReference, Leader,
+    LeaderGains, NeighbourSample, Reference, SineTerm, SlidingGains,
 };
 use armada_plant::math::{MAX_DOF, Vector};
 use armada_plant::{ArmModel, ArmState, Geometry, SimulatedArm};
@@ -93,8 +93,22 @@ impl<const N: usize> LeaderTask<N> {
     pub fn step(&self, m: &Measurement) -> (LeaderState, Command) {
         let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
         let tau = self.leader.command(m.tick as f64 * self.period, &q, &dq);
-        let state = LeaderState { tick: m.tick, sender: 0, dof: N as u32, q: m.q, dq: m.dq };
-        (state, Command { tick: m.tick, sender: 0, dof: N as u32, tau: pack(&tau) })
+        let state = LeaderState {
+            tick: m.tick,
+            sender: 0,
+            dof: N as u32,
+            q: m.q,
+            dq: m.dq,
+        };
+        (
+            state,
+            Command {
+                tick: m.tick,
+                sender: 0,
+                dof: N as u32,
+                tau: pack(&tau),
+            },
+        )
     }
 
     pub fn leader(&self) -> &Leader<N> {
@@ -182,7 +196,12 @@ impl<const N: usize> AgentTask<N> {
             neighbours: &self.samples,
         });
         let dof = N as u32;
-        let command = Command { tick: m.tick, sender: self.id, dof, tau: pack(&out.tau) };
+        let command = Command {
+            tick: m.tick,
+            sender: self.id,
+            dof,
+            tau: pack(&out.tau),
+        };
         let state = NeighbourState {
             tick: m.tick,
             sender: self.id,
@@ -208,8 +227,13 @@ pub struct System<const N: usize> {
 }
 
 fn geometry<const N: usize>(s: &Scenario) -> Result<Geometry<N>, ScenarioError> {
-    Geometry::new(array(&s.arm.length), array(&s.arm.com), array(&s.arm.inertia), s.arm.gravity)
-        .map_err(|e| ScenarioError::field("arm", e.to_string()))
+    Geometry::new(
+        array(&s.arm.length),
+        array(&s.arm.com),
+        array(&s.arm.inertia),
+        s.arm.gravity,
+    )
+    .map_err(|e| ScenarioError::field("arm", e.to_string()))
 }
 
 fn plant<const N: usize>(
@@ -231,7 +255,12 @@ fn plant<const N: usize>(
     if let Some(limit) = &s.arm.torque_limit {
         arm = arm.with_torque_limit(vector(limit)).map_err(bad)?;
     }
-    Ok(PlantTask { id, arm, applied: Vector::<N>::zeros(), period: s.period })
+    Ok(PlantTask {
+        id,
+        arm,
+        applied: Vector::<N>::zeros(),
+        period: s.period,
+    })
 }
 
 fn agent_task<const N: usize>(
@@ -243,7 +272,10 @@ fn agent_task<const N: usize>(
     let field = format!("agents[{index}]");
     let g = &spec.gains;
     let gains = AgentGains {
-        sliding: SlidingGains { rho: g.rho, lambda: vector(&g.lambda) },
+        sliding: SlidingGains {
+            rho: g.rho,
+            lambda: vector(&g.lambda),
+        },
         k: vector(&g.k),
         eta: g.eta,
         sign_mode: s.sign_mode,
@@ -286,7 +318,10 @@ impl<const N: usize> System<N> {
     /// Builds every task; fails with the field at fault.
     pub fn new(s: &Scenario) -> Result<Self, ScenarioError> {
         if s.dof != N {
-            return Err(ScenarioError::field("dof", format!("is {}, built for {N}", s.dof)));
+            return Err(ScenarioError::field(
+                "dof",
+                format!("is {}, built for {N}", s.dof),
+            ));
         }
         let joints: Vec<JointReference> = s
             .leader
@@ -296,7 +331,11 @@ impl<const N: usize> System<N> {
                 offset: *offset,
                 terms: terms
                     .iter()
-                    .map(|t| SineTerm { amplitude: t.amplitude, omega: t.omega, phase: t.phase })
+                    .map(|t| SineTerm {
+                        amplitude: t.amplitude,
+                        omega: t.omega,
+                        phase: t.phase,
+                    })
                     .collect(),
             })
             .collect();
@@ -307,21 +346,38 @@ impl<const N: usize> System<N> {
             .map_err(|e| ScenarioError::field("leader.reference", e.to_string()))?;
         let leader_model = ArmModel::new(geometry::<N>(s)?, vector(&s.leader.masses))
             .map_err(|e| ScenarioError::field("leader.masses", e.to_string()))?;
-        let leader = Leader::new(leader_model, reference, LeaderGains { kp: s.leader.kp, kd: s.leader.kd })
-            .map_err(|e| ScenarioError::field("leader", e.to_string()))?;
+        let leader = Leader::new(
+            leader_model,
+            reference,
+            LeaderGains {
+                kp: s.leader.kp,
+                kd: s.leader.kd,
+            },
+        )
+        .map_err(|e| ScenarioError::field("leader", e.to_string()))?;
         let (lq, ldq) = leader.initial_state();
         let mut plants = vec![plant(s, 0, &s.leader.masses, lq, ldq, "leader.masses")?];
         let leader_start = NeighbourSample::before_start(&lq, &ldq, s.period);
         let mut agents = Vec::with_capacity(s.agents.len());
         for (i, a) in s.agents.iter().enumerate() {
             let field = format!("agents[{i}].masses");
-            plants.push(plant(s, i as u32 + 1, &a.masses, vector(&a.q0), vector(&a.dq0), &field)?);
+            plants.push(plant(
+                s,
+                i as u32 + 1,
+                &a.masses,
+                vector(&a.q0),
+                vector(&a.dq0),
+                &field,
+            )?);
             agents.push(agent_task(s, i, a, leader_start)?);
         }
         Ok(Self {
             period: s.period,
             exchange: s.exchange,
-            leader: LeaderTask { leader, period: s.period },
+            leader: LeaderTask {
+                leader,
+                period: s.period,
+            },
             agents,
             plants,
         })

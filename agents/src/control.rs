@@ -8,12 +8,12 @@
 
 use armada_plant::Geometry;
 
+use crate::EstimatorError;
 use crate::estimator::{Estimator, EstimatorParams};
 use crate::exchange::NeighbourSample;
 use crate::graph::Graph;
 use crate::math::{Real, Vector};
 use crate::sliding::{SignMode, SlidingGains};
-use crate::EstimatorError;
 
 /// Gains of one agent.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,9 +32,16 @@ pub struct AgentGains<const N: usize> {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ControlError {
     #[error("agent {agent}: {source}")]
-    Estimator { agent: usize, source: EstimatorError },
+    Estimator {
+        agent: usize,
+        source: EstimatorError,
+    },
     #[error("agent {agent}: {field} must be finite and > 0, got {value}")]
-    NotPositive { agent: usize, field: &'static str, value: Real },
+    NotPositive {
+        agent: usize,
+        field: &'static str,
+        value: Real,
+    },
     #[error("agent {agent}: rho must satisfy 1 < rho < 2, got {value}")]
     Rho { agent: usize, value: Real },
     #[error("agent {agent} does not exist in a graph of {agents} agents")]
@@ -95,17 +102,27 @@ impl<const N: usize> AgentController<N> {
     ) -> Result<Self, ControlError> {
         let agent = index + 1;
         if index >= graph.agents() {
-            return Err(ControlError::NoSuchAgent { agent, agents: graph.agents() });
+            return Err(ControlError::NoSuchAgent {
+                agent,
+                agents: graph.agents(),
+            });
         }
         let positive = |field, value: Real| {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(ControlError::NotPositive { agent, field, value })
+                Err(ControlError::NotPositive {
+                    agent,
+                    field,
+                    value,
+                })
             }
         };
         if !(gains.sliding.rho > 1.0 && gains.sliding.rho < 2.0) {
-            return Err(ControlError::Rho { agent, value: gains.sliding.rho });
+            return Err(ControlError::Rho {
+                agent,
+                value: gains.sliding.rho,
+            });
         }
         for &l in gains.sliding.lambda.iter() {
             positive("lambda", l)?;
@@ -186,7 +203,10 @@ impl<const N: usize> AgentController<N> {
             e_b += (dq0 - dq) * self.pinning;
         }
 
-        let s = self.gains.sliding.evaluate(&e_a, &e_b, self.gains.sign_mode);
+        let s = self
+            .gains
+            .sliding
+            .evaluate(&e_a, &e_b, self.gains.sign_mode);
         // eq. 42: this agent's row of (L+B)τ_c = K·SIGN(r̃).
         let tau_c = (coupling + self.gains.k.component_mul(&s.sign)) / (self.degree + self.pinning);
         let theta = *self.estimator.theta();
@@ -197,6 +217,13 @@ impl<const N: usize> AgentController<N> {
                 tau[m] = tau[m].clamp(-limit[m], limit[m]);
             }
         }
-        AgentOutput { tau, tau_c, e_a, e_b, r_tilde: s.r_tilde, theta }
+        AgentOutput {
+            tau,
+            tau_c,
+            e_a,
+            e_b,
+            r_tilde: s.r_tilde,
+            theta,
+        }
     }
 }

@@ -49,7 +49,11 @@ pub enum EstimatorError {
     #[error("estimator.{field} must be finite and > 0, got {value}")]
     NotPositive { field: &'static str, value: Real },
     #[error("estimator.{field}[{index}] must be finite and > 0, got {value}")]
-    NotPositiveAt { field: &'static str, index: usize, value: Real },
+    NotPositiveAt {
+        field: &'static str,
+        index: usize,
+        value: Real,
+    },
     #[error("period must be finite and > 0, got {0}")]
     Period(Real),
 }
@@ -103,12 +107,20 @@ impl<const N: usize> Estimator<N> {
         positive("omega2", params.omega2)?;
         for (index, &value) in params.gamma.iter().enumerate() {
             if !(value.is_finite() && value > 0.0) {
-                return Err(EstimatorError::NotPositiveAt { field: "gamma", index, value });
+                return Err(EstimatorError::NotPositiveAt {
+                    field: "gamma",
+                    index,
+                    value,
+                });
             }
         }
         for (index, &value) in params.theta0.iter().enumerate() {
             if !(value.is_finite() && value > 0.0) {
-                return Err(EstimatorError::NotPositiveAt { field: "theta0", index, value });
+                return Err(EstimatorError::NotPositiveAt {
+                    field: "theta0",
+                    index,
+                    value,
+                });
             }
         }
         let a = (-period / params.kappa).exp();
@@ -201,7 +213,11 @@ impl<const N: usize> Estimator<N> {
         // eq. 29–30.
         let rho = s.w * s.theta - s.n;
         let norm = rho.norm();
-        let unit = if norm > 0.0 { rho / norm } else { Vector::<N>::zeros() };
+        let unit = if norm > 0.0 {
+            rho / norm
+        } else {
+            Vector::<N>::zeros()
+        };
         let tg = self.params.gamma * self.period;
         let (w1, w2) = (self.params.omega1, self.params.omega2);
         match self.params.discretisation {

@@ -37,13 +37,20 @@ impl<const N: usize> NeighbourSample<N> {
     pub fn as_used(&self, policy: ExchangePolicy, period: Real) -> Self {
         match policy {
             ExchangePolicy::SameTick => *self,
-            ExchangePolicy::PreviousTick => Self { q: self.q + self.dq * period, ..*self },
+            ExchangePolicy::PreviousTick => Self {
+                q: self.q + self.dq * period,
+                ..*self
+            },
         }
     }
 
     /// The virtual tick −1 message of a neighbour starting at (q0, q̇0):
     /// τ_c = 0 and a position that extrapolates to q0 exactly at tick 0.
     pub fn before_start(q0: &Vector<N>, dq0: &Vector<N>, period: Real) -> Self {
-        Self { q: q0 - dq0 * period, dq: *dq0, tau_c: Vector::<N>::zeros() }
+        Self {
+            q: q0 - dq0 * period,
+            dq: *dq0,
+            tau_c: Vector::<N>::zeros(),
+        }
     }
 }

@@ -15,11 +15,19 @@ pub enum GraphError {
     #[error("graph has no agents")]
     Empty,
     #[error("adjacency row of agent {agent} has {got} entries, expected {expected}")]
-    RowLength { agent: usize, got: usize, expected: usize },
+    RowLength {
+        agent: usize,
+        got: usize,
+        expected: usize,
+    },
     #[error("pinning has {got} entries, expected one per agent ({expected})")]
     PinningLength { got: usize, expected: usize },
     #[error("adjacency weight a[{agent}][{neighbour}] must be finite and >= 0, got {value}")]
-    InvalidWeight { agent: usize, neighbour: usize, value: Real },
+    InvalidWeight {
+        agent: usize,
+        neighbour: usize,
+        value: Real,
+    },
     #[error("pinning b[{agent}] must be finite and >= 0, got {value}")]
     InvalidPinning { agent: usize, value: Real },
     #[error("agent {agent} listens to itself (a[{agent}][{agent}] != 0)")]
@@ -51,16 +59,27 @@ impl Graph {
             return Err(GraphError::Empty);
         }
         if pinning.len() != n {
-            return Err(GraphError::PinningLength { got: pinning.len(), expected: n });
+            return Err(GraphError::PinningLength {
+                got: pinning.len(),
+                expected: n,
+            });
         }
         let mut in_neighbours = vec![Vec::new(); n];
         for (i, row) in adjacency.iter().enumerate() {
             if row.len() != n {
-                return Err(GraphError::RowLength { agent: i + 1, got: row.len(), expected: n });
+                return Err(GraphError::RowLength {
+                    agent: i + 1,
+                    got: row.len(),
+                    expected: n,
+                });
             }
             for (j, &a) in row.iter().enumerate() {
                 if !a.is_finite() || a < 0.0 {
-                    return Err(GraphError::InvalidWeight { agent: i + 1, neighbour: j + 1, value: a });
+                    return Err(GraphError::InvalidWeight {
+                        agent: i + 1,
+                        neighbour: j + 1,
+                        value: a,
+                    });
                 }
                 if a > 0.0 {
                     if i == j {
@@ -72,11 +91,16 @@ impl Graph {
         }
         for (i, &b) in pinning.iter().enumerate() {
             if !b.is_finite() || b < 0.0 {
-                return Err(GraphError::InvalidPinning { agent: i + 1, value: b });
+                return Err(GraphError::InvalidPinning {
+                    agent: i + 1,
+                    value: b,
+                });
             }
         }
         if let Some(cycle) = find_cycle(&in_neighbours) {
-            return Err(GraphError::Cycle { cycle: cycle.iter().map(|i| i + 1).collect() });
+            return Err(GraphError::Cycle {
+                cycle: cycle.iter().map(|i| i + 1).collect(),
+            });
         }
         // Reachability from the leader: information flows j -> i when i listens to j.
         let mut reached: Vec<bool> = pinning.iter().map(|&b| b > 0.0).collect();
@@ -95,10 +119,16 @@ impl Graph {
         }
         for (i, row) in in_neighbours.iter().enumerate() {
             if let Some(&(j, _)) = row.iter().find(|&&(j, _)| j < i) {
-                return Err(GraphError::NotUpperTriangular { agent: i + 1, neighbour: j + 1 });
+                return Err(GraphError::NotUpperTriangular {
+                    agent: i + 1,
+                    neighbour: j + 1,
+                });
             }
         }
-        Ok(Self { in_neighbours, pinning: pinning.to_vec() })
+        Ok(Self {
+            in_neighbours,
+            pinning: pinning.to_vec(),
+        })
     }
 
     /// Number of agents N.
@@ -137,10 +167,10 @@ impl Graph {
     pub fn laplacian_plus_pinning(&self) -> Vec<Vec<Real>> {
         let n = self.agents();
         let mut m = vec![vec![0.0; n]; n];
-        for i in 0..n {
-            m[i][i] = self.in_degree(i) + self.pinning[i];
+        for (i, row) in m.iter_mut().enumerate() {
+            row[i] = self.in_degree(i) + self.pinning[i];
             for &(j, a) in &self.in_neighbours[i] {
-                m[i][j] -= a;
+                row[j] -= a;
             }
         }
         m
@@ -184,7 +214,11 @@ fn find_cycle(in_neighbours: &[Vec<(usize, Real)>]) -> Option<Vec<usize>> {
     let mut mark = vec![Mark::New; in_neighbours.len()];
     let mut path = Vec::new();
     (0..in_neighbours.len()).find_map(|i| {
-        if mark[i] == Mark::New { visit(i, in_neighbours, &mut mark, &mut path) } else { None }
+        if mark[i] == Mark::New {
+            visit(i, in_neighbours, &mut mark, &mut path)
+        } else {
+            None
+        }
     })
 }
 
@@ -199,7 +233,10 @@ mod tests {
     #[test]
     fn paper_graph_is_accepted_and_matches_l_plus_b() {
         let g = paper();
-        assert_eq!(g.laplacian_plus_pinning(), vec![vec![1.0, -1.0], vec![0.0, 1.0]]);
+        assert_eq!(
+            g.laplacian_plus_pinning(),
+            vec![vec![1.0, -1.0], vec![0.0, 1.0]]
+        );
         assert_eq!(g.topological_order().collect::<Vec<_>>(), vec![1, 0]);
         assert_eq!(g.out_neighbours(1).collect::<Vec<_>>(), vec![0]);
     }
@@ -220,13 +257,26 @@ mod tests {
     #[test]
     fn lower_triangular_numbering_is_rejected() {
         let e = Graph::new(&[vec![0.0, 0.0], vec![1.0, 0.0]], &[1.0, 0.0]).unwrap_err();
-        assert_eq!(e, GraphError::NotUpperTriangular { agent: 2, neighbour: 1 });
+        assert_eq!(
+            e,
+            GraphError::NotUpperTriangular {
+                agent: 2,
+                neighbour: 1
+            }
+        );
     }
 
     #[test]
     fn bad_weights_are_named() {
         let e = Graph::new(&[vec![0.0, f64::NAN], vec![0.0, 0.0]], &[0.0, 1.0]).unwrap_err();
-        assert!(matches!(e, GraphError::InvalidWeight { agent: 1, neighbour: 2, .. }));
+        assert!(matches!(
+            e,
+            GraphError::InvalidWeight {
+                agent: 1,
+                neighbour: 2,
+                ..
+            }
+        ));
         let e = Graph::new(&[vec![0.0, 1.0], vec![0.0, 0.0]], &[0.0, -1.0]).unwrap_err();
         assert!(matches!(e, GraphError::InvalidPinning { agent: 2, .. }));
     }

@@ -35,7 +35,11 @@ pub struct Reference<const N: usize> {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LeaderError {
     #[error("leader.reference joint {joint}: {field} must be finite, got {value}")]
-    NonFinite { joint: usize, field: &'static str, value: Real },
+    NonFinite {
+        joint: usize,
+        field: &'static str,
+        value: Real,
+    },
     #[error("leader.{field} must be finite and > 0, got {value}")]
     NotPositive { field: &'static str, value: Real },
 }
@@ -48,7 +52,11 @@ impl<const N: usize> Reference<N> {
                 if value.is_finite() {
                     Ok(())
                 } else {
-                    Err(LeaderError::NonFinite { joint, field, value })
+                    Err(LeaderError::NonFinite {
+                        joint,
+                        field,
+                        value,
+                    })
                 }
             };
             check("offset", r.offset)?;
@@ -82,7 +90,12 @@ impl<const N: usize> Reference<N> {
     pub fn acceleration_bound(&self) -> Real {
         self.joints
             .iter()
-            .map(|r| r.terms.iter().map(|s| (s.amplitude * s.omega * s.omega).abs()).sum::<Real>())
+            .map(|r| {
+                r.terms
+                    .iter()
+                    .map(|s| (s.amplitude * s.omega * s.omega).abs())
+                    .sum::<Real>()
+            })
             .map(|a| a * a)
             .sum::<Real>()
             .sqrt()
@@ -115,7 +128,11 @@ impl<const N: usize> Leader<N> {
                 return Err(LeaderError::NotPositive { field, value });
             }
         }
-        Ok(Self { model, reference, gains })
+        Ok(Self {
+            model,
+            reference,
+            gains,
+        })
     }
 
     pub fn reference(&self) -> &Reference<N> {

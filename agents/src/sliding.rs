@@ -45,7 +45,11 @@ impl<const N: usize> SlidingGains<N> {
             r_tilde[m] = mag.powf(self.rho - 1.0) * r[m];
         }
         let norm = r_tilde.norm();
-        let mut sign = if norm > 0.0 { r_tilde / norm } else { Vector::<N>::zeros() };
+        let mut sign = if norm > 0.0 {
+            r_tilde / norm
+        } else {
+            Vector::<N>::zeros()
+        };
         if let SignMode::SatR { delta } = mode {
             sign *= (r.norm() / delta).min(1.0);
         }
@@ -58,7 +62,10 @@ mod tests {
     use super::*;
 
     fn gains() -> SlidingGains<2> {
-        SlidingGains { rho: 1.5, lambda: Vector::<2>::new(10.0, 10.0) }
+        SlidingGains {
+            rho: 1.5,
+            lambda: Vector::<2>::new(10.0, 10.0),
+        }
     }
 
     #[test]
@@ -66,7 +73,11 @@ mod tests {
         let s = gains().evaluate(&Vector::<2>::zeros(), &Vector::<2>::zeros(), SignMode::Sign);
         assert_eq!(s.sign, Vector::<2>::zeros());
         // e_B = 0 but e_A != 0: Ě = 0 so r̃ = 0 too.
-        let s = gains().evaluate(&Vector::<2>::new(0.1, 0.0), &Vector::<2>::zeros(), SignMode::Sign);
+        let s = gains().evaluate(
+            &Vector::<2>::new(0.1, 0.0),
+            &Vector::<2>::zeros(),
+            SignMode::Sign,
+        );
         assert_eq!(s.r_tilde, Vector::<2>::zeros());
         assert_eq!(s.r, Vector::<2>::new(1.0, 0.0));
     }
@@ -79,7 +90,10 @@ mod tests {
         let r0 = -(0.25f64.powf(1.5)) + 10.0 * 0.01;
         let r1 = 0.04f64.powf(1.5) + 10.0 * -0.02;
         assert_eq!(s.r, Vector::<2>::new(r0, r1));
-        assert_eq!(s.r_tilde, Vector::<2>::new(0.25f64.sqrt() * r0, 0.04f64.sqrt() * r1));
+        assert_eq!(
+            s.r_tilde,
+            Vector::<2>::new(0.25f64.sqrt() * r0, 0.04f64.sqrt() * r1)
+        );
         assert!((s.sign.norm() - 1.0).abs() < 1e-15);
     }
 

@@ -10,8 +10,8 @@ mod generate;
 mod raw;
 mod validate;
 
-use armada_agents::{ExchangePolicy, Graph, SignMode};
 use armada_agents::estimator::Discretisation;
+use armada_agents::{ExchangePolicy, Graph, SignMode};
 
 pub use raw::RawScenario;
 
@@ -29,7 +29,10 @@ pub enum ScenarioError {
 
 impl ScenarioError {
     pub(crate) fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self::Field { field: field.into(), reason: reason.into() }
+        Self::Field {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 }
 

@@ -148,7 +148,10 @@ impl RawGains {
             lambda: self.lambda.clone().or_else(|| defaults.lambda.clone()),
             k: self.k.clone().or_else(|| defaults.k.clone()),
             eta: self.eta.or(defaults.eta),
-            torque_limit: self.torque_limit.clone().or_else(|| defaults.torque_limit.clone()),
+            torque_limit: self
+                .torque_limit
+                .clone()
+                .or_else(|| defaults.torque_limit.clone()),
         }
     }
 }
@@ -164,7 +167,10 @@ impl RawEstimator {
             omega1: self.omega1.or(defaults.omega1),
             omega2: self.omega2.or(defaults.omega2),
             theta0: self.theta0.clone().or_else(|| defaults.theta0.clone()),
-            discretisation: self.discretisation.clone().or_else(|| defaults.discretisation.clone()),
+            discretisation: self
+                .discretisation
+                .clone()
+                .or_else(|| defaults.discretisation.clone()),
         }
     }
 }

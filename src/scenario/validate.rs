@@ -18,11 +18,19 @@ fn err<T>(field: impl Into<String>, reason: impl Into<String>) -> Result<T> {
 }
 
 fn finite(field: &str, v: f64) -> Result<f64> {
-    if v.is_finite() { Ok(v) } else { err(field, format!("must be finite, got {v}")) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        err(field, format!("must be finite, got {v}"))
+    }
 }
 
 fn positive(field: &str, v: f64) -> Result<f64> {
-    if v.is_finite() && v > 0.0 { Ok(v) } else { err(field, format!("must be finite and > 0, got {v}")) }
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        err(field, format!("must be finite and > 0, got {v}"))
+    }
 }
 
 fn non_negative(field: &str, v: f64) -> Result<f64> {
@@ -41,9 +49,15 @@ fn joints(
     check: fn(&str, f64) -> Result<f64>,
 ) -> Result<Vec<f64>> {
     if v.len() != dof {
-        return err(field, format!("has {} entries, expected dof = {dof}", v.len()));
+        return err(
+            field,
+            format!("has {} entries, expected dof = {dof}", v.len()),
+        );
     }
-    v.iter().enumerate().map(|(j, &x)| check(&format!("{field}[{j}]"), x)).collect()
+    v.iter()
+        .enumerate()
+        .map(|(j, &x)| check(&format!("{field}[{j}]"), x))
+        .collect()
 }
 
 fn per_joint(
@@ -59,7 +73,8 @@ fn per_joint(
 }
 
 fn required<'a, T>(field: &str, v: &'a Option<T>) -> Result<&'a T> {
-    v.as_ref().ok_or_else(|| ScenarioError::field(field, "is required (no default)"))
+    v.as_ref()
+        .ok_or_else(|| ScenarioError::field(field, "is required (no default)"))
 }
 
 pub fn validate(raw: RawScenario) -> Result<Scenario> {
@@ -70,7 +85,10 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
     let period = positive("period_s", raw.period_s)?;
     let duration = positive("duration_s", raw.duration_s)?;
     if duration < period {
-        return err("duration_s", format!("{duration} s is shorter than one period ({period} s)"));
+        return err(
+            "duration_s",
+            format!("{duration} s is shorter than one period ({period} s)"),
+        );
     }
     let exchange = match raw.exchange.as_str() {
         "same-tick" => ExchangePolicy::SameTick,
@@ -85,10 +103,15 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
     let sign_mode = match (raw.sign_mode.as_str(), raw.delta) {
         ("sign", None) => SignMode::Sign,
         ("sign", Some(_)) => return err("delta", "is only meaningful with sign_mode = \"sat_r\""),
-        ("sat_r", Some(d)) => SignMode::SatR { delta: positive("delta", d)? },
+        ("sat_r", Some(d)) => SignMode::SatR {
+            delta: positive("delta", d)?,
+        },
         ("sat_r", None) => return err("delta", "is required with sign_mode = \"sat_r\""),
         (other, _) => {
-            return err("sign_mode", format!("must be \"sign\" or \"sat_r\", got {other:?}"));
+            return err(
+                "sign_mode",
+                format!("must be \"sign\" or \"sat_r\", got {other:?}"),
+            );
         }
     };
     if raw.substeps == 0 {
@@ -98,7 +121,10 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
     let a = &raw.arm;
     let com = joints("arm.com", &a.com, dof, non_negative)?;
     if let Some(j) = com.iter().position(|&c| c > 1.0) {
-        return err(format!("arm.com[{j}]"), format!("must be in [0, 1], got {}", com[j]));
+        return err(
+            format!("arm.com[{j}]"),
+            format!("must be in [0, 1], got {}", com[j]),
+        );
     }
     let arm = ArmSpec {
         length: joints("arm.length", &a.length, dof, positive)?,
@@ -201,13 +227,20 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
                 .reference
                 .iter()
                 .map(|(offset, terms)| {
-                    offset + terms.iter().map(|s| s.amplitude * s.phase.sin()).sum::<f64>()
+                    offset
+                        + terms
+                            .iter()
+                            .map(|s| s.amplitude * s.phase.sin())
+                            .sum::<f64>()
                 })
                 .collect();
             let agents = (0..n.agents)
                 .map(|_| AgentSpec {
                     masses: (0..dof).map(|_| rng.uniform(lo, hi)).collect(),
-                    q0: q_leader.iter().map(|q| q + rng.uniform(-spread, spread)).collect(),
+                    q0: q_leader
+                        .iter()
+                        .map(|q| q + rng.uniform(-spread, spread))
+                        .collect(),
                     dq0: vec![0.0; dof],
                     gains: g.clone(),
                     estimator: e.clone(),
@@ -240,7 +273,12 @@ fn gains(agent: &str, g: &RawGains, dof: usize) -> Result<GainSpec> {
     }
     Ok(GainSpec {
         rho,
-        lambda: per_joint(&f("lambda"), required(&f("lambda"), &g.lambda)?, dof, positive)?,
+        lambda: per_joint(
+            &f("lambda"),
+            required(&f("lambda"), &g.lambda)?,
+            dof,
+            positive,
+        )?,
         k: per_joint(&f("k"), required(&f("k"), &g.k)?, dof, positive)?,
         eta: positive(&f("eta"), *required(&f("eta"), &g.eta)?)?,
         torque_limit: g
@@ -270,7 +308,12 @@ fn estimator(agent: &str, e: &RawEstimator, dof: usize) -> Result<EstimatorSpec>
         gamma: per_joint(&f("gamma"), required(&f("gamma"), &e.gamma)?, dof, positive)?,
         omega1: positive(&f("omega1"), *required(&f("omega1"), &e.omega1)?)?,
         omega2: positive(&f("omega2"), *required(&f("omega2"), &e.omega2)?)?,
-        theta0: per_joint(&f("theta0"), required(&f("theta0"), &e.theta0)?, dof, positive)?,
+        theta0: per_joint(
+            &f("theta0"),
+            required(&f("theta0"), &e.theta0)?,
+            dof,
+            positive,
+        )?,
         discretisation,
     })
 }

@@ -1,3 +1,24 @@
 #![forbid(unsafe_code)]
-//! The armada binary.
-fn main() {}
+//! The `armada` binary.
+
+use std::process::ExitCode;
+
+use armada_tools::cli::{Cli, Command};
+use armada_tools::command;
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Sim(a) => command::sim::run(a),
+        Command::Check(a) => command::check::run(a),
+        Command::Report(a) => command::report::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("armada: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

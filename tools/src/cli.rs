@@ -1,0 +1,55 @@
+//! Raw command-line arguments (clap). Validation into scenarios and run
+//! settings happens in the commands.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Armada: distributed adaptive leader-following control of robot-arm teams
+/// as a deterministic 1 kHz runtime.
+#[derive(Debug, Parser)]
+#[command(name = "armada", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Lockstep simulation on the simulated clock (deterministic, fast).
+    Sim(SimArgs),
+    /// Validate a scenario: graph, topological order, Lemma 1, gain warnings.
+    Check(ScenarioArg),
+    /// Plots and tables from a run directory.
+    Report(ReportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ScenarioArg {
+    /// Scenario TOML file (default: the embedded paper scenario).
+    pub scenario: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Run length in seconds (default: the scenario's duration_s).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Output directory (default: out/<scenario>-sim).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Write PNG plots and report.md into the output directory.
+    #[arg(long)]
+    pub report: bool,
+    /// Print the summary as JSON on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Run directory holding trajectory.csv (and summary.json).
+    pub dir: PathBuf,
+}

@@ -1,0 +1,66 @@
+//! One module per subcommand.
+
+pub mod check;
+pub mod report;
+pub mod sim;
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use armada::scenario::Scenario;
+use armada::summary::Summary;
+
+/// Loads the scenario file, or the embedded paper scenario.
+pub fn load_scenario(path: Option<&Path>) -> Result<Scenario> {
+    match path {
+        None => Ok(Scenario::from_toml(armada::scenario::PAPER_TOML)?),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read scenario {}", p.display()))?;
+            Scenario::from_toml(&text).with_context(|| format!("scenario {}", p.display()))
+        }
+    }
+}
+
+/// Applies a `--duration` override.
+pub fn with_duration(mut s: Scenario, duration: Option<f64>) -> Result<Scenario> {
+    if let Some(d) = duration {
+        if !(d.is_finite() && d >= s.period) {
+            bail!(
+                "--duration must be a finite number of seconds >= one period ({} s), got {d}",
+                s.period
+            );
+        }
+        s.duration = d;
+    }
+    Ok(s)
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "never".into(), |x| format!("{x:.3}"))
+}
+
+fn list(v: &[f64], digits: usize) -> String {
+    let items: Vec<String> = v.iter().map(|x| format!("{x:.digits$}")).collect();
+    items.join(" ")
+}
+
+/// The short result table.
+pub fn print_table(s: &Summary) {
+    println!(
+        "{:>5} {:>10} {:>10} {:>10} {:>16} {:>16} {:>14}",
+        "agent", "track1e-2", "track1e-3", "mass2%", "mass err %", "peak N·m", "ripple N·m"
+    );
+    for a in &s.agents {
+        println!(
+            "{:>5} {:>10} {:>10} {:>10} {:>16} {:>16} {:>14}",
+            a.id,
+            opt(a.track_settle_1e2),
+            opt(a.track_settle_1e3),
+            opt(a.mass_settle_s_2pct),
+            list(&a.final_mass_error_pct, 3),
+            list(&a.peak_torque_nm, 1),
+            list(&a.ripple_rms_nm, 2)
+        );
+    }
+}
