@@ -1,0 +1,129 @@
+//! Host baseline measured as cyclictest does: a bare absolute-time
+//! `clock_nanosleep` loop (no spin) whose wake-up latency is recorded, so a
+//! run's latencies can be told apart from the host's.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+
+use crate::clock::{monotonic_now_abs, sleep_until_abs};
+use crate::histogram::new_histogram;
+use crate::rt::{RtError, RtGranted, RtMode, RtRequest, apply_to_current_thread};
+
+/// Result of a baseline run.
+#[derive(Debug)]
+pub struct BaselineReport {
+    /// Wake-up latency (actual − planned), ns.
+    pub wakeup: Histogram<u64>,
+    /// Loop iterations.
+    pub ticks: u64,
+    /// What the baseline thread was granted.
+    pub granted: RtGranted,
+}
+
+fn baseline_loop(period: Duration, mut done: impl FnMut(u64) -> bool) -> (Histogram<u64>, u64) {
+    let mut h = new_histogram();
+    let period = period.as_nanos() as u64;
+    let mut next = monotonic_now_abs() + period;
+    let mut ticks = 0;
+    while !done(ticks) {
+        sleep_until_abs(next);
+        let now = monotonic_now_abs();
+        h.saturating_record(now.saturating_sub(next));
+        ticks += 1;
+        next += period;
+    }
+    (h, ticks)
+}
+
+/// Runs `ticks` iterations on the calling thread after applying `request`.
+pub fn run_host_baseline(
+    period: Duration,
+    ticks: u64,
+    mode: RtMode,
+    request: &RtRequest,
+) -> Result<BaselineReport, RtError> {
+    let granted = apply_to_current_thread(mode, request)?;
+    let (wakeup, ticks) = baseline_loop(period, |k| k >= ticks);
+    Ok(BaselineReport {
+        wakeup,
+        ticks,
+        granted,
+    })
+}
+
+/// A baseline loop on its own thread until [`HostBaseline::stop`].
+#[derive(Debug)]
+pub struct HostBaseline {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Result<BaselineReport, RtError>>,
+}
+
+/// The baseline thread could not be started or did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    /// Spawning the thread failed.
+    #[error("cannot spawn the baseline thread: {0}")]
+    Spawn(#[from] std::io::Error),
+    /// Real-time setup was refused (in [`RtMode::On`]).
+    #[error(transparent)]
+    Rt(#[from] RtError),
+    /// The thread panicked.
+    #[error("the baseline thread panicked")]
+    Panicked,
+}
+
+impl HostBaseline {
+    /// Starts the loop with period `period` on a new thread set up with `request`.
+    pub fn spawn(
+        period: Duration,
+        mode: RtMode,
+        request: RtRequest,
+    ) -> Result<Self, BaselineError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("armada-baseline".to_owned())
+            .spawn(move || {
+                let granted = apply_to_current_thread(mode, &request)?;
+                let (wakeup, ticks) = baseline_loop(period, |_| flag.load(Ordering::Relaxed));
+                Ok(BaselineReport {
+                    wakeup,
+                    ticks,
+                    granted,
+                })
+            })?;
+        Ok(Self { stop, handle })
+    }
+
+    /// Stops the loop (within one period) and returns its report.
+    pub fn stop(self) -> Result<BaselineReport, BaselineError> {
+        self.stop.store(true, Ordering::Relaxed);
+        let report = self.handle.join().map_err(|_| BaselineError::Panicked)??;
+        Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn baseline_records_every_tick() -> Result<(), BaselineError> {
+        let req = RtRequest {
+            priority: 10,
+            cpu: None,
+        };
+        let r = run_host_baseline(Duration::from_micros(500), 50, RtMode::Off, &req)?;
+        assert_eq!(r.ticks, 50);
+        assert_eq!(r.wakeup.len(), 50);
+        let b = HostBaseline::spawn(Duration::from_micros(500), RtMode::Off, req)?;
+        std::thread::sleep(Duration::from_millis(20));
+        let r = b.stop()?;
+        assert!(r.ticks > 0 && r.wakeup.len() == r.ticks);
+        Ok(())
+    }
+}

@@ -1,0 +1,293 @@
+//! iceoryx2 shared-memory backend (`ipc::Service`).
+//!
+//! Service names are `armada/<run-id>/<name>`; callers pass
+//! `<role>/<id>/<stream>`. Both sides `open_or_create` with the same
+//! [`IpcQos`]. Ports are not `Send`: create them in the thread that uses them
+//! (one [`IpcBus`] per thread is fine; nodes are cheap).
+
+use std::sync::Once;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use iceoryx2::node::NodeCleanupFailure;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use super::{BusError, Message, Publish, Subscribe};
+
+/// Quality of service of a stream. Whoever creates the service sets it; an
+/// opener asking for more than the service offers fails, so all processes of
+/// a run use the same values (the default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IpcQos {
+    /// Publishers per stream (one task owns a stream).
+    pub max_publishers: usize,
+    /// Subscribers per stream (out-neighbours, loggers, `iox2` tools).
+    pub max_subscribers: usize,
+    /// Samples buffered per subscriber; when full the oldest is overwritten,
+    /// so a subscriber that fell behind still finds the newest ticks.
+    pub buffer: usize,
+    /// Samples a late-connecting subscriber receives from the past. 1 lets a
+    /// subscriber that connected after tick k was sent still find it; stale
+    /// ticks are filtered by the tick predicate anyway.
+    pub history: usize,
+    /// Nodes (processes/threads) that may open the service.
+    pub max_nodes: usize,
+}
+
+impl Default for IpcQos {
+    fn default() -> Self {
+        Self {
+            max_publishers: 1,
+            max_subscribers: 16,
+            buffer: 4,
+            history: 1,
+            max_nodes: 32,
+        }
+    }
+}
+
+static LOG_LEVEL: Once = Once::new();
+static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// Sets iceoryx2's log level to `Error` once (unless `IOX2_LOG_LEVEL` says
+/// otherwise), silencing the "No config file was loaded" warning.
+pub fn quiet_iceoryx2_logs() {
+    LOG_LEVEL.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
+/// An iceoryx2 node bound to one run id.
+#[derive(Debug)]
+pub struct IpcBus {
+    node: Node<ipc::Service>,
+    run_id: String,
+}
+
+impl IpcBus {
+    /// Creates a node named `armada-<run-id>-<pid>-<n>`.
+    pub fn new(run_id: &str) -> Result<Self, BusError> {
+        quiet_iceoryx2_logs();
+        let n = NODE_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let mut name = format!("armada-{run_id}-{}-{n}", std::process::id());
+        name.truncate(NodeName::max_len());
+        let node_name = NodeName::new(&name).map_err(|e| BusError::Node {
+            name: name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node {
+                name: name.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(Self {
+            node,
+            run_id: run_id.to_owned(),
+        })
+    }
+
+    /// The run id.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The full service name of `name`: `armada/<run-id>/<name>`.
+    pub fn service_name(&self, name: &str) -> String {
+        format!("armada/{}/{name}", self.run_id)
+    }
+
+    fn service<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+    ) -> Result<(String, PortFactory<ipc::Service, T, ()>), BusError> {
+        let full = self.service_name(name);
+        let service_name = ServiceName::new(&full).map_err(|e| BusError::InvalidName {
+            name: full.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let factory = self
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .subscriber_max_buffer_size(qos.buffer)
+            .history_size(qos.history)
+            .max_nodes(qos.max_nodes)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok((full, factory))
+    }
+
+    /// A publisher on `name` with the default QoS.
+    pub fn publisher<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+    ) -> Result<IpcPublisher<T>, BusError> {
+        self.publisher_with_qos(name, &IpcQos::default())
+    }
+
+    /// A publisher on `name` with `qos`.
+    pub fn publisher_with_qos<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+    ) -> Result<IpcPublisher<T>, BusError> {
+        let (full, factory) = self.service::<T>(name, qos)?;
+        let port = factory
+            .publisher_builder()
+            .create()
+            .map_err(|e| BusError::Port {
+                port: "publisher",
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(IpcPublisher {
+            port,
+            _service: factory,
+            name: full,
+        })
+    }
+
+    /// A subscriber on `name` with the default QoS.
+    pub fn subscriber<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+    ) -> Result<IpcSubscriber<T>, BusError> {
+        self.subscriber_with_qos(name, &IpcQos::default())
+    }
+
+    /// A subscriber on `name` with `qos`.
+    pub fn subscriber_with_qos<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+    ) -> Result<IpcSubscriber<T>, BusError> {
+        let (full, factory) = self.service::<T>(name, qos)?;
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| BusError::Port {
+                port: "subscriber",
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(IpcSubscriber {
+            port,
+            _service: factory,
+            name: full,
+        })
+    }
+}
+
+/// Sending port of an iceoryx2 stream. Not `Send`.
+#[derive(Debug)]
+pub struct IpcPublisher<T: Message + ZeroCopySend> {
+    port: Publisher<ipc::Service, T, ()>,
+    _service: PortFactory<ipc::Service, T, ()>,
+    name: String,
+}
+
+impl<T: Message + ZeroCopySend> IpcPublisher<T> {
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl<T: Message + ZeroCopySend> Publish<T> for IpcPublisher<T> {
+    fn publish(&mut self, value: &T) -> Result<(), BusError> {
+        let sample = self.port.loan_uninit().map_err(BusError::Loan)?;
+        sample
+            .write_payload(*value)
+            .send()
+            .map_err(BusError::Send)?;
+        Ok(())
+    }
+
+    fn publish_with<F: FnOnce(&mut T)>(&mut self, fill: F) -> Result<(), BusError>
+    where
+        T: Default,
+    {
+        let sample = self.port.loan_uninit().map_err(BusError::Loan)?;
+        let mut sample = sample.write_payload(T::default());
+        fill(sample.payload_mut());
+        sample.send().map_err(BusError::Send)?;
+        Ok(())
+    }
+}
+
+/// Receiving port of an iceoryx2 stream. Not `Send`.
+#[derive(Debug)]
+pub struct IpcSubscriber<T: Message + ZeroCopySend> {
+    port: Subscriber<ipc::Service, T, ()>,
+    _service: PortFactory<ipc::Service, T, ()>,
+    name: String,
+}
+
+impl<T: Message + ZeroCopySend> IpcSubscriber<T> {
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl<T: Message + ZeroCopySend> Subscribe<T> for IpcSubscriber<T> {
+    fn try_recv(&mut self) -> Result<Option<T>, BusError> {
+        let sample = self.port.receive().map_err(BusError::Receive)?;
+        Ok(sample.map(|s| *s.payload()))
+    }
+}
+
+/// Outcome of [`cleanup_dead_nodes`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes found alive.
+    pub alive: u32,
+    /// Dead nodes whose resources were removed.
+    pub cleaned: u32,
+    /// Dead nodes another process cleaned (or is cleaning) at the same time.
+    pub cleaned_elsewhere: u32,
+    /// Dead nodes that could not be cleaned (permissions, version mismatch).
+    pub failed: u32,
+    /// The last reason a dead node could not be cleaned.
+    pub last_failure: Option<NodeCleanupFailure>,
+    /// Nodes that could not be inspected.
+    pub inaccessible: u32,
+}
+
+/// Removes the shared-memory resources of iceoryx2 nodes whose process died
+/// (e.g. after `kill -9`), so a new run starts clean. Call at start.
+pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
+    quiet_iceoryx2_logs();
+    let mut report = CleanupReport::default();
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => match view.try_remove_stale_resources() {
+                Ok(()) => report.cleaned += 1,
+                Err(
+                    NodeCleanupFailure::ResourcesAlreadyCleanedUp
+                    | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode,
+                ) => report.cleaned_elsewhere += 1,
+                Err(e) => {
+                    report.failed += 1;
+                    report.last_failure = Some(e);
+                }
+            },
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.inaccessible += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::Cleanup(format!("{e:?}")))?;
+    Ok(report)
+}

@@ -1,0 +1,364 @@
+//! The real-time frame loop, generic over the [`Clock`] and arms-agnostic.
+//!
+//! Frame timeline of tick k (one executor thread, T = period):
+//!
+//! ```text
+//! t_k = t_0 + k·T                                           t_k + deadline_i     t_{k+1}
+//!   |-- sleep_until(t_k) --|-- body: task a (begin … inputs_ready … end), task b … --|
+//!   ^ planned start        ^ woke_at (wake-up latency = woke_at − t_k)
+//! ```
+//!
+//! The body runs the frame's tasks in dataflow order and stamps each with
+//! [`FrameCtx::begin`], [`FrameCtx::inputs_ready`] and [`FrameCtx::end`]. After
+//! the body the executor records a [`TickTiming`] per stamped task in its
+//! [`TaskMonitor`] (all of a thread's tasks share its wake-up; a task's input
+//! wait includes the tasks before it in the same thread) and classifies
+//! misses. A frame that overruns into the next does not skip ticks: the next
+//! tick starts at once (counted as a late frame) so every tick is computed.
+//! Nothing here allocates after [`Executor::add_task`].
+
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use crate::clock::{Clock, Nanos, involuntary_context_switches, thread_cpu_time};
+use crate::deadline::{TaskMonitor, TickTiming};
+
+/// Start of frame k: `t_0 + k·T`, ns.
+pub fn frame_start(epoch: Nanos, period: Nanos, k: u64) -> Nanos {
+    epoch.saturating_add(period.saturating_mul(k))
+}
+
+/// Index of a task registered with [`Executor::add_task`].
+pub type TaskId = usize;
+
+/// When [`Executor::run`] stops.
+#[derive(Debug, Clone, Copy)]
+pub enum RunLimit<'a> {
+    /// After this many ticks.
+    Ticks(u64),
+    /// When the flag becomes true (checked once per frame).
+    Until(&'a AtomicBool),
+    /// Whichever comes first.
+    TicksOrUntil(u64, &'a AtomicBool),
+}
+
+impl RunLimit<'_> {
+    fn done(&self, ran: u64) -> bool {
+        match self {
+            Self::Ticks(n) => ran >= *n,
+            Self::Until(f) => f.load(Ordering::Relaxed),
+            Self::TicksOrUntil(n, f) => ran >= *n || f.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// Totals of one [`Executor::run`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunSummary {
+    /// Frames run.
+    pub ticks: u64,
+    /// Task-ticks that missed their deadline.
+    pub missed: u64,
+    /// Of which `preempted`.
+    pub preempted: u64,
+    /// Of which `overrun`.
+    pub overruns: u64,
+    /// Frames that started late because the previous frame ran past their start.
+    pub late_frames: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Stamp {
+    begun: bool,
+    ended: bool,
+    inputs_ready_at: Nanos,
+    finished_at: Nanos,
+    cpu_at_end: Nanos,
+    switches_at_end: u64,
+    missed_previous: bool,
+}
+
+/// What the body sees of the current frame.
+#[derive(Debug)]
+pub struct FrameCtx<'a, C> {
+    tick: u64,
+    frame_start: Nanos,
+    woke_at: Nanos,
+    clock: &'a C,
+    deadlines: &'a [Nanos],
+    stamps: &'a mut [Stamp],
+    evidence: bool,
+}
+
+impl<C: Clock> FrameCtx<'_, C> {
+    /// Tick number k.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+    /// Frame start t_k, ns.
+    pub fn frame_start(&self) -> Nanos {
+        self.frame_start
+    }
+    /// When the executor thread woke for this frame, ns.
+    pub fn woke_at(&self) -> Nanos {
+        self.woke_at
+    }
+    /// Absolute deadline of `task` in this frame, ns (use it as the bound of input waits).
+    pub fn deadline(&self, task: TaskId) -> Nanos {
+        self.frame_start.saturating_add(self.deadlines[task])
+    }
+    /// The executor's clock.
+    pub fn clock(&self) -> &C {
+        self.clock
+    }
+    /// Current time, ns.
+    pub fn now(&self) -> Nanos {
+        self.clock.now()
+    }
+    /// Whether `task` missed its deadline in the previous tick (for the miss policy).
+    pub fn missed_previous(&self, task: TaskId) -> bool {
+        self.stamps[task].missed_previous
+    }
+
+    /// `task` starts its work in this frame.
+    pub fn begin(&mut self, task: TaskId) {
+        let now = self.clock.now();
+        let s = &mut self.stamps[task];
+        s.begun = true;
+        s.ended = false;
+        s.inputs_ready_at = now;
+    }
+
+    /// All inputs of `task` for this tick are available.
+    pub fn inputs_ready(&mut self, task: TaskId) {
+        self.stamps[task].inputs_ready_at = self.clock.now();
+    }
+
+    /// `task` has published its output.
+    pub fn end(&mut self, task: TaskId) {
+        let now = self.clock.now();
+        let (cpu, switches) = if self.evidence {
+            (thread_cpu_time(), involuntary_context_switches())
+        } else {
+            (0, 0)
+        };
+        let s = &mut self.stamps[task];
+        if !s.begun {
+            s.begun = true;
+            s.inputs_ready_at = now;
+        }
+        s.ended = true;
+        s.finished_at = now;
+        s.cpu_at_end = cpu;
+        s.switches_at_end = switches;
+    }
+}
+
+/// Runs frames at a fixed period on one thread and monitors its tasks.
+#[derive(Debug)]
+pub struct Executor<C> {
+    clock: C,
+    t0: Nanos,
+    period: Nanos,
+    next_tick: u64,
+    monitors: Vec<TaskMonitor>,
+    deadlines: Vec<Nanos>,
+    stamps: Vec<Stamp>,
+    evidence: bool,
+}
+
+impl<C: Clock> Executor<C> {
+    /// An executor whose tick 0 starts at `t0` (clock ns) with `period`.
+    /// CPU-time evidence for miss classification is on (two syscalls per task-tick).
+    pub fn new(clock: C, t0: Nanos, period: Duration) -> Self {
+        Self {
+            clock,
+            t0,
+            period: period.as_nanos() as Nanos,
+            next_tick: 0,
+            monitors: Vec::new(),
+            deadlines: Vec::new(),
+            stamps: Vec::new(),
+            evidence: true,
+        }
+    }
+
+    /// Turns CPU-time / context-switch evidence on or off (off for simulated clocks).
+    pub fn with_cpu_evidence(mut self, on: bool) -> Self {
+        self.evidence = on;
+        self
+    }
+
+    /// Starts at tick `k` instead of 0 (frame start `t0 + k·T`).
+    pub fn with_first_tick(mut self, k: u64) -> Self {
+        self.next_tick = k;
+        self
+    }
+
+    /// Registers a task whose output is due `deadline` after each frame start.
+    pub fn add_task(&mut self, name: &str, deadline: Duration) -> TaskId {
+        self.monitors.push(TaskMonitor::new(name));
+        self.deadlines.push(deadline.as_nanos() as Nanos);
+        self.stamps.push(Stamp::default());
+        self.monitors.len() - 1
+    }
+
+    /// Period T, ns.
+    pub fn period(&self) -> Nanos {
+        self.period
+    }
+    /// The next tick to run.
+    pub fn next_tick(&self) -> u64 {
+        self.next_tick
+    }
+    /// The clock.
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+    /// Per-task monitors, indexed by [`TaskId`].
+    pub fn monitors(&self) -> &[TaskMonitor] {
+        &self.monitors
+    }
+    /// Takes the monitors out.
+    pub fn into_monitors(self) -> Vec<TaskMonitor> {
+        self.monitors
+    }
+
+    /// Runs frames until `limit`, or until the body returns `Break`.
+    pub fn run<F>(&mut self, limit: RunLimit<'_>, mut body: F) -> RunSummary
+    where
+        F: FnMut(&mut FrameCtx<'_, C>) -> ControlFlow<()>,
+    {
+        let mut summary = RunSummary::default();
+        while !limit.done(summary.ticks) {
+            let tick = self.next_tick;
+            let start = frame_start(self.t0, self.period, tick);
+            if self.clock.now() > start && self.clock.advances_while_polling() {
+                summary.late_frames += 1;
+            }
+            let woke_at = self.clock.sleep_until(start).woke_at;
+            let (cpu0, sw0) = if self.evidence {
+                (thread_cpu_time(), involuntary_context_switches())
+            } else {
+                (0, 0)
+            };
+            for s in &mut self.stamps {
+                s.begun = false;
+                s.ended = false;
+            }
+            let flow = {
+                let mut ctx = FrameCtx {
+                    tick,
+                    frame_start: start,
+                    woke_at,
+                    clock: &self.clock,
+                    deadlines: &self.deadlines,
+                    stamps: &mut self.stamps,
+                    evidence: self.evidence,
+                };
+                body(&mut ctx)
+            };
+            for (i, s) in self.stamps.iter_mut().enumerate() {
+                if !s.ended {
+                    continue;
+                }
+                let wall = s.finished_at.saturating_sub(woke_at);
+                let timing = TickTiming {
+                    tick,
+                    frame_start: start,
+                    planned_start: start,
+                    woke_at,
+                    inputs_ready_at: s.inputs_ready_at.max(woke_at),
+                    finished_at: s.finished_at,
+                    deadline: start.saturating_add(self.deadlines[i]),
+                    cpu_time: if self.evidence {
+                        s.cpu_at_end.saturating_sub(cpu0)
+                    } else {
+                        wall
+                    },
+                    involuntary_switches: s.switches_at_end.saturating_sub(sw0),
+                };
+                let miss = self.monitors[i].record(&timing);
+                s.missed_previous = miss.is_some();
+                if let Some(m) = miss {
+                    summary.missed += 1;
+                    match m.class {
+                        crate::deadline::MissClass::Preempted => summary.preempted += 1,
+                        crate::deadline::MissClass::Overrun => summary.overruns += 1,
+                    }
+                }
+            }
+            summary.ticks += 1;
+            self.next_tick += 1;
+            if flow.is_break() {
+                break;
+            }
+        }
+        summary
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::SimClock;
+
+    #[test]
+    fn frame_start_is_t0_plus_k_periods() {
+        assert_eq!(frame_start(500, 1_000_000, 0), 500);
+        assert_eq!(frame_start(500, 1_000_000, 3), 3_000_500);
+    }
+
+    #[test]
+    fn sim_executor_steps_frames_exactly() {
+        let mut ex = Executor::new(SimClock::new(0), 1_000, Duration::from_millis(1))
+            .with_cpu_evidence(false);
+        let a = ex.add_task("plant/0", Duration::from_micros(900));
+        let b = ex.add_task("agent/0", Duration::from_micros(900));
+        let mut starts = Vec::with_capacity(10);
+        let s = ex.run(RunLimit::Ticks(10), |ctx| {
+            starts.push((ctx.tick(), ctx.frame_start(), ctx.woke_at()));
+            ctx.begin(a);
+            ctx.end(a);
+            if ctx.tick() % 2 == 0 {
+                ctx.begin(b);
+                ctx.inputs_ready(b);
+                ctx.end(b);
+            }
+            ControlFlow::Continue(())
+        });
+        assert_eq!(s.ticks, 10);
+        assert_eq!((s.missed, s.late_frames), (0, 0));
+        assert_eq!(starts[3], (3, 3_001_000, 3_001_000));
+        assert_eq!(ex.monitors()[a].ticks(), 10);
+        assert_eq!(ex.monitors()[b].ticks(), 5);
+        assert_eq!(ex.next_tick(), 10);
+    }
+
+    #[test]
+    fn late_finish_is_a_miss_and_break_stops() {
+        // Spinning 300 µs against a 100 µs budget misses every tick, whatever the host does.
+        let clock = crate::clock::MonotonicClock::new(Duration::from_micros(20));
+        let t0 = clock.now() + 1_000_000;
+        let mut ex = Executor::new(clock, t0, Duration::from_millis(2));
+        let t = ex.add_task("slow", Duration::from_micros(100));
+        let s = ex.run(RunLimit::Ticks(100), |ctx| {
+            ctx.begin(t);
+            let until = ctx.frame_start() + 300_000;
+            while ctx.now() < until {
+                std::hint::spin_loop();
+            }
+            ctx.end(t);
+            if ctx.tick() == 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
+        assert_eq!(s.ticks, 3);
+        assert_eq!(s.missed, 3);
+        assert_eq!(s.missed, s.preempted + s.overruns);
+        assert_eq!(ex.monitors()[t].missed(), 3);
+    }
+}

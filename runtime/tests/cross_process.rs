@@ -1,0 +1,168 @@
+//! iceoryx2 bus across processes: the test binary re-executes itself as the
+//! child (`child_entry` does nothing unless `ARMADA_TEST_CHILD` is set).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::bus::{BusError, Publish, Subscribe};
+use armada_runtime::clock::{Clock, MonotonicClock, monotonic_now_abs};
+use armada_runtime::deadline::{TaskMonitor, TickTiming};
+use armada_runtime::histogram::{deserialize_histogram, serialize_histogram};
+use iceoryx2::prelude::ZeroCopySend;
+
+const CHILD_ENV: &str = "ARMADA_TEST_CHILD";
+const ROUNDS: u64 = 200;
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("armada_runtime::tests::XMsg")]
+struct XMsg {
+    tick: u64,
+    sender: u32,
+    sent_at_abs: u64,
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len() / 2)
+        .filter_map(|i| u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok())
+        .collect()
+}
+
+/// Tells the parent the child's ports exist (flushed: stdout is a pipe).
+fn ready() {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "READY");
+    let _ = out.flush();
+}
+
+fn spawn_child(mode: &str, run: &str) -> std::io::Result<std::process::Child> {
+    Command::new(std::env::current_exe()?)
+        .args(["--exact", "child_entry", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, format!("{mode}:{run}"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+}
+
+/// Child side; a no-op in the normal test run.
+#[test]
+fn child_entry() -> Result<(), Box<dyn std::error::Error>> {
+    let Ok(spec) = std::env::var(CHILD_ENV) else {
+        return Ok(());
+    };
+    let (mode, run) = spec.split_once(':').ok_or("bad child spec")?;
+    let bus = IpcBus::new(run)?;
+    match mode {
+        "echo" => {
+            let mut sub = bus.subscriber::<XMsg>("agent/0/state")?;
+            let mut publisher = bus.publisher::<XMsg>("plant/0/echo")?;
+            ready();
+            let clock = MonotonicClock::new(Duration::ZERO);
+            let timeout = clock.now() + 30_000_000_000;
+            let mut mon = TaskMonitor::new("child/echo");
+            for tick in 0..ROUNDS {
+                let m = sub
+                    .wait_for(|m| m.tick == tick, timeout, &clock)?
+                    .ok_or("parent went silent")?;
+                let now = monotonic_now_abs();
+                publisher.publish(&XMsg { sender: 7, ..m })?;
+                // One-way latency parent → child, as "wake-up" of this task.
+                mon.record(&TickTiming {
+                    tick,
+                    planned_start: m.sent_at_abs,
+                    woke_at: now,
+                    inputs_ready_at: now,
+                    finished_at: now,
+                    deadline: u64::MAX,
+                    ..TickTiming::default()
+                });
+            }
+            println!("HIST {}", hex(&serialize_histogram(&mon.wakeup)?));
+        }
+        "hang" => {
+            let _publisher = bus.publisher::<XMsg>("leader/0/state")?;
+            ready();
+            std::thread::sleep(Duration::from_secs(60));
+        }
+        other => return Err(format!("unknown child mode {other}").into()),
+    }
+    Ok(())
+}
+
+#[test]
+fn ping_pong_with_a_child_process_and_ship_its_histogram() -> Result<(), Box<dyn std::error::Error>>
+{
+    let run = format!("test-xproc-{}", std::process::id());
+    let bus = IpcBus::new(&run)?;
+    let mut publisher = bus.publisher::<XMsg>("agent/0/state")?;
+    let mut echo = bus.subscriber::<XMsg>("plant/0/echo")?;
+    let mut child = spawn_child("echo", &run)?;
+    let stdout = child.stdout.take().ok_or("no child stdout")?;
+    let mut lines = BufReader::new(stdout).lines();
+    // The harness prints "test child_entry ... " before our READY on the same line.
+    for line in lines.by_ref() {
+        if line?.trim_end().ends_with("READY") {
+            break;
+        }
+    }
+    let clock = MonotonicClock::new(Duration::ZERO);
+    let timeout = clock.now() + 30_000_000_000;
+    for tick in 0..ROUNDS {
+        publisher.publish(&XMsg {
+            tick,
+            sender: 1,
+            sent_at_abs: monotonic_now_abs(),
+        })?;
+        let m = echo.wait_for(|m| m.tick == tick, timeout, &clock)?;
+        assert_eq!(
+            m.map(|m| (m.tick, m.sender)),
+            Some((tick, 7)),
+            "echo of {tick}"
+        );
+    }
+    let mut hist = None;
+    for line in lines {
+        if let Some(h) = line?.strip_prefix("HIST ") {
+            hist = Some(deserialize_histogram(&unhex(h.trim()))?);
+        }
+    }
+    assert!(child.wait()?.success());
+    let hist = hist.ok_or("child sent no histogram")?;
+    assert_eq!(hist.len(), ROUNDS);
+    let p = armada_runtime::percentiles(&hist);
+    println!("parent → child one-way latency: {p:?}");
+    Ok(())
+}
+
+#[test]
+fn a_killed_process_is_cleaned_up_and_its_stream_reusable() -> Result<(), Box<dyn std::error::Error>>
+{
+    let run = format!("test-kill-{}", std::process::id());
+    let mut child = spawn_child("hang", &run)?;
+    let stdout = child.stdout.take().ok_or("no child stdout")?;
+    for line in BufReader::new(stdout).lines() {
+        if line?.trim_end().ends_with("READY") {
+            break;
+        }
+    }
+    // The child holds the only publisher slot (max_publishers = 1).
+    child.kill()?; // SIGKILL
+    child.wait()?;
+    let report = cleanup_dead_nodes()?;
+    println!("cleanup after kill -9: {report:?}");
+    let bus = IpcBus::new(&run)?;
+    let publisher: Result<_, BusError> = bus.publisher::<XMsg>("leader/0/state");
+    assert!(
+        publisher.is_ok(),
+        "stream not reusable: {:?}",
+        publisher.err()
+    );
+    Ok(())
+}
