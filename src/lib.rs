@@ -10,6 +10,7 @@
 pub mod check;
 pub mod messages;
 pub mod output;
+pub mod realtime;
 pub mod record;
 pub mod scenario;
 pub mod sim;

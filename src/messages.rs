@@ -4,6 +4,7 @@
 //! the edge ([`Joints`]).
 
 use armada_plant::math::{MAX_DOF, Real, Vector};
+use armada_runtime::bus::{Expect, Validate, Violation};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Joint-space values as carried on the wire (first `dof` entries used).
@@ -24,7 +25,7 @@ pub fn unpack<const N: usize>(j: &Joints) -> Vector<N> {
 /// Plant i → agent i: the sample at t_k and the torque applied over
 /// [t_{k−1}, t_k) (rad, rad/s, N·m).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("armada::Measurement")]
 pub struct Measurement {
     pub tick: u64,
@@ -37,7 +38,7 @@ pub struct Measurement {
 
 /// Agent i → plant i: τ to hold over [t_k, t_{k+1}) (N·m).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("armada::Command")]
 pub struct Command {
     pub tick: u64,
@@ -48,7 +49,7 @@ pub struct Command {
 
 /// Agent j → its out-neighbours: its state at t_k and τ_cj of tick k.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("armada::NeighbourState")]
 pub struct NeighbourState {
     pub tick: u64,
@@ -61,7 +62,7 @@ pub struct NeighbourState {
 
 /// Leader → pinned agents: q_0, q̇_0 at t_k.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("armada::LeaderState")]
 pub struct LeaderState {
     pub tick: u64,
@@ -71,149 +72,64 @@ pub struct LeaderState {
     pub dq: Joints,
 }
 
-/// Why a received message was rejected. Names the peer or the field.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum MessageError {
-    #[error("message from sender {got}, expected sender {expected}")]
-    WrongSender { expected: u32, got: u32 },
-    #[error("sender {sender}: dof {got}, expected {expected}")]
-    WrongDof {
-        sender: u32,
-        expected: u32,
-        got: u32,
-    },
-    #[error("sender {sender}: tick {got}, expected tick {expected}")]
-    WrongTick {
-        sender: u32,
-        expected: u64,
-        got: u64,
-    },
-    #[error("sender {sender}: field `{field}` joint {joint} is not finite")]
-    NonFinite {
-        sender: u32,
-        field: &'static str,
-        joint: usize,
-    },
-}
-
-/// Common checks of every message kind.
-pub trait Stamped {
-    fn tick(&self) -> u64;
-    fn sender(&self) -> u32;
-    fn dof(&self) -> u32;
-    /// The joint-space fields, named, for the finiteness check.
-    fn fields(&self) -> [(&'static str, &Joints); 3];
-
-    /// Validates sender, dof, tick and finiteness of the first `dof` entries.
-    fn check(&self, sender: u32, dof: u32, tick: u64) -> Result<(), MessageError> {
-        if self.sender() != sender {
-            return Err(MessageError::WrongSender {
-                expected: sender,
-                got: self.sender(),
-            });
-        }
-        if self.dof() != dof {
-            return Err(MessageError::WrongDof {
-                sender,
-                expected: dof,
-                got: self.dof(),
-            });
-        }
-        if self.tick() != tick {
-            return Err(MessageError::WrongTick {
-                sender,
-                expected: tick,
-                got: self.tick(),
-            });
-        }
-        for (field, values) in self.fields() {
-            if let Some(joint) = values[..dof as usize].iter().position(|v| !v.is_finite()) {
-                return Err(MessageError::NonFinite {
-                    sender,
-                    field,
-                    joint: joint + 1,
-                });
+/// Content checks of every message kind (the runtime's `Checked` receiver
+/// checks sender and tick): dof within 1..=MAX_DOF and equal to the expected
+/// one, every joint-space value of the first `dof` entries finite.
+macro_rules! validate {
+    ($t:ty, $($field:ident),+) => {
+        impl Validate for $t {
+            fn validate(&self, expect: &Expect) -> Result<(), Violation> {
+                let expected = expect.dof.unwrap_or(self.dof);
+                if self.dof != expected || self.dof == 0 || self.dof as usize > MAX_DOF {
+                    return Err(Violation::WrongDof { expected, got: self.dof });
+                }
+                let n = self.dof as usize;
+                $(
+                    if self.$field[..n].iter().any(|v| !v.is_finite()) {
+                        return Err(Violation::NonFinite { field: stringify!($field) });
+                    }
+                )+
+                Ok(())
             }
-        }
-        Ok(())
-    }
-}
-
-macro_rules! stamped {
-    ($t:ty, $a:ident, $b:ident, $c:ident) => {
-        impl Stamped for $t {
             fn tick(&self) -> u64 {
                 self.tick
             }
             fn sender(&self) -> u32 {
                 self.sender
             }
-            fn dof(&self) -> u32 {
-                self.dof
-            }
-            fn fields(&self) -> [(&'static str, &Joints); 3] {
-                [
-                    (stringify!($a), &self.$a),
-                    (stringify!($b), &self.$b),
-                    (stringify!($c), &self.$c),
-                ]
-            }
         }
     };
 }
 
-stamped!(Measurement, q, dq, tau_applied);
-stamped!(Command, tau, tau, tau);
-stamped!(NeighbourState, q, dq, tau_c);
-stamped!(LeaderState, q, dq, dq);
+validate!(Measurement, q, dq, tau_applied);
+validate!(Command, tau);
+validate!(NeighbourState, q, dq, tau_c);
+validate!(LeaderState, q, dq);
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn state() -> NeighbourState {
-        NeighbourState {
-            tick: 7,
-            sender: 2,
-            dof: 2,
-            q: [0.0; MAX_DOF],
-            dq: [0.0; MAX_DOF],
-            tau_c: [0.0; MAX_DOF],
-        }
+        NeighbourState { tick: 7, sender: 2, dof: 2, ..Default::default() }
     }
 
     #[test]
-    fn check_names_the_peer_and_field() {
-        assert_eq!(state().check(2, 2, 7), Ok(()));
+    fn validate_names_the_field_and_ignores_entries_past_dof() {
+        let expect = Expect::new(2, 7).with_dof(2);
+        assert_eq!(state().validate(&expect), Ok(()));
         assert_eq!(
-            state().check(3, 2, 7),
-            Err(MessageError::WrongSender {
-                expected: 3,
-                got: 2
-            })
+            state().validate(&Expect::new(2, 7).with_dof(3)),
+            Err(Violation::WrongDof { expected: 3, got: 2 })
         );
-        assert!(matches!(
-            state().check(2, 3, 7),
-            Err(MessageError::WrongDof { .. })
-        ));
-        assert!(matches!(
-            state().check(2, 2, 8),
-            Err(MessageError::WrongTick { .. })
-        ));
         let mut m = state();
         m.tau_c[1] = f64::NAN;
-        let e = m.check(2, 2, 7).unwrap_err();
-        assert_eq!(
-            e,
-            MessageError::NonFinite {
-                sender: 2,
-                field: "tau_c",
-                joint: 2
-            }
-        );
-        // Entries past dof are not looked at.
+        assert_eq!(m.validate(&expect), Err(Violation::NonFinite { field: "tau_c" }));
         let mut m = state();
         m.q[5] = f64::INFINITY;
-        assert_eq!(m.check(2, 2, 7), Ok(()));
+        assert_eq!(m.validate(&expect), Ok(()));
+        let mut m = state();
+        m.dof = 200;
+        assert!(matches!(m.validate(&Expect::new(2, 7)), Err(Violation::WrongDof { .. })));
     }
 }

@@ -9,6 +9,8 @@
 use std::collections::BTreeMap;
 use std::io::{self, Write};
 
+use armada_plant::math::MAX_DOF;
+
 use crate::messages::Joints;
 use crate::scenario::Scenario;
 use crate::summary::{Metrics, Summary};
@@ -38,6 +40,59 @@ impl Record {
     pub fn tick(&self) -> u64 {
         match self {
             Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick,
+        }
+    }
+
+    /// The same record stamped with another tick.
+    pub fn at_tick(mut self, k: u64) -> Self {
+        match &mut self {
+            Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick = k,
+        }
+        self
+    }
+}
+
+/// Size of one encoded [`Record`], bytes.
+pub const RECORD_BYTES: usize = 1 + 8 + 4 + 3 * 8 * MAX_DOF;
+
+impl Record {
+    /// Fixed-size little-endian encoding (for records shipped from a task process).
+    pub fn encode(&self) -> [u8; RECORD_BYTES] {
+        let mut b = [0u8; RECORD_BYTES];
+        let (kind, tick, id, v) = match self {
+            Record::Plant { tick, arm, q, dq, tau } => (0u8, *tick, *arm, [q, dq, tau]),
+            Record::Agent { tick, agent, tau_c, theta, e_a } => (1u8, *tick, *agent, [tau_c, theta, e_a]),
+        };
+        b[0] = kind;
+        b[1..9].copy_from_slice(&tick.to_le_bytes());
+        b[9..13].copy_from_slice(&id.to_le_bytes());
+        let mut at = 13;
+        for j in v {
+            for x in j {
+                b[at..at + 8].copy_from_slice(&x.to_bits().to_le_bytes());
+                at += 8;
+            }
+        }
+        b
+    }
+
+    /// Decodes [`Record::encode`]'s bytes; `None` if the kind byte is unknown.
+    pub fn decode(b: &[u8; RECORD_BYTES]) -> Option<Self> {
+        let u64_at = |i: usize| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(&b[i..i + 8]);
+            u64::from_le_bytes(a)
+        };
+        let mut id = [0u8; 4];
+        id.copy_from_slice(&b[9..13]);
+        let (tick, id) = (u64_at(1), u32::from_le_bytes(id));
+        let joints = |n: usize| -> Joints {
+            std::array::from_fn(|j| f64::from_bits(u64_at(13 + 8 * (n * MAX_DOF + j))))
+        };
+        match b[0] {
+            0 => Some(Record::Plant { tick, arm: id, q: joints(0), dq: joints(1), tau: joints(2) }),
+            1 => Some(Record::Agent { tick, agent: id, tau_c: joints(0), theta: joints(1), e_a: joints(2) }),
+            _ => None,
         }
     }
 }
@@ -176,6 +231,11 @@ impl Recorder {
         out.write_all(line.as_bytes())
     }
 
+    /// Ticks whose rows are still incomplete (a task that stopped early).
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
     /// Rows written so far.
     pub fn rows(&self) -> u64 {
         self.next
@@ -187,5 +247,27 @@ impl Recorder {
             out.flush()?;
         }
         Ok(self.metrics.summary(scenario, self.next))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn record_encoding_roundtrips_bit_for_bit() {
+        let mut q = [0.0; MAX_DOF];
+        q[0] = -0.1;
+        q[6] = f64::from_bits(0x7ff8_0000_0000_0001);
+        let r = Record::Plant { tick: 42, arm: 3, q, dq: [1.5; MAX_DOF], tau: [-2.0; MAX_DOF] };
+        let d = Record::decode(&r.encode()).unwrap();
+        let Record::Plant { tick, arm, q: dq_, .. } = d else { panic!("kind") };
+        assert_eq!((tick, arm), (42, 3));
+        assert_eq!(dq_.map(f64::to_bits), q.map(f64::to_bits));
+        let a = Record::Agent { tick: 1, agent: 2, tau_c: [3.0; MAX_DOF], theta: q, e_a: q };
+        assert_eq!(Record::decode(&a.encode()).map(|r| r.tick()), Some(1));
+        let mut bad = a.encode();
+        bad[0] = 9;
+        assert!(Record::decode(&bad).is_none());
     }
 }

@@ -239,6 +239,23 @@ impl TaskMonitor {
         &self.misses
     }
 
+    /// Sets the counters and recorded misses (decoding a shipped monitor).
+    pub(crate) fn restore_counters(
+        &mut self,
+        ticks: u64,
+        missed: u64,
+        preempted: u64,
+        overruns: u64,
+        misses: &[Miss],
+    ) {
+        self.ticks = ticks;
+        self.missed = missed;
+        self.preempted = preempted;
+        self.overruns = overruns;
+        self.misses.clear();
+        self.misses.extend(misses.iter().take(self.misses.capacity()).copied());
+    }
+
     /// Adds another monitor's data (e.g. deserialised from a child process)
     /// into this one. Counters add; detailed misses are kept up to capacity.
     pub fn merge(&mut self, other: &TaskMonitor) -> Result<(), hdrhistogram::AdditionError> {

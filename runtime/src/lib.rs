@@ -14,10 +14,12 @@
 pub mod baseline;
 pub mod bus;
 pub mod clock;
+pub mod codec;
 pub mod deadline;
 pub mod executor;
 pub mod histogram;
 pub mod rt;
+pub mod signal;
 pub mod telemetry;
 
 pub use clock::{Clock, MonotonicClock, Nanos, SimClock, Wake};

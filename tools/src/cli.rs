@@ -18,6 +18,8 @@ pub struct Cli {
 pub enum Command {
     /// Lockstep simulation on the simulated clock (deterministic, fast).
     Sim(SimArgs),
+    /// The scenario in real time (1 kHz frames over iceoryx2, deadline monitoring).
+    Run(RunArgs),
     /// Validate a scenario: graph, topological order, Lemma 1, gain warnings.
     Check(ScenarioArg),
     /// Plots and tables from a run directory.
@@ -52,4 +54,31 @@ pub struct SimArgs {
 pub struct ReportArgs {
     /// Run directory holding trajectory.csv (and summary.json).
     pub dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Run length in seconds (default: until Ctrl-C).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Output directory (default: out/<scenario>-run).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// One OS process per executor (task group) instead of threads.
+    #[arg(long)]
+    pub processes: bool,
+    /// Real-time setup: auto (take what the host grants), on (fail if refused), off.
+    #[arg(long, value_name = "MODE", default_value = "auto")]
+    pub rt: String,
+    /// Placement file (TOML: [[executor]] name, cpu, tasks).
+    #[arg(long, value_name = "FILE")]
+    pub placement: Option<PathBuf>,
+    /// Write PNG plots and report.md into the output directory.
+    #[arg(long)]
+    pub report: bool,
+    /// Print the summary as JSON on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }

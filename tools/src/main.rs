@@ -11,6 +11,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Sim(a) => command::sim::run(a),
+        Command::Run(a) => command::run::run(a),
         Command::Check(a) => command::check::run(a),
         Command::Report(a) => command::report::run(a),
     };

@@ -2,6 +2,7 @@
 
 pub mod check;
 pub mod report;
+pub mod run;
 pub mod sim;
 
 use std::path::Path;

@@ -1,0 +1,382 @@
+//! One executor of a real-time run: creates its ports (in its own thread),
+//! then runs the frames of its tasks on the monotonic clock.
+//!
+//! Frame k of an executor: (1) its plants publish the sample at t_k;
+//! (2) its leader and agents, in order, wait (bounded by their deadline) for
+//! their tick's inputs, compute and publish; (3) it waits, bounded by the
+//! plant deadline, for each plant's command — the moment the command reaches
+//! the plant ends the plant task — and applies it over [t_k, t_{k+1}). A
+//! command that does not arrive in time is replaced by the last one (miss
+//! policy: hold last command), which the monitor records as a miss.
+
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use armada_agents::NeighbourSample;
+use armada_plant::math::MAX_DOF;
+use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
+use armada_runtime::bus::{BusError, Checked, Expect, Publish, ViolationCounts};
+use armada_runtime::codec::{MonitorCodecError, Reader};
+use armada_runtime::histogram::{HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram};
+use armada_runtime::telemetry::TelemetrySender;
+use armada_runtime::{Executor, MonotonicClock, RunLimit, RunSummary, TaskId, TaskMonitor};
+use hdrhistogram::Histogram;
+
+use super::placement::{ExecutorSpec, TaskRef};
+use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack};
+use crate::record::Record;
+use crate::system::{AgentTask, PlantTask, System};
+
+/// Timing settings shared by every executor of a run.
+#[derive(Debug, Clone, Copy)]
+pub struct Timing {
+    /// CLOCK_MONOTONIC ns of tick 0's start.
+    pub t0_abs: u64,
+    /// Tick period.
+    pub period: Duration,
+    /// Commands must reach their plant this long after the frame start.
+    pub deadline: Duration,
+    /// Sleep to this long before each frame start, then spin.
+    pub spin_margin: Duration,
+}
+
+/// What an executor measured.
+#[derive(Debug)]
+pub struct GroupOutcome {
+    pub name: String,
+    pub monitors: Vec<TaskMonitor>,
+    /// Frame latency: frame start → the last of this executor's plants got its command, ns.
+    pub frame: Histogram<u64>,
+    pub summary: RunSummary,
+    /// Rejected or missing messages per input stream.
+    pub violations: Vec<(String, ViolationCounts)>,
+    /// Ticks on which an input was not fresh (held value used).
+    pub held_inputs: u64,
+}
+
+impl GroupOutcome {
+    /// Binary encoding (what a task process hands its supervisor).
+    pub fn encode(&self) -> Result<Vec<u8>, HistogramCodecError> {
+        let mut out = Vec::new();
+        let put = |out: &mut Vec<u8>, v: u64| out.extend_from_slice(&v.to_le_bytes());
+        put(&mut out, self.name.len() as u64);
+        out.extend_from_slice(self.name.as_bytes());
+        let s = &self.summary;
+        for v in [s.ticks, s.missed, s.preempted, s.overruns, s.late_frames, self.held_inputs] {
+            put(&mut out, v);
+        }
+        let frame = serialize_histogram(&self.frame)?;
+        put(&mut out, frame.len() as u64);
+        out.extend_from_slice(&frame);
+        put(&mut out, self.monitors.len() as u64);
+        for m in &self.monitors {
+            m.encode(&mut out)?;
+        }
+        put(&mut out, self.violations.len() as u64);
+        for (name, c) in &self.violations {
+            put(&mut out, name.len() as u64);
+            out.extend_from_slice(name.as_bytes());
+            for v in [c.wrong_sender, c.stale_tick, c.repeated_tick, c.non_finite, c.wrong_dof, c.other, c.missing] {
+                put(&mut out, v);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Decodes [`GroupOutcome::encode`]'s bytes.
+    pub fn decode(bytes: &[u8]) -> Result<Self, MonitorCodecError> {
+        let mut r = Reader::new(bytes);
+        let text = |b: &[u8]| {
+            std::str::from_utf8(b).map(str::to_owned).map_err(|_| MonitorCodecError::Invalid("name"))
+        };
+        let name = text(r.bytes()?)?;
+        let summary = RunSummary {
+            ticks: r.u64()?,
+            missed: r.u64()?,
+            preempted: r.u64()?,
+            overruns: r.u64()?,
+            late_frames: r.u64()?,
+        };
+        let held_inputs = r.u64()?;
+        let frame = deserialize_histogram(r.bytes()?)?;
+        let n = r.u64()? as usize;
+        let mut monitors = Vec::with_capacity(n.min(1024));
+        for _ in 0..n {
+            monitors.push(TaskMonitor::decode(&mut r)?);
+        }
+        let n = r.u64()? as usize;
+        let mut violations = Vec::with_capacity(n.min(1024));
+        for _ in 0..n {
+            let stream = text(r.bytes()?)?;
+            let c = ViolationCounts {
+                wrong_sender: r.u64()?,
+                stale_tick: r.u64()?,
+                repeated_tick: r.u64()?,
+                non_finite: r.u64()?,
+                wrong_dof: r.u64()?,
+                other: r.u64()?,
+                missing: r.u64()?,
+            };
+            violations.push((stream, c));
+        }
+        Ok(Self { name, monitors, frame, summary, violations, held_inputs })
+    }
+}
+
+fn stream(role: &str, id: u32, s: &str) -> String {
+    format!("{role}/{id}/{s}")
+}
+
+struct PlantPorts<const N: usize> {
+    task: PlantTask<N>,
+    id: TaskId,
+    out: IpcPublisher<Measurement>,
+    cmd: Checked<Command, IpcSubscriber<Command>>,
+    sender: u32,
+    held: Command,
+}
+
+struct LeaderPorts {
+    id: TaskId,
+    meas: Checked<Measurement, IpcSubscriber<Measurement>>,
+    state: IpcPublisher<LeaderState>,
+    cmd: IpcPublisher<Command>,
+}
+
+struct AgentPorts<const N: usize> {
+    task: AgentTask<N>,
+    id: TaskId,
+    meas: Checked<Measurement, IpcSubscriber<Measurement>>,
+    leader: Option<Checked<LeaderState, IpcSubscriber<LeaderState>>>,
+    neighbours: Vec<(u32, Checked<NeighbourState, IpcSubscriber<NeighbourState>>)>,
+    inputs: Vec<NeighbourState>,
+    state: IpcPublisher<NeighbourState>,
+    cmd: IpcPublisher<Command>,
+    /// The last outputs, recorded again on a tick the agent could not compute.
+    last: Record,
+}
+
+enum Control<const N: usize> {
+    Leader(LeaderPorts),
+    Agent(Box<AgentPorts<N>>),
+}
+
+/// Runs one executor's tasks until `stop_at` (a tick; `u64::MAX` = never)
+/// or `ticks` frames. Ports are created here, in the calling thread.
+#[allow(clippy::too_many_arguments)]
+pub fn run_group<const N: usize>(
+    system: &System<N>,
+    spec: &ExecutorSpec,
+    bus: &IpcBus,
+    timing: Timing,
+    ticks: u64,
+    stop_at: &AtomicU64,
+    records: &TelemetrySender<Record>,
+    ready: &mut dyn FnMut() -> u64,
+) -> Result<GroupOutcome, BusError> {
+    let clock = MonotonicClock::with_epoch(timing.t0_abs, timing.spin_margin);
+    let dof = N as u32;
+    let mut plants = Vec::new();
+    let mut control = Vec::new();
+    let mut names = Vec::new();
+    for t in &spec.tasks {
+        names.push(t.name());
+        let id = names.len() - 1;
+        match *t {
+            TaskRef::Plant(i) => {
+                let sender = if i == 0 { 0 } else { i };
+                let cmd_stream = if i == 0 { stream("leader", 0, "command") } else { stream("agent", i, "command") };
+                plants.push(PlantPorts {
+                    task: system.plants[i as usize].clone(),
+                    id,
+                    out: bus.publisher(&stream("plant", i, "measurement"))?,
+                    cmd: Checked::new(bus.subscriber(&cmd_stream)?),
+                    sender,
+                    held: Command { tick: 0, sender, dof, ..Default::default() },
+                });
+            }
+            TaskRef::Leader => control.push(Control::Leader(LeaderPorts {
+                id,
+                meas: Checked::new(bus.subscriber(&stream("plant", 0, "measurement"))?),
+                state: bus.publisher(&stream("leader", 0, "state"))?,
+                cmd: bus.publisher(&stream("leader", 0, "command"))?,
+            })),
+            TaskRef::Agent(i) => {
+                let task = system.agents[i as usize - 1].clone();
+                let leader = if task.pinned() {
+                    Some(Checked::new(bus.subscriber(&stream("leader", 0, "state"))?))
+                } else {
+                    None
+                };
+                let mut neighbours = Vec::new();
+                for &j in task.neighbours() {
+                    neighbours.push((j, Checked::new(bus.subscriber(&stream("agent", j, "state"))?)));
+                }
+                let inputs = vec![NeighbourState::default(); neighbours.len()];
+                control.push(Control::Agent(Box::new(AgentPorts {
+                    task,
+                    id,
+                    meas: Checked::new(bus.subscriber(&stream("plant", i, "measurement"))?),
+                    leader,
+                    neighbours,
+                    inputs,
+                    state: bus.publisher(&stream("agent", i, "state"))?,
+                    cmd: bus.publisher(&stream("agent", i, "command"))?,
+                    last: Record::Agent {
+                        tick: 0,
+                        agent: i,
+                        tau_c: [0.0; MAX_DOF],
+                        theta: [f64::NAN; MAX_DOF],
+                        e_a: [f64::NAN; MAX_DOF],
+                    },
+                })));
+            }
+        }
+    }
+    // Every port exists: tell the supervisor, learn the start tick's time.
+    let t0_abs = ready();
+    let clock = if t0_abs != 0 { MonotonicClock::with_epoch(t0_abs, timing.spin_margin) } else { clock };
+    let mut ex = Executor::new(clock, 0, timing.period);
+    for n in &names {
+        ex.add_task(n, timing.deadline);
+    }
+    let mut frame = new_histogram();
+    let mut held_inputs = 0u64;
+    let mut bus_error: Option<BusError> = None;
+    let period_s = timing.period.as_secs_f64();
+    let _ = period_s;
+
+    let summary = ex.run(RunLimit::Ticks(ticks), |ctx| {
+        let k = ctx.tick();
+        if k >= stop_at.load(Ordering::Relaxed) {
+            return ControlFlow::Break(());
+        }
+        let result: Result<(), BusError> = (|| {
+            for p in plants.iter_mut() {
+                ctx.begin(p.id);
+                p.out.publish(&p.task.measure(k))?;
+            }
+            for c in control.iter_mut() {
+                match c {
+                    Control::Leader(l) => {
+                        ctx.begin(l.id);
+                        let until = ctx.deadline(l.id);
+                        let m = l.meas.wait(&Expect::new(0, k).with_dof(dof), until, ctx.clock())?;
+                        let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
+                            held_inputs += 1;
+                            ctx.end(l.id);
+                            continue;
+                        };
+                        ctx.inputs_ready(l.id);
+                        let (state, command) = system.leader.step(&m.value);
+                        l.state.publish(&state)?;
+                        l.cmd.publish(&command)?;
+                        ctx.end(l.id);
+                    }
+                    Control::Agent(a) => {
+                        ctx.begin(a.id);
+                        let until = ctx.deadline(a.id);
+                        let me = a.task.id;
+                        let m = a.meas.wait(&Expect::new(me, k).with_dof(dof), until, ctx.clock())?;
+                        let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
+                            // No sample: no command this tick (the plant holds the last one).
+                            held_inputs += 1;
+                            ctx.end(a.id);
+                            records.try_send(a.last.at_tick(k));
+                            continue;
+                        };
+                        let need = NeighbourSample::<N>::needed_tick(a.task.exchange(), k);
+                        let mut fresh = true;
+                        let mut leader = None;
+                        if let (Some(sub), Some(t)) = (a.leader.as_mut(), need) {
+                            let r = sub.wait(&Expect::new(0, t).with_dof(dof), until, ctx.clock())?;
+                            fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
+                            leader = r.map(|r| r.value);
+                        }
+                        if let Some(t) = need {
+                            for ((j, sub), slot) in a.neighbours.iter_mut().zip(a.inputs.iter_mut()) {
+                                let r = sub.wait(&Expect::new(*j, t).with_dof(dof), until, ctx.clock())?;
+                                fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
+                                if let Some(r) = r {
+                                    *slot = r.value;
+                                }
+                            }
+                        }
+                        if !fresh {
+                            held_inputs += 1;
+                        }
+                        ctx.inputs_ready(a.id);
+                        let (command, state, out) = a.task.step(&m.value, leader.as_ref(), &a.inputs);
+                        a.cmd.publish(&command)?;
+                        a.state.publish(&state)?;
+                        ctx.end(a.id);
+                        a.last = Record::Agent {
+                            tick: k,
+                            agent: me,
+                            tau_c: pack(&out.tau_c),
+                            theta: pack(&out.theta),
+                            e_a: pack(&out.e_a),
+                        };
+                        records.try_send(a.last);
+                    }
+                }
+            }
+            let mut last = 0;
+            for p in plants.iter_mut() {
+                let until = ctx.deadline(p.id);
+                let r = p.cmd.wait(&Expect::new(p.sender, k).with_dof(N as u32), until, ctx.clock())?;
+                match r {
+                    Some(r) if r.fresh && r.value.tick == k => p.held = r.value,
+                    _ => held_inputs += 1, // hold the last command
+                }
+                ctx.end(p.id);
+                last = ctx.now();
+                let m = p.task.measure(k);
+                let applied = p.task.apply(&p.held);
+                records.try_send(Record::Plant { tick: k, arm: p.task.id, q: m.q, dq: m.dq, tau: pack(&applied) });
+            }
+            if !plants.is_empty() {
+                frame.saturating_record(last.saturating_sub(ctx.frame_start()));
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                bus_error = Some(e);
+                ControlFlow::Break(())
+            }
+        }
+    });
+    if let Some(e) = bus_error {
+        return Err(e);
+    }
+    let mut violations = Vec::new();
+    for p in &plants {
+        violations.push((format!("{} <- command", p.task.id), *p.cmd.counts()));
+    }
+    for c in &control {
+        match c {
+            Control::Leader(l) => violations.push(("leader/0 <- plant/0".into(), *l.meas.counts())),
+            Control::Agent(a) => {
+                let me = a.task.id;
+                violations.push((format!("agent/{me} <- plant/{me}"), *a.meas.counts()));
+                if let Some(l) = &a.leader {
+                    violations.push((format!("agent/{me} <- leader/0"), *l.counts()));
+                }
+                for (j, sub) in &a.neighbours {
+                    violations.push((format!("agent/{me} <- agent/{j}"), *sub.counts()));
+                }
+            }
+        }
+    }
+    Ok(GroupOutcome {
+        name: spec.name.clone(),
+        monitors: ex.into_monitors(),
+        frame,
+        summary,
+        violations,
+        held_inputs,
+    })
+}

@@ -1,0 +1,271 @@
+//! `armada run`: the scenario in real time on the monotonic clock, its
+//! executors as threads of this process (or as processes, [`processes`]),
+//! every task exchanging its tick-stamped messages over iceoryx2.
+
+mod group;
+pub mod placement;
+pub mod processes;
+pub mod report;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Barrier};
+use std::time::Duration;
+
+use armada_runtime::baseline::HostBaseline;
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use armada_runtime::telemetry::telemetry;
+
+pub use group::{GroupOutcome, Timing, run_group};
+pub use placement::{ExecutorSpec, Placement, PlacementError, TaskRef};
+
+use crate::output::{self, OutputError};
+use crate::record::{Record, Recorder};
+use crate::scenario::{Scenario, ScenarioError};
+use crate::summary::Summary;
+use crate::system::{DofVisitor, System, with_dof};
+
+/// FIFO priority of executor threads (the host baseline runs one above).
+pub const EXECUTOR_PRIORITY: u8 = 80;
+/// FIFO priority of the host-baseline thread.
+pub const BASELINE_PRIORITY: u8 = 81;
+
+/// Settings of a real-time run.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    pub scenario: Scenario,
+    /// Frames to run; `None` runs until SIGINT/SIGTERM.
+    pub ticks: Option<u64>,
+    pub out: PathBuf,
+    pub rt: RtMode,
+    pub placement: Placement,
+    /// Commands must reach their plant this long after the frame start.
+    pub deadline: Duration,
+    pub spin_margin: Duration,
+    /// Print a status line once per second (non-real-time side).
+    pub status: bool,
+}
+
+impl RunConfig {
+    /// Defaults for `scenario`: 70 % of the period as deadline, 50 µs spin.
+    pub fn new(scenario: Scenario, out: PathBuf) -> Self {
+        let period = Duration::from_secs_f64(scenario.period);
+        Self {
+            placement: Placement::default_for(&scenario),
+            ticks: Some(scenario.ticks()),
+            scenario,
+            out,
+            rt: RtMode::Auto,
+            deadline: period.mul_f64(0.7),
+            spin_margin: Duration::from_micros(50),
+            status: false,
+        }
+    }
+
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.scenario.period)
+    }
+}
+
+/// Why a real-time run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error(transparent)]
+    Placement(#[from] PlacementError),
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    #[error("real-time setup: {0}")]
+    Rt(String),
+    #[error("executor {executor}: {reason}")]
+    Executor { executor: String, reason: String },
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("task process: {0}")]
+    Process(String),
+}
+
+/// A unique run id: `<pid>-<ns>`.
+pub fn new_run_id() -> String {
+    format!("{}-{}", std::process::id(), monotonic_now_abs() % 1_000_000_000)
+}
+
+/// The frame a run that started at `t0_abs` is in now.
+pub fn current_tick(t0_abs: u64, period: Duration) -> u64 {
+    monotonic_now_abs().saturating_sub(t0_abs) / period.as_nanos().max(1) as u64
+}
+
+/// Runs `cfg` with every executor a thread of this process; `stop` ends the
+/// run at the next common tick. Writes the run directory and returns the summary.
+pub fn run_threads(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunError> {
+    with_dof(&cfg.scenario, Threads { cfg, stop })
+}
+
+struct Threads<'a> {
+    cfg: &'a RunConfig,
+    stop: &'a AtomicBool,
+}
+
+impl DofVisitor for Threads<'_> {
+    type Output = Result<Summary, RunError>;
+
+    fn visit<const N: usize>(self, s: &Scenario) -> Result<Summary, RunError> {
+        let cfg = self.cfg;
+        cfg.placement.validate(s)?;
+        let system = System::<N>::new(s)?;
+        let _ = cleanup_dead_nodes();
+        let mut rt_notes = Vec::new();
+        let locked = lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
+        rt_notes.push(format!("memory locked: {locked}"));
+        output::create_dir(&cfg.out)?;
+        let run_id = new_run_id();
+        let ticks = cfg.ticks.unwrap_or(u64::MAX);
+        let (tx, rx) = telemetry::<Record>(1 << 16);
+        let csv = output::trajectory_writer(&cfg.out)?;
+        let recorder = Recorder::new(s, Some(csv))?;
+        let writer = spawn_recorder(rx, recorder)?;
+        let baseline = HostBaseline::spawn(
+            cfg.period(),
+            cfg.rt,
+            RtRequest { priority: BASELINE_PRIORITY, cpu: Some(0) },
+        )
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+
+        let n = cfg.placement.executors.len();
+        let barrier = Arc::new(Barrier::new(n + 1));
+        let t0 = Arc::new(AtomicU64::new(0));
+        let stop_at = Arc::new(AtomicU64::new(u64::MAX));
+        let timing = Timing {
+            t0_abs: 0,
+            period: cfg.period(),
+            deadline: cfg.deadline,
+            spin_margin: cfg.spin_margin,
+        };
+        let outcomes = std::thread::scope(|scope| {
+            let mut handles = Vec::new();
+            for spec in &cfg.placement.executors {
+                let (system, barrier, t0, stop_at, tx, run_id) =
+                    (&system, barrier.clone(), t0.clone(), stop_at.clone(), tx.clone(), &run_id);
+                let rt = cfg.rt;
+                let h = std::thread::Builder::new()
+                    .name(format!("armada-{}", spec.name))
+                    .spawn_scoped(scope, move || {
+                        let granted = apply_to_current_thread(
+                            rt,
+                            &RtRequest { priority: EXECUTOR_PRIORITY, cpu: spec.cpu },
+                        );
+                        let mut ready = || {
+                            barrier.wait();
+                            barrier.wait();
+                            t0.load(Ordering::SeqCst)
+                        };
+                        let granted = match granted {
+                            Ok(g) => g.to_string(),
+                            Err(e) => {
+                                ready();
+                                return Err(RunError::Rt(e.to_string()));
+                            }
+                        };
+                        let bus = match IpcBus::new(run_id) {
+                            Ok(b) => b,
+                            Err(e) => {
+                                ready();
+                                return Err(RunError::Executor { executor: spec.name.clone(), reason: e.to_string() });
+                            }
+                        };
+                        run_group(system, spec, &bus, timing, ticks, &stop_at, &tx, &mut ready)
+                            .map(|o| (o, granted))
+                            .map_err(|e| RunError::Executor { executor: spec.name.clone(), reason: e.to_string() })
+                    });
+                handles.push(h);
+            }
+            barrier.wait();
+            let start = monotonic_now_abs() + 20_000_000;
+            t0.store(start, Ordering::SeqCst);
+            barrier.wait();
+            supervise(cfg, start, ticks, self.stop, &stop_at, None);
+            handles
+                .into_iter()
+                .map(|h| match h {
+                    Ok(h) => h.join().unwrap_or_else(|_| Err(RunError::Process("executor thread panicked".into()))),
+                    Err(e) => Err(RunError::Io(e)),
+                })
+                .collect::<Vec<_>>()
+        });
+        drop(tx);
+        let baseline = baseline.stop().map_err(|e| RunError::Rt(e.to_string()))?;
+        rt_notes.push(format!("host baseline: {}", baseline.granted));
+        let mut groups = Vec::new();
+        for o in outcomes {
+            let (g, granted) = o?;
+            rt_notes.push(format!("{}: {granted}", g.name));
+            groups.push(g);
+        }
+        let recorder = writer.join().map_err(|_| RunError::Process("writer thread panicked".into()))??;
+        finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
+    }
+}
+
+/// Waits for the run to end; on `stop` sets `stop_at` to a tick all
+/// executors can still reach. Prints a status line once per second if asked.
+pub(crate) fn supervise(
+    cfg: &RunConfig,
+    t0_abs: u64,
+    ticks: u64,
+    stop: &AtomicBool,
+    stop_at: &AtomicU64,
+    mut on_stop: Option<&mut dyn FnMut(u64)>,
+) {
+    let period = cfg.period();
+    let mut last_status = monotonic_now_abs();
+    loop {
+        std::thread::sleep(Duration::from_millis(20));
+        let now_tick = current_tick(t0_abs, period);
+        if now_tick >= ticks.saturating_add(2) {
+            return;
+        }
+        if stop.load(Ordering::Relaxed) {
+            let at = now_tick + 5;
+            stop_at.store(at, Ordering::SeqCst);
+            if let Some(f) = on_stop.as_mut() {
+                f(at);
+            }
+            return;
+        }
+        if cfg.status && monotonic_now_abs() - last_status >= 1_000_000_000 {
+            last_status = monotonic_now_abs();
+            println!("[armada] tick {now_tick} ({:.1} s)", now_tick as f64 * cfg.scenario.period);
+        }
+    }
+}
+
+fn spawn_recorder(
+    rx: armada_runtime::telemetry::TelemetryReceiver<Record>,
+    mut recorder: Recorder,
+) -> std::io::Result<std::thread::JoinHandle<std::io::Result<Recorder>>> {
+    std::thread::Builder::new().name("armada-writer".into()).spawn(move || {
+        while let Some(r) = rx.recv() {
+            recorder.push(r)?;
+        }
+        Ok(recorder)
+    })
+}
+
+/// Summary with the deadline section, `summary.json` and `deadline/` files.
+pub(crate) fn finish(
+    s: &Scenario,
+    dir: &std::path::Path,
+    recorder: Recorder,
+    groups: &[GroupOutcome],
+    baseline: &hdrhistogram::Histogram<u64>,
+    rt: &[String],
+) -> Result<Summary, RunError> {
+    let mut summary = recorder.finish(s)?;
+    summary.deadline = Some(report::deadline_json(groups, baseline, rt));
+    report::write_deadline_files(dir, groups, baseline, (s.period * 1e6).round() as u64)?;
+    output::write_summary(dir, &summary)?;
+    Ok(summary)
+}

@@ -1,0 +1,72 @@
+//! `armada run`: the scenario in real time.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use armada::realtime::{Placement, RunConfig, run_threads};
+use armada_runtime::rt::RtMode;
+
+use super::{load_scenario, print_table, with_duration};
+use crate::cli::RunArgs;
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
+    let scenario = load_scenario(args.scenario.scenario.as_deref())?;
+    let until_signal = args.duration.is_none();
+    let scenario = with_duration(scenario, args.duration)?;
+    let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("out/{}-run", scenario.name)));
+    let mut cfg = RunConfig::new(scenario, dir.clone());
+    cfg.rt = rt;
+    cfg.status = !args.json;
+    if until_signal {
+        cfg.ticks = None;
+    }
+    if let Some(p) = &args.placement {
+        let text = std::fs::read_to_string(p).with_context(|| format!("cannot read placement {}", p.display()))?;
+        cfg.placement = Placement::from_toml(&text, &cfg.scenario)?;
+    }
+    let stop = armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
+    if until_signal && !args.json {
+        println!("running {:?} in real time until Ctrl-C -> {}", cfg.scenario.name, dir.display());
+    }
+    let summary = if args.processes {
+        armada::realtime::processes::run_processes(&cfg, stop)?
+    } else {
+        run_threads(&cfg, stop)?
+    };
+    if args.report {
+        crate::report::write_report(&dir)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(());
+    }
+    println!("{} ticks of {:?} -> {}", summary.ticks, summary.scenario, dir.display());
+    print_table(&summary);
+    if let Some(d) = &summary.deadline {
+        println!(
+            "deadline: missed {} (preempted {}, overruns {}), task misses {}",
+            d["missed"], d["preempted"], d["overruns"], d["task_misses"]
+        );
+        if let Some(f) = d["frame_latency"].as_object() {
+            for (name, p) in f {
+                println!(
+                    "frame latency [{name}]: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+                    p["p50_us"].as_f64().unwrap_or(f64::NAN),
+                    p["p99_us"].as_f64().unwrap_or(f64::NAN),
+                    p["p999_us"].as_f64().unwrap_or(f64::NAN),
+                    p["max_us"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
+        let b = &d["host_baseline"];
+        println!(
+            "host baseline wake-up: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+            b["p50_us"].as_f64().unwrap_or(f64::NAN),
+            b["p99_us"].as_f64().unwrap_or(f64::NAN),
+            b["p999_us"].as_f64().unwrap_or(f64::NAN),
+            b["max_us"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    Ok(())
+}
