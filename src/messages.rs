@@ -111,7 +111,12 @@ mod tests {
     use super::*;
 
     fn state() -> NeighbourState {
-        NeighbourState { tick: 7, sender: 2, dof: 2, ..Default::default() }
+        NeighbourState {
+            tick: 7,
+            sender: 2,
+            dof: 2,
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -120,16 +125,25 @@ mod tests {
         assert_eq!(state().validate(&expect), Ok(()));
         assert_eq!(
             state().validate(&Expect::new(2, 7).with_dof(3)),
-            Err(Violation::WrongDof { expected: 3, got: 2 })
+            Err(Violation::WrongDof {
+                expected: 3,
+                got: 2
+            })
         );
         let mut m = state();
         m.tau_c[1] = f64::NAN;
-        assert_eq!(m.validate(&expect), Err(Violation::NonFinite { field: "tau_c" }));
+        assert_eq!(
+            m.validate(&expect),
+            Err(Violation::NonFinite { field: "tau_c" })
+        );
         let mut m = state();
         m.q[5] = f64::INFINITY;
         assert_eq!(m.validate(&expect), Ok(()));
         let mut m = state();
         m.dof = 200;
-        assert!(matches!(m.validate(&Expect::new(2, 7)), Err(Violation::WrongDof { .. })));
+        assert!(matches!(
+            m.validate(&Expect::new(2, 7)),
+            Err(Violation::WrongDof { .. })
+        ));
     }
 }

@@ -60,8 +60,20 @@ impl Record {
     pub fn encode(&self) -> [u8; RECORD_BYTES] {
         let mut b = [0u8; RECORD_BYTES];
         let (kind, tick, id, v) = match self {
-            Record::Plant { tick, arm, q, dq, tau } => (0u8, *tick, *arm, [q, dq, tau]),
-            Record::Agent { tick, agent, tau_c, theta, e_a } => (1u8, *tick, *agent, [tau_c, theta, e_a]),
+            Record::Plant {
+                tick,
+                arm,
+                q,
+                dq,
+                tau,
+            } => (0u8, *tick, *arm, [q, dq, tau]),
+            Record::Agent {
+                tick,
+                agent,
+                tau_c,
+                theta,
+                e_a,
+            } => (1u8, *tick, *agent, [tau_c, theta, e_a]),
         };
         b[0] = kind;
         b[1..9].copy_from_slice(&tick.to_le_bytes());
@@ -90,8 +102,20 @@ impl Record {
             std::array::from_fn(|j| f64::from_bits(u64_at(13 + 8 * (n * MAX_DOF + j))))
         };
         match b[0] {
-            0 => Some(Record::Plant { tick, arm: id, q: joints(0), dq: joints(1), tau: joints(2) }),
-            1 => Some(Record::Agent { tick, agent: id, tau_c: joints(0), theta: joints(1), e_a: joints(2) }),
+            0 => Some(Record::Plant {
+                tick,
+                arm: id,
+                q: joints(0),
+                dq: joints(1),
+                tau: joints(2),
+            }),
+            1 => Some(Record::Agent {
+                tick,
+                agent: id,
+                tau_c: joints(0),
+                theta: joints(1),
+                e_a: joints(2),
+            }),
             _ => None,
         }
     }
@@ -259,12 +283,29 @@ mod tests {
         let mut q = [0.0; MAX_DOF];
         q[0] = -0.1;
         q[6] = f64::from_bits(0x7ff8_0000_0000_0001);
-        let r = Record::Plant { tick: 42, arm: 3, q, dq: [1.5; MAX_DOF], tau: [-2.0; MAX_DOF] };
+        let r = Record::Plant {
+            tick: 42,
+            arm: 3,
+            q,
+            dq: [1.5; MAX_DOF],
+            tau: [-2.0; MAX_DOF],
+        };
         let d = Record::decode(&r.encode()).unwrap();
-        let Record::Plant { tick, arm, q: dq_, .. } = d else { panic!("kind") };
+        let Record::Plant {
+            tick, arm, q: dq_, ..
+        } = d
+        else {
+            panic!("kind")
+        };
         assert_eq!((tick, arm), (42, 3));
         assert_eq!(dq_.map(f64::to_bits), q.map(f64::to_bits));
-        let a = Record::Agent { tick: 1, agent: 2, tau_c: [3.0; MAX_DOF], theta: q, e_a: q };
+        let a = Record::Agent {
+            tick: 1,
+            agent: 2,
+            tau_c: [3.0; MAX_DOF],
+            theta: q,
+            e_a: q,
+        };
         assert_eq!(Record::decode(&a.encode()).map(|r| r.tick()), Some(1));
         let mut bad = a.encode();
         bad[0] = 9;

@@ -89,11 +89,20 @@ impl TaskMonitor {
     /// Appends this monitor's encoding to `out`.
     pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), HistogramCodecError> {
         put_bytes(out, self.name().as_bytes());
-        for h in [&self.wakeup, &self.input_wait, &self.execution, &self.completion] {
+        for h in [
+            &self.wakeup,
+            &self.input_wait,
+            &self.execution,
+            &self.completion,
+        ] {
             put_bytes(out, &serialize_histogram(h)?);
         }
-        let (ticks, missed, preempted, overruns) =
-            (self.ticks(), self.missed(), self.preempted(), self.overruns());
+        let (ticks, missed, preempted, overruns) = (
+            self.ticks(),
+            self.missed(),
+            self.preempted(),
+            self.overruns(),
+        );
         for v in [ticks, missed, preempted, overruns] {
             put_u64(out, v);
         }
@@ -174,7 +183,10 @@ mod tests {
         m.encode(&mut bytes).unwrap();
         let d = TaskMonitor::decode(&mut Reader::new(&bytes)).unwrap();
         assert_eq!(d.name(), "agent/3");
-        assert_eq!((d.ticks(), d.missed(), d.preempted(), d.overruns()), (100, 10, 10, 0));
+        assert_eq!(
+            (d.ticks(), d.missed(), d.preempted(), d.overruns()),
+            (100, 10, 10, 0)
+        );
         assert_eq!(d.first_misses(), m.first_misses());
         assert_eq!(d.wakeup, m.wakeup);
         assert_eq!(d.completion, m.completion);

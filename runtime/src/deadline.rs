@@ -253,7 +253,8 @@ impl TaskMonitor {
         self.preempted = preempted;
         self.overruns = overruns;
         self.misses.clear();
-        self.misses.extend(misses.iter().take(self.misses.capacity()).copied());
+        self.misses
+            .extend(misses.iter().take(self.misses.capacity()).copied());
     }
 
     /// Adds another monitor's data (e.g. deserialised from a child process)

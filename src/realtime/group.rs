@@ -18,7 +18,9 @@ use armada_plant::math::MAX_DOF;
 use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
 use armada_runtime::bus::{BusError, Checked, Expect, Publish, ViolationCounts};
 use armada_runtime::codec::{MonitorCodecError, Reader};
-use armada_runtime::histogram::{HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram};
+use armada_runtime::histogram::{
+    HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
+};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Executor, MonotonicClock, RunLimit, RunSummary, TaskId, TaskMonitor};
 use hdrhistogram::Histogram;
@@ -63,7 +65,14 @@ impl GroupOutcome {
         put(&mut out, self.name.len() as u64);
         out.extend_from_slice(self.name.as_bytes());
         let s = &self.summary;
-        for v in [s.ticks, s.missed, s.preempted, s.overruns, s.late_frames, self.held_inputs] {
+        for v in [
+            s.ticks,
+            s.missed,
+            s.preempted,
+            s.overruns,
+            s.late_frames,
+            self.held_inputs,
+        ] {
             put(&mut out, v);
         }
         let frame = serialize_histogram(&self.frame)?;
@@ -77,7 +86,15 @@ impl GroupOutcome {
         for (name, c) in &self.violations {
             put(&mut out, name.len() as u64);
             out.extend_from_slice(name.as_bytes());
-            for v in [c.wrong_sender, c.stale_tick, c.repeated_tick, c.non_finite, c.wrong_dof, c.other, c.missing] {
+            for v in [
+                c.wrong_sender,
+                c.stale_tick,
+                c.repeated_tick,
+                c.non_finite,
+                c.wrong_dof,
+                c.other,
+                c.missing,
+            ] {
                 put(&mut out, v);
             }
         }
@@ -88,7 +105,9 @@ impl GroupOutcome {
     pub fn decode(bytes: &[u8]) -> Result<Self, MonitorCodecError> {
         let mut r = Reader::new(bytes);
         let text = |b: &[u8]| {
-            std::str::from_utf8(b).map(str::to_owned).map_err(|_| MonitorCodecError::Invalid("name"))
+            std::str::from_utf8(b)
+                .map(str::to_owned)
+                .map_err(|_| MonitorCodecError::Invalid("name"))
         };
         let name = text(r.bytes()?)?;
         let summary = RunSummary {
@@ -120,7 +139,14 @@ impl GroupOutcome {
             };
             violations.push((stream, c));
         }
-        Ok(Self { name, monitors, frame, summary, violations, held_inputs })
+        Ok(Self {
+            name,
+            monitors,
+            frame,
+            summary,
+            violations,
+            held_inputs,
+        })
     }
 }
 
@@ -186,14 +212,23 @@ pub fn run_group<const N: usize>(
         match *t {
             TaskRef::Plant(i) => {
                 let sender = if i == 0 { 0 } else { i };
-                let cmd_stream = if i == 0 { stream("leader", 0, "command") } else { stream("agent", i, "command") };
+                let cmd_stream = if i == 0 {
+                    stream("leader", 0, "command")
+                } else {
+                    stream("agent", i, "command")
+                };
                 plants.push(PlantPorts {
                     task: system.plants[i as usize].clone(),
                     id,
                     out: bus.publisher(&stream("plant", i, "measurement"))?,
                     cmd: Checked::new(bus.subscriber(&cmd_stream)?),
                     sender,
-                    held: Command { tick: 0, sender, dof, ..Default::default() },
+                    held: Command {
+                        tick: 0,
+                        sender,
+                        dof,
+                        ..Default::default()
+                    },
                 });
             }
             TaskRef::Leader => control.push(Control::Leader(LeaderPorts {
@@ -211,7 +246,10 @@ pub fn run_group<const N: usize>(
                 };
                 let mut neighbours = Vec::new();
                 for &j in task.neighbours() {
-                    neighbours.push((j, Checked::new(bus.subscriber(&stream("agent", j, "state"))?)));
+                    neighbours.push((
+                        j,
+                        Checked::new(bus.subscriber(&stream("agent", j, "state"))?),
+                    ));
                 }
                 let inputs = vec![NeighbourState::default(); neighbours.len()];
                 control.push(Control::Agent(Box::new(AgentPorts {
@@ -236,7 +274,11 @@ pub fn run_group<const N: usize>(
     }
     // Every port exists: tell the supervisor, learn the start tick's time.
     let t0_abs = ready();
-    let clock = if t0_abs != 0 { MonotonicClock::with_epoch(t0_abs, timing.spin_margin) } else { clock };
+    let clock = if t0_abs != 0 {
+        MonotonicClock::with_epoch(t0_abs, timing.spin_margin)
+    } else {
+        clock
+    };
     let mut ex = Executor::new(clock, 0, timing.period);
     for n in &names {
         ex.add_task(n, timing.deadline);
@@ -262,7 +304,9 @@ pub fn run_group<const N: usize>(
                     Control::Leader(l) => {
                         ctx.begin(l.id);
                         let until = ctx.deadline(l.id);
-                        let m = l.meas.wait(&Expect::new(0, k).with_dof(dof), until, ctx.clock())?;
+                        let m =
+                            l.meas
+                                .wait(&Expect::new(0, k).with_dof(dof), until, ctx.clock())?;
                         let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
                             held_inputs += 1;
                             ctx.end(l.id);
@@ -278,7 +322,9 @@ pub fn run_group<const N: usize>(
                         ctx.begin(a.id);
                         let until = ctx.deadline(a.id);
                         let me = a.task.id;
-                        let m = a.meas.wait(&Expect::new(me, k).with_dof(dof), until, ctx.clock())?;
+                        let m =
+                            a.meas
+                                .wait(&Expect::new(me, k).with_dof(dof), until, ctx.clock())?;
                         let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
                             // No sample: no command this tick (the plant holds the last one).
                             held_inputs += 1;
@@ -290,13 +336,19 @@ pub fn run_group<const N: usize>(
                         let mut fresh = true;
                         let mut leader = None;
                         if let (Some(sub), Some(t)) = (a.leader.as_mut(), need) {
-                            let r = sub.wait(&Expect::new(0, t).with_dof(dof), until, ctx.clock())?;
+                            let r =
+                                sub.wait(&Expect::new(0, t).with_dof(dof), until, ctx.clock())?;
                             fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
                             leader = r.map(|r| r.value);
                         }
                         if let Some(t) = need {
-                            for ((j, sub), slot) in a.neighbours.iter_mut().zip(a.inputs.iter_mut()) {
-                                let r = sub.wait(&Expect::new(*j, t).with_dof(dof), until, ctx.clock())?;
+                            for ((j, sub), slot) in a.neighbours.iter_mut().zip(a.inputs.iter_mut())
+                            {
+                                let r = sub.wait(
+                                    &Expect::new(*j, t).with_dof(dof),
+                                    until,
+                                    ctx.clock(),
+                                )?;
                                 fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
                                 if let Some(r) = r {
                                     *slot = r.value;
@@ -307,7 +359,8 @@ pub fn run_group<const N: usize>(
                             held_inputs += 1;
                         }
                         ctx.inputs_ready(a.id);
-                        let (command, state, out) = a.task.step(&m.value, leader.as_ref(), &a.inputs);
+                        let (command, state, out) =
+                            a.task.step(&m.value, leader.as_ref(), &a.inputs);
                         a.cmd.publish(&command)?;
                         a.state.publish(&state)?;
                         ctx.end(a.id);
@@ -325,7 +378,11 @@ pub fn run_group<const N: usize>(
             let mut last = 0;
             for p in plants.iter_mut() {
                 let until = ctx.deadline(p.id);
-                let r = p.cmd.wait(&Expect::new(p.sender, k).with_dof(N as u32), until, ctx.clock())?;
+                let r = p.cmd.wait(
+                    &Expect::new(p.sender, k).with_dof(N as u32),
+                    until,
+                    ctx.clock(),
+                )?;
                 match r {
                     Some(r) if r.fresh && r.value.tick == k => p.held = r.value,
                     _ => held_inputs += 1, // hold the last command
@@ -334,7 +391,13 @@ pub fn run_group<const N: usize>(
                 last = ctx.now();
                 let m = p.task.measure(k);
                 let applied = p.task.apply(&p.held);
-                records.try_send(Record::Plant { tick: k, arm: p.task.id, q: m.q, dq: m.dq, tau: pack(&applied) });
+                records.try_send(Record::Plant {
+                    tick: k,
+                    arm: p.task.id,
+                    q: m.q,
+                    dq: m.dq,
+                    tau: pack(&applied),
+                });
             }
             if !plants.is_empty() {
                 frame.saturating_record(last.saturating_sub(ctx.frame_start()));

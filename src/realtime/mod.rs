@@ -46,11 +46,15 @@ pub struct RunConfig {
     pub spin_margin: Duration,
     /// Print a status line once per second (non-real-time side).
     pub status: bool,
+    /// The scenario's TOML text (written into the run directory for task processes).
+    pub scenario_toml: String,
+    /// The `armada` binary that runs task processes (default: this executable).
+    pub task_exe: Option<PathBuf>,
 }
 
 impl RunConfig {
     /// Defaults for `scenario`: 70 % of the period as deadline, 50 µs spin.
-    pub fn new(scenario: Scenario, out: PathBuf) -> Self {
+    pub fn new(scenario: Scenario, scenario_toml: String, out: PathBuf) -> Self {
         let period = Duration::from_secs_f64(scenario.period);
         Self {
             placement: Placement::default_for(&scenario),
@@ -61,6 +65,8 @@ impl RunConfig {
             deadline: period.mul_f64(0.7),
             spin_margin: Duration::from_micros(50),
             status: false,
+            scenario_toml,
+            task_exe: None,
         }
     }
 
@@ -90,7 +96,11 @@ pub enum RunError {
 
 /// A unique run id: `<pid>-<ns>`.
 pub fn new_run_id() -> String {
-    format!("{}-{}", std::process::id(), monotonic_now_abs() % 1_000_000_000)
+    format!(
+        "{}-{}",
+        std::process::id(),
+        monotonic_now_abs() % 1_000_000_000
+    )
 }
 
 /// The frame a run that started at `t0_abs` is in now.
@@ -130,7 +140,10 @@ impl DofVisitor for Threads<'_> {
         let baseline = HostBaseline::spawn(
             cfg.period(),
             cfg.rt,
-            RtRequest { priority: BASELINE_PRIORITY, cpu: Some(0) },
+            RtRequest {
+                priority: BASELINE_PRIORITY,
+                cpu: Some(0),
+            },
         )
         .map_err(|e| RunError::Rt(e.to_string()))?;
 
@@ -147,15 +160,24 @@ impl DofVisitor for Threads<'_> {
         let outcomes = std::thread::scope(|scope| {
             let mut handles = Vec::new();
             for spec in &cfg.placement.executors {
-                let (system, barrier, t0, stop_at, tx, run_id) =
-                    (&system, barrier.clone(), t0.clone(), stop_at.clone(), tx.clone(), &run_id);
+                let (system, barrier, t0, stop_at, tx, run_id) = (
+                    &system,
+                    barrier.clone(),
+                    t0.clone(),
+                    stop_at.clone(),
+                    tx.clone(),
+                    &run_id,
+                );
                 let rt = cfg.rt;
                 let h = std::thread::Builder::new()
                     .name(format!("armada-{}", spec.name))
                     .spawn_scoped(scope, move || {
                         let granted = apply_to_current_thread(
                             rt,
-                            &RtRequest { priority: EXECUTOR_PRIORITY, cpu: spec.cpu },
+                            &RtRequest {
+                                priority: EXECUTOR_PRIORITY,
+                                cpu: spec.cpu,
+                            },
                         );
                         let mut ready = || {
                             barrier.wait();
@@ -173,12 +195,18 @@ impl DofVisitor for Threads<'_> {
                             Ok(b) => b,
                             Err(e) => {
                                 ready();
-                                return Err(RunError::Executor { executor: spec.name.clone(), reason: e.to_string() });
+                                return Err(RunError::Executor {
+                                    executor: spec.name.clone(),
+                                    reason: e.to_string(),
+                                });
                             }
                         };
                         run_group(system, spec, &bus, timing, ticks, &stop_at, &tx, &mut ready)
                             .map(|o| (o, granted))
-                            .map_err(|e| RunError::Executor { executor: spec.name.clone(), reason: e.to_string() })
+                            .map_err(|e| RunError::Executor {
+                                executor: spec.name.clone(),
+                                reason: e.to_string(),
+                            })
                     });
                 handles.push(h);
             }
@@ -190,7 +218,9 @@ impl DofVisitor for Threads<'_> {
             handles
                 .into_iter()
                 .map(|h| match h {
-                    Ok(h) => h.join().unwrap_or_else(|_| Err(RunError::Process("executor thread panicked".into()))),
+                    Ok(h) => h.join().unwrap_or_else(|_| {
+                        Err(RunError::Process("executor thread panicked".into()))
+                    }),
                     Err(e) => Err(RunError::Io(e)),
                 })
                 .collect::<Vec<_>>()
@@ -204,7 +234,9 @@ impl DofVisitor for Threads<'_> {
             rt_notes.push(format!("{}: {granted}", g.name));
             groups.push(g);
         }
-        let recorder = writer.join().map_err(|_| RunError::Process("writer thread panicked".into()))??;
+        let recorder = writer
+            .join()
+            .map_err(|_| RunError::Process("writer thread panicked".into()))??;
         finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
     }
 }
@@ -237,7 +269,10 @@ pub(crate) fn supervise(
         }
         if cfg.status && monotonic_now_abs() - last_status >= 1_000_000_000 {
             last_status = monotonic_now_abs();
-            println!("[armada] tick {now_tick} ({:.1} s)", now_tick as f64 * cfg.scenario.period);
+            println!(
+                "[armada] tick {now_tick} ({:.1} s)",
+                now_tick as f64 * cfg.scenario.period
+            );
         }
     }
 }
@@ -246,12 +281,14 @@ fn spawn_recorder(
     rx: armada_runtime::telemetry::TelemetryReceiver<Record>,
     mut recorder: Recorder,
 ) -> std::io::Result<std::thread::JoinHandle<std::io::Result<Recorder>>> {
-    std::thread::Builder::new().name("armada-writer".into()).spawn(move || {
-        while let Some(r) = rx.recv() {
-            recorder.push(r)?;
-        }
-        Ok(recorder)
-    })
+    std::thread::Builder::new()
+        .name("armada-writer".into())
+        .spawn(move || {
+            while let Some(r) = rx.recv() {
+                recorder.push(r)?;
+            }
+            Ok(recorder)
+        })
 }
 
 /// Summary with the deadline section, `summary.json` and `deadline/` files.

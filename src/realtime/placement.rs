@@ -29,7 +29,8 @@ impl TaskRef {
         }
     }
 
-    fn parse(s: &str, agents: u32) -> Option<Self> {
+    /// Parses `plant/<i>`, `leader` (or `leader/0`), `agent/<i>`.
+    pub fn parse(s: &str, agents: u32) -> Option<Self> {
         let (role, id) = s.split_once('/').unwrap_or((s, "0"));
         let id: u32 = id.parse().ok()?;
         match role {
@@ -60,7 +61,9 @@ pub struct Placement {
 pub enum PlacementError {
     #[error("placement is not valid TOML: {0}")]
     Parse(String),
-    #[error("placement executor {executor:?}: unknown task {task:?} (use plant/<i>, leader, agent/<i>)")]
+    #[error(
+        "placement executor {executor:?}: unknown task {task:?} (use plant/<i>, leader, agent/<i>)"
+    )]
     UnknownTask { executor: String, task: String },
     #[error("placement: task {0} is placed twice")]
     Duplicate(String),
@@ -69,9 +72,17 @@ pub enum PlacementError {
     #[error(
         "placement executor {executor:?}: agent {agent} is listed before agent {neighbour}, which it listens to (same-tick exchange needs topological order)"
     )]
-    Order { executor: String, agent: u32, neighbour: u32 },
+    Order {
+        executor: String,
+        agent: u32,
+        neighbour: u32,
+    },
     #[error("placement executor {executor:?}: cpu {cpu} does not exist (this host has {cpus})")]
-    Cpu { executor: String, cpu: usize, cpus: usize },
+    Cpu {
+        executor: String,
+        cpu: usize,
+        cpus: usize,
+    },
 }
 
 #[derive(Debug, Deserialize)]
@@ -100,18 +111,36 @@ impl Placement {
         let n = s.agent_count() as u32;
         let plants: Vec<TaskRef> = (0..=n).map(TaskRef::Plant).collect();
         let mut control = vec![TaskRef::Leader];
-        control.extend(s.graph.topological_order().map(|i| TaskRef::Agent(i as u32 + 1)));
+        control.extend(
+            s.graph
+                .topological_order()
+                .map(|i| TaskRef::Agent(i as u32 + 1)),
+        );
         if available_cpus() >= 2 {
             Self {
                 executors: vec![
-                    ExecutorSpec { name: "plants".into(), cpu: Some(0), tasks: plants },
-                    ExecutorSpec { name: "control".into(), cpu: Some(1), tasks: control },
+                    ExecutorSpec {
+                        name: "plants".into(),
+                        cpu: Some(0),
+                        tasks: plants,
+                    },
+                    ExecutorSpec {
+                        name: "control".into(),
+                        cpu: Some(1),
+                        tasks: control,
+                    },
                 ],
             }
         } else {
             let mut tasks = plants;
             tasks.extend(control);
-            Self { executors: vec![ExecutorSpec { name: "all".into(), cpu: Some(0), tasks }] }
+            Self {
+                executors: vec![ExecutorSpec {
+                    name: "all".into(),
+                    cpu: Some(0),
+                    tasks,
+                }],
+            }
         }
     }
 
@@ -133,7 +162,11 @@ impl Placement {
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            executors.push(ExecutorSpec { name: e.name, cpu: e.cpu, tasks });
+            executors.push(ExecutorSpec {
+                name: e.name,
+                cpu: e.cpu,
+                tasks,
+            });
         }
         let p = Self { executors };
         p.validate(s)?;
@@ -153,7 +186,11 @@ impl Placement {
             if let Some(cpu) = e.cpu
                 && cpu >= cpus
             {
-                return Err(PlacementError::Cpu { executor: e.name.clone(), cpu, cpus });
+                return Err(PlacementError::Cpu {
+                    executor: e.name.clone(),
+                    cpu,
+                    cpus,
+                });
             }
             for (pos, t) in e.tasks.iter().enumerate() {
                 if !seen.insert(*t) {

@@ -1,11 +1,387 @@
-//! `--processes` mode: one OS process per executor.
+//! `--processes` mode: every executor is an OS process (`armada task …`)
+//! started, synchronised and supervised by `armada run`.
+//!
+//! Start-up: the supervisor writes the scenario into the run directory and
+//! starts one task process per executor with piped stdin/stdout. Each task
+//! creates its iceoryx2 ports and prints `READY`; when all are ready the
+//! supervisor sends `START <t0>` (CLOCK_MONOTONIC ns of tick 0, common to
+//! all). To stop it sends `STOP <tick>`; a task whose stdin closes (the
+//! supervisor died, even by `kill -9`) stops at once. Each task writes its
+//! per-tick records and its monitors into `groups/` of the run directory,
+//! which the supervisor merges into `trajectory.csv` and `summary.json`. A
+//! task process that dies is noticed and the others are stopped; iceoryx2
+//! resources of dead processes are removed at the next start.
 
-use std::sync::atomic::AtomicBool;
+use std::fs::{self, File};
+use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
-use super::{RunConfig, RunError};
+use armada_runtime::baseline::HostBaseline;
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use armada_runtime::telemetry::telemetry;
+
+use super::group::{GroupOutcome, Timing, run_group};
+use super::placement::{ExecutorSpec, TaskRef};
+use super::{
+    BASELINE_PRIORITY, EXECUTOR_PRIORITY, RunConfig, RunError, current_tick, finish, new_run_id,
+};
+use crate::output::{self, OutputError};
+use crate::record::{RECORD_BYTES, Record, Recorder};
+use crate::scenario::Scenario;
 use crate::summary::Summary;
+use crate::system::{DofVisitor, System, with_dof};
 
-/// Runs every executor as an `armada task` child process (not yet built).
-pub fn run_processes(_cfg: &RunConfig, _stop: &AtomicBool) -> Result<Summary, RunError> {
-    Err(RunError::Process("--processes is not implemented yet".into()))
+/// Arguments of one task process (`armada task`).
+#[derive(Debug, Clone)]
+pub struct TaskArgs {
+    pub dir: PathBuf,
+    pub run_id: String,
+    pub executor: String,
+    pub cpu: Option<usize>,
+    pub tasks: Vec<String>,
+    pub ticks: u64,
+    pub rt: RtMode,
+    pub deadline: Duration,
+    pub spin_margin: Duration,
+}
+
+fn groups_dir(dir: &Path) -> PathBuf {
+    dir.join("groups")
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+    move |e| {
+        RunError::Output(OutputError {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    }
+}
+
+/// Runs every executor of `cfg` as a task process; `stop` ends the run.
+pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunError> {
+    let s = &cfg.scenario;
+    cfg.placement.validate(s)?;
+    let _ = cleanup_dead_nodes();
+    output::create_dir(&cfg.out)?;
+    let gdir = groups_dir(&cfg.out);
+    output::create_dir(&gdir)?;
+    let scenario_path = cfg.out.join("scenario.toml");
+    fs::write(&scenario_path, &cfg.scenario_toml).map_err(io_err(&scenario_path))?;
+    let run_id = new_run_id();
+    let ticks = cfg.ticks.unwrap_or(u64::MAX);
+    let exe = match &cfg.task_exe {
+        Some(p) => p.clone(),
+        None => std::env::current_exe()?,
+    };
+    let mut rt_notes = vec![format!(
+        "memory locked (supervisor): {}",
+        lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?
+    )];
+    let baseline = HostBaseline::spawn(
+        cfg.period(),
+        cfg.rt,
+        RtRequest {
+            priority: BASELINE_PRIORITY,
+            cpu: Some(0),
+        },
+    )
+    .map_err(|e| RunError::Rt(e.to_string()))?;
+
+    let mut children: Vec<(String, Child, ChildStdin)> = Vec::new();
+    let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
+    let result = (|| -> Result<Vec<GroupOutcome>, RunError> {
+        for (i, e) in cfg.placement.executors.iter().enumerate() {
+            let tasks: Vec<String> = e.tasks.iter().map(TaskRef::name).collect();
+            let mut cmd = Command::new(&exe);
+            cmd.arg("task")
+                .arg("--dir")
+                .arg(&cfg.out)
+                .arg("--run-id")
+                .arg(&run_id)
+                .arg("--executor")
+                .arg(&e.name)
+                .arg("--tasks")
+                .arg(tasks.join(","))
+                .arg("--ticks")
+                .arg(ticks.to_string())
+                .arg("--rt")
+                .arg(cfg.rt.to_string())
+                .arg("--deadline-ns")
+                .arg(cfg.deadline.as_nanos().to_string())
+                .arg("--spin-ns")
+                .arg(cfg.spin_margin.as_nanos().to_string());
+            if let Some(c) = e.cpu {
+                cmd.arg("--cpu").arg(c.to_string());
+            }
+            let mut child = cmd
+                .stdin(Stdio::piped())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::inherit())
+                .spawn()
+                .map_err(|err| {
+                    RunError::Process(format!("cannot start task process {}: {err}", e.name))
+                })?;
+            let stdin = child
+                .stdin
+                .take()
+                .ok_or_else(|| RunError::Process("no stdin".into()))?;
+            let stdout = child
+                .stdout
+                .take()
+                .ok_or_else(|| RunError::Process("no stdout".into()))?;
+            let tx = line_tx.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                    if tx.send((i, line)).is_err() {
+                        break;
+                    }
+                }
+            });
+            children.push((e.name.clone(), child, stdin));
+        }
+        // Wait for every task's READY.
+        let mut ready = vec![false; children.len()];
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !ready.iter().all(|&r| r) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match line_rx.recv_timeout(left) {
+                Ok((i, l)) if l.trim() == "READY" => ready[i] = true,
+                Ok((i, l)) if l.starts_with("RT ") => {
+                    rt_notes.push(format!("{}: {}", children[i].0, &l[3..]))
+                }
+                Ok(_) => {}
+                Err(_) => {
+                    let missing: Vec<&str> = children
+                        .iter()
+                        .zip(&ready)
+                        .filter(|(_, r)| !**r)
+                        .map(|(c, _)| c.0.as_str())
+                        .collect();
+                    return Err(RunError::Process(format!(
+                        "task processes {missing:?} did not become ready"
+                    )));
+                }
+            }
+        }
+        let t0 = monotonic_now_abs() + 50_000_000;
+        for (_, _, stdin) in children.iter_mut() {
+            writeln!(stdin, "START {t0}").and_then(|_| stdin.flush())?;
+        }
+        // Supervise: stop on signal or when a task process dies.
+        let period = cfg.period();
+        let mut last_status = Instant::now();
+        loop {
+            std::thread::sleep(Duration::from_millis(20));
+            while let Ok((i, l)) = line_rx.try_recv() {
+                if let Some(note) = l.strip_prefix("RT ") {
+                    rt_notes.push(format!("{}: {note}", children[i].0));
+                }
+            }
+            let now_tick = current_tick(t0, period);
+            let mut died = None;
+            let mut all_done = true;
+            for (name, child, _) in children.iter_mut() {
+                match child.try_wait()? {
+                    Some(st) if !st.success() => {
+                        died = Some(format!("task process {name} exited with {st}"))
+                    }
+                    Some(_) => {}
+                    None => all_done = false,
+                }
+            }
+            if all_done {
+                break;
+            }
+            if stop.load(Ordering::Relaxed) || died.is_some() {
+                let at = now_tick + 5;
+                for (_, _, stdin) in children.iter_mut() {
+                    let _ = writeln!(stdin, "STOP {at}").and_then(|_| stdin.flush());
+                }
+                if let Some(d) = died {
+                    rt_notes.push(d);
+                }
+                break;
+            }
+            if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
+                last_status = Instant::now();
+                println!(
+                    "[armada] tick {now_tick} ({:.1} s, {} task processes)",
+                    now_tick as f64 * cfg.scenario.period,
+                    children.len()
+                );
+            }
+        }
+        let mut outcomes = Vec::new();
+        for (name, child, stdin) in children.drain(..) {
+            drop(stdin);
+            let status = wait_with_timeout(child, Duration::from_secs(10))?;
+            let path = gdir.join(format!("{name}.outcome"));
+            match fs::read(&path) {
+                Ok(bytes) => outcomes.push(
+                    GroupOutcome::decode(&bytes)
+                        .map_err(|e| RunError::Process(format!("{}: {e}", path.display())))?,
+                ),
+                Err(e) => rt_notes.push(format!(
+                    "task process {name} ({status}) left no outcome: {e}"
+                )),
+            }
+        }
+        Ok(outcomes)
+    })();
+    for (_, mut child, _) in children {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    let baseline = baseline.stop().map_err(|e| RunError::Rt(e.to_string()))?;
+    rt_notes.push(format!("host baseline: {}", baseline.granted));
+    let groups = result?;
+    let mut recorder = Recorder::new(s, Some(output::trajectory_writer(&cfg.out)?))?;
+    for e in &cfg.placement.executors {
+        let path = gdir.join(format!("{}.records", e.name));
+        let Ok(f) = File::open(&path) else { continue };
+        let mut r = BufReader::new(f);
+        let mut buf = [0u8; RECORD_BYTES];
+        while r.read_exact(&mut buf).is_ok() {
+            if let Some(rec) = Record::decode(&buf) {
+                recorder.push(rec)?;
+            }
+        }
+    }
+    finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
+}
+
+fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<String, RunError> {
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(st) = child.try_wait()? {
+            return Ok(st.to_string());
+        }
+        if Instant::now() >= end {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Ok("killed after timeout".into());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The body of `armada task`: one executor in this process.
+pub fn task_main(args: &TaskArgs) -> Result<(), RunError> {
+    armada_runtime::signal::ignore_interrupt();
+    let path = args.dir.join("scenario.toml");
+    let text = fs::read_to_string(&path).map_err(io_err(&path))?;
+    let scenario = Scenario::from_toml(&text)?;
+    with_dof(&scenario, Task { args })
+}
+
+struct Task<'a> {
+    args: &'a TaskArgs,
+}
+
+impl DofVisitor for Task<'_> {
+    type Output = Result<(), RunError>;
+
+    fn visit<const N: usize>(self, s: &Scenario) -> Result<(), RunError> {
+        let a = self.args;
+        let n = s.agent_count() as u32;
+        let tasks = a
+            .tasks
+            .iter()
+            .map(|t| {
+                TaskRef::parse(t, n).ok_or_else(|| RunError::Process(format!("unknown task {t:?}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let spec = ExecutorSpec {
+            name: a.executor.clone(),
+            cpu: a.cpu,
+            tasks,
+        };
+        let system = System::<N>::new(s)?;
+        let locked = lock_memory(a.rt).map_err(|e| RunError::Rt(e.to_string()))?;
+        let granted = apply_to_current_thread(
+            a.rt,
+            &RtRequest {
+                priority: EXECUTOR_PRIORITY,
+                cpu: a.cpu,
+            },
+        )
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+        println!("RT {granted} (mlockall: {locked})");
+        let stop_at = AtomicU64::new(u64::MAX);
+        let (start_tx, start_rx) = mpsc::channel::<u64>();
+        let gdir = groups_dir(&a.dir);
+        let rec_path = gdir.join(format!("{}.records", a.executor));
+        let file = File::create(&rec_path).map_err(io_err(&rec_path))?;
+        let (tx, rx) = telemetry::<Record>(1 << 16);
+        let writer = std::thread::Builder::new()
+            .name("armada-writer".into())
+            .spawn(move || {
+                let mut w = BufWriter::with_capacity(1 << 20, file);
+                while let Some(r) = rx.recv() {
+                    w.write_all(&r.encode())?;
+                }
+                w.flush()
+            })?;
+        let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Executor {
+            executor: a.executor.clone(),
+            reason: e.to_string(),
+        })?;
+        let timing = Timing {
+            t0_abs: 0,
+            period: Duration::from_secs_f64(s.period),
+            deadline: a.deadline,
+            spin_margin: a.spin_margin,
+        };
+        std::thread::scope(|scope| -> Result<(), RunError> {
+            let stop_ref = &stop_at;
+            scope.spawn(move || {
+                let stdin = std::io::stdin();
+                for line in stdin.lock().lines() {
+                    let Ok(line) = line else { break };
+                    let mut it = line.split_whitespace();
+                    match (it.next(), it.next().and_then(|v| v.parse::<u64>().ok())) {
+                        (Some("START"), Some(t0)) => {
+                            let _ = start_tx.send(t0);
+                        }
+                        (Some("STOP"), Some(k)) => stop_ref.store(k, Ordering::SeqCst),
+                        _ => {}
+                    }
+                }
+                // The supervisor is gone (or closed our stdin): stop now.
+                stop_ref.store(0, Ordering::SeqCst);
+            });
+            let mut ready = || {
+                println!("READY");
+                let _ = std::io::stdout().flush();
+                start_rx.recv_timeout(Duration::from_secs(60)).unwrap_or(0)
+            };
+            let outcome = run_group(
+                &system, &spec, &bus, timing, a.ticks, &stop_at, &tx, &mut ready,
+            )
+            .map_err(|e| RunError::Executor {
+                executor: a.executor.clone(),
+                reason: e.to_string(),
+            })?;
+            drop(tx);
+            let bytes = outcome
+                .encode()
+                .map_err(|e| RunError::Process(e.to_string()))?;
+            let path = gdir.join(format!("{}.outcome", a.executor));
+            fs::write(&path, bytes).map_err(io_err(&path))?;
+            writer
+                .join()
+                .map_err(|_| RunError::Process("writer panicked".into()))??;
+            println!("DONE");
+            let _ = std::io::stdout().flush();
+            // Unblock the stdin thread's scope join: we exit right after.
+            std::process::exit(0);
+        })
+    }
 }

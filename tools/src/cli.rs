@@ -20,6 +20,9 @@ pub enum Command {
     Sim(SimArgs),
     /// The scenario in real time (1 kHz frames over iceoryx2, deadline monitoring).
     Run(RunArgs),
+    /// One executor of a `run --processes` (started by the supervisor).
+    #[command(hide = true)]
+    Task(TaskCliArgs),
     /// Validate a scenario: graph, topological order, Lemma 1, gain warnings.
     Check(ScenarioArg),
     /// Plots and tables from a run directory.
@@ -81,4 +84,27 @@ pub struct RunArgs {
     /// Print the summary as JSON on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TaskCliArgs {
+    #[arg(long)]
+    pub dir: PathBuf,
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long)]
+    pub executor: String,
+    /// Comma-separated task names (plant/<i>, leader/0, agent/<i>).
+    #[arg(long)]
+    pub tasks: String,
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    #[arg(long)]
+    pub ticks: u64,
+    #[arg(long, default_value = "auto")]
+    pub rt: String,
+    #[arg(long)]
+    pub deadline_ns: u64,
+    #[arg(long)]
+    pub spin_ns: u64,
 }

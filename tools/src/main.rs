@@ -12,6 +12,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(a) => command::sim::run(a),
         Command::Run(a) => command::run::run(a),
+        Command::Task(a) => command::task::run(a),
         Command::Check(a) => command::check::run(a),
         Command::Report(a) => command::report::run(a),
     };

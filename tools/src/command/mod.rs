@@ -4,6 +4,7 @@ pub mod check;
 pub mod report;
 pub mod run;
 pub mod sim;
+pub mod task;
 
 use std::path::Path;
 
@@ -13,12 +14,22 @@ use armada::summary::Summary;
 
 /// Loads the scenario file, or the embedded paper scenario.
 pub fn load_scenario(path: Option<&Path>) -> Result<Scenario> {
+    Ok(load_scenario_text(path)?.0)
+}
+
+/// The scenario and its TOML text.
+pub fn load_scenario_text(path: Option<&Path>) -> Result<(Scenario, String)> {
     match path {
-        None => Ok(Scenario::from_toml(armada::scenario::PAPER_TOML)?),
+        None => Ok((
+            Scenario::from_toml(armada::scenario::PAPER_TOML)?,
+            armada::scenario::PAPER_TOML.to_owned(),
+        )),
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read scenario {}", p.display()))?;
-            Scenario::from_toml(&text).with_context(|| format!("scenario {}", p.display()))
+            let s =
+                Scenario::from_toml(&text).with_context(|| format!("scenario {}", p.display()))?;
+            Ok((s, text))
         }
     }
 }

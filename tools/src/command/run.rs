@@ -6,28 +6,37 @@ use anyhow::{Context, Result};
 use armada::realtime::{Placement, RunConfig, run_threads};
 use armada_runtime::rt::RtMode;
 
-use super::{load_scenario, print_table, with_duration};
+use super::{load_scenario_text, print_table, with_duration};
 use crate::cli::RunArgs;
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
-    let scenario = load_scenario(args.scenario.scenario.as_deref())?;
+    let (scenario, text) = load_scenario_text(args.scenario.scenario.as_deref())?;
     let until_signal = args.duration.is_none();
     let scenario = with_duration(scenario, args.duration)?;
-    let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("out/{}-run", scenario.name)));
-    let mut cfg = RunConfig::new(scenario, dir.clone());
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("out/{}-run", scenario.name)));
+    let mut cfg = RunConfig::new(scenario, text, dir.clone());
     cfg.rt = rt;
     cfg.status = !args.json;
     if until_signal {
         cfg.ticks = None;
     }
     if let Some(p) = &args.placement {
-        let text = std::fs::read_to_string(p).with_context(|| format!("cannot read placement {}", p.display()))?;
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read placement {}", p.display()))?;
         cfg.placement = Placement::from_toml(&text, &cfg.scenario)?;
     }
-    let stop = armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
+    let stop =
+        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     if until_signal && !args.json {
-        println!("running {:?} in real time until Ctrl-C -> {}", cfg.scenario.name, dir.display());
+        println!(
+            "running {:?} in real time until Ctrl-C -> {}",
+            cfg.scenario.name,
+            dir.display()
+        );
     }
     let summary = if args.processes {
         armada::realtime::processes::run_processes(&cfg, stop)?
@@ -41,7 +50,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
         return Ok(());
     }
-    println!("{} ticks of {:?} -> {}", summary.ticks, summary.scenario, dir.display());
+    println!(
+        "{} ticks of {:?} -> {}",
+        summary.ticks,
+        summary.scenario,
+        dir.display()
+    );
     print_table(&summary);
     if let Some(d) = &summary.deadline {
         println!(

@@ -1,0 +1,24 @@
+//! `armada task`: one executor of a `run --processes`, started by the supervisor.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use armada::realtime::processes::{TaskArgs, task_main};
+
+use crate::cli::TaskCliArgs;
+
+pub fn run(a: &TaskCliArgs) -> Result<()> {
+    let args = TaskArgs {
+        dir: a.dir.clone(),
+        run_id: a.run_id.clone(),
+        executor: a.executor.clone(),
+        cpu: a.cpu,
+        tasks: a.tasks.split(',').map(str::to_owned).collect(),
+        ticks: a.ticks,
+        rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
+        deadline: Duration::from_nanos(a.deadline_ns),
+        spin_margin: Duration::from_nanos(a.spin_ns),
+    };
+    task_main(&args)?;
+    Ok(())
+}
