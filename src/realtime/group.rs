@@ -184,7 +184,7 @@ struct AgentPorts<const N: usize> {
 }
 
 enum Control<const N: usize> {
-    Leader(LeaderPorts),
+    Leader(Box<LeaderPorts>),
     Agent(Box<AgentPorts<N>>),
 }
 
@@ -231,12 +231,12 @@ pub fn run_group<const N: usize>(
                     },
                 });
             }
-            TaskRef::Leader => control.push(Control::Leader(LeaderPorts {
+            TaskRef::Leader => control.push(Control::Leader(Box::new(LeaderPorts {
                 id,
                 meas: Checked::new(bus.subscriber(&stream("plant", 0, "measurement"))?),
                 state: bus.publisher(&stream("leader", 0, "state"))?,
                 cmd: bus.publisher(&stream("leader", 0, "command"))?,
-            })),
+            }))),
             TaskRef::Agent(i) => {
                 let task = system.agents[i as usize - 1].clone();
                 let leader = if task.pinned() {

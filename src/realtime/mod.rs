@@ -211,7 +211,7 @@ impl DofVisitor for Threads<'_> {
                 handles.push(h);
             }
             barrier.wait();
-            let start = monotonic_now_abs() + 20_000_000;
+            let start = monotonic_now_abs() + 100_000_000;
             t0.store(start, Ordering::SeqCst);
             barrier.wait();
             supervise(cfg, start, ticks, self.stop, &stop_at, None);

@@ -1,0 +1,78 @@
+//! Closed-loop runs of the paper's Section VII example (in process): the
+//! team tracks the leader within a second and the estimator identifies the
+//! link masses, with the paper's SIGN and with the boundary layer sat_r.
+
+mod common;
+
+use armada::scenario::PAPER_TOML;
+use armada::summary::Summary;
+
+fn assert_tracks_and_identifies(label: &str, s: &Summary) {
+    common::print_summary(label, s);
+    assert_eq!(s.ticks, 5000, "{label}: 5 s at 1 kHz");
+    assert_eq!(s.agents.len(), 2, "{label}");
+    for a in &s.agents {
+        let settle = a.track_settle_1e2;
+        assert!(
+            settle.is_some_and(|t| t < 1.0),
+            "{label}: agent {} track_settle_1e2 = {settle:?}, want < 1.0 s",
+            a.id
+        );
+        let mass = a.mass_settle_s_2pct;
+        assert!(
+            mass.is_some_and(|t| t < 1.5),
+            "{label}: agent {} mass_settle_s_2pct = {mass:?}, want < 1.5 s",
+            a.id
+        );
+        assert_eq!(a.final_mass_error_pct.len(), 2, "{label}");
+        for (j, e) in a.final_mass_error_pct.iter().enumerate() {
+            assert!(
+                *e < 1.0,
+                "{label}: agent {} final mass error of link {} = {e} %, want < 1 %",
+                a.id,
+                j + 1
+            );
+        }
+        assert!(
+            a.final_tracking_error_rad < 1e-2,
+            "{label}: agent {} final tracking error {}",
+            a.id,
+            a.final_tracking_error_rad
+        );
+    }
+}
+
+#[test]
+fn paper_sign_tracks_within_1s_and_identifies_masses_within_1_5s() {
+    let scenario = common::parse(PAPER_TOML);
+    assert_eq!(scenario.sign_mode, armada_agents::SignMode::Sign);
+    let run = common::run(&scenario, false);
+    assert_eq!(run.summary.sign_mode, "sign");
+    assert_tracks_and_identifies("paper/sign", &run.summary);
+}
+
+#[test]
+fn paper_sat_r_tracks_identifies_and_keeps_ripple_below_2nm() {
+    let text = common::replace_once(
+        PAPER_TOML,
+        "sign_mode = \"sign\"",
+        "sign_mode = \"sat_r\"\ndelta = 0.01",
+    );
+    let scenario = common::parse(&text);
+    assert_eq!(
+        scenario.sign_mode,
+        armada_agents::SignMode::SatR { delta: 0.01 }
+    );
+    let run = common::run(&scenario, false);
+    assert_tracks_and_identifies("paper/sat_r(0.01)", &run.summary);
+    for a in &run.summary.agents {
+        for (j, r) in a.ripple_rms_nm.iter().enumerate() {
+            assert!(
+                r.is_finite() && *r < 2.0,
+                "paper/sat_r: agent {} joint {} ripple {r} N·m, want < 2",
+                a.id,
+                j + 1
+            );
+        }
+    }
+}

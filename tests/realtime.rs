@@ -1,0 +1,315 @@
+//! Real-time runs of `armada run`, threads and `--processes`, on this host.
+//!
+//! These tests share the machine's cores, so they hold one global lock and
+//! CI runs them with `--test-threads=1`. They assert the determinism
+//! contract (bit-identical to `armada sim` up to the first miss), that no
+//! miss is an overrun (every miss classified `preempted`, with its
+//! evidence), and clean recovery from `kill -9`. They never assert a
+//! wall-clock maximum; they print the measured latencies next to the host
+//! baseline measured in the same run.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+static MACHINE: Mutex<()> = Mutex::new(());
+
+fn machine() -> MutexGuard<'static, ()> {
+    MACHINE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn run(args: &[&str], dir: &Path) -> Value {
+    let out = Command::new(common::armada_bin())
+        .args(args)
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .expect("spawn armada");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "armada {args:?} failed: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn pct(v: &Value) -> String {
+    format!(
+        "p50 {:8.1} p99 {:8.1} p99.9 {:8.1} max {:8.1} µs",
+        f(&v["p50_us"]),
+        f(&v["p99_us"]),
+        f(&v["p999_us"]),
+        f(&v["max_us"])
+    )
+}
+
+/// Prints misses by class, per-task latencies and the host baseline.
+fn report(label: &str, s: &Value) {
+    let d = &s["deadline"];
+    println!(
+        "[{label}] ticks {} missed {} (preempted {}, overruns {}); task misses {}; held inputs {}",
+        d["ticks"], d["missed"], d["preempted"], d["overruns"], d["task_misses"], d["held_inputs"]
+    );
+    if let Some(frames) = d["frame_latency"].as_object() {
+        for (name, p) in frames {
+            println!("[{label}] frame latency ({name}):   {}", pct(p));
+        }
+    }
+    if let Some(tasks) = d["tasks"].as_object() {
+        for (name, t) in tasks {
+            println!("[{label}] {name:>9} wake-up:      {}", pct(&t["wakeup"]));
+        }
+    }
+    println!(
+        "[{label}] host baseline wake-up:  {}",
+        pct(&d["host_baseline"])
+    );
+}
+
+/// Every miss is `preempted`, and the evidence says why.
+fn assert_no_overruns(label: &str, s: &Value) {
+    let d = &s["deadline"];
+    assert_eq!(d["overruns"], 0, "[{label}] overruns: {}", d["misses"]);
+    let misses = d["misses"].as_array().expect("misses");
+    for m in misses {
+        assert_eq!(m["class"], "preempted", "[{label}] {m}");
+        let cause = m["cause"].as_str().unwrap_or("");
+        match cause {
+            "LateWakeup" => assert!(f(&m["wakeup_us"]) >= f(&m["lateness_us"]), "{m}"),
+            "Descheduled" => assert!(m["involuntary_switches"].as_u64() > Some(0), "{m}"),
+            other => panic!("[{label}] preempted miss with cause {other}: {m}"),
+        }
+    }
+    assert!(d["ticks"].as_u64() > Some(0));
+}
+
+fn first_miss(s: &Value) -> Option<u64> {
+    let d = &s["deadline"];
+    let held = d["held_inputs"].as_u64().unwrap_or(0);
+    let first = d["misses"]
+        .as_array()?
+        .iter()
+        .filter_map(|m| m["tick"].as_u64())
+        .min();
+    // A held input without a recorded miss cannot happen: a late input makes its task late.
+    assert!(held == 0 || first.is_some(), "held inputs without a miss");
+    first
+}
+
+fn lines(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .expect("trajectory.csv")
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+/// The real-time trajectory equals `armada sim`'s up to the first missed tick.
+fn assert_matches_sim(label: &str, run_dir: &Path, sim_dir: &Path, s: &Value) {
+    let real = lines(&run_dir.join("trajectory.csv"));
+    let sim = lines(&sim_dir.join("trajectory.csv"));
+    let rows = real.len() - 1;
+    let upto = first_miss(s).map_or(rows, |k| (k as usize).min(rows));
+    assert_eq!(real[0], sim[0], "header");
+    for k in 0..upto {
+        assert_eq!(real[k + 1], sim[k + 1], "[{label}] row of tick {k} differs");
+    }
+    println!(
+        "[{label}] {upto} of {rows} rows bit-identical to armada sim (first miss: {:?})",
+        first_miss(s)
+    );
+    if first_miss(s).is_none() {
+        assert_eq!(rows, sim.len() - 1, "[{label}] all ticks recorded");
+    }
+}
+
+fn sim_dir(duration: &str) -> PathBuf {
+    let dir = common::temp_dir("rt-sim");
+    let out = Command::new(common::armada_bin())
+        .args(["sim", "--duration", duration, "--out"])
+        .arg(&dir)
+        .output()
+        .expect("sim");
+    assert!(out.status.success());
+    dir
+}
+
+#[test]
+fn run_threads_is_bit_identical_to_sim_up_to_the_first_miss() {
+    let _m = machine();
+    let sim = sim_dir("3");
+    let dir = common::temp_dir("rt-threads");
+    let s = run(&["run", "--duration", "3"], &dir);
+    report("threads 3 s", &s);
+    assert_matches_sim("threads 3 s", &dir, &sim, &s);
+}
+
+#[test]
+fn run_processes_is_bit_identical_to_sim_up_to_the_first_miss() {
+    let _m = machine();
+    let sim = sim_dir("3");
+    let dir = common::temp_dir("rt-processes");
+    let s = run(&["run", "--processes", "--duration", "3"], &dir);
+    report("processes 3 s", &s);
+    assert_matches_sim("processes 3 s", &dir, &sim, &s);
+}
+
+/// A bounded CPU load (SCHED_OTHER busy threads, one per core) for `d`.
+fn with_load<T>(d: Duration, f: impl FnOnce() -> T) -> T {
+    let stop = Arc::new(AtomicBool::new(false));
+    let threads: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let end = Instant::now() + d;
+                let mut x = 0u64;
+                while !stop.load(Ordering::Relaxed) && Instant::now() < end {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+    let r = f();
+    stop.store(true, Ordering::Relaxed);
+    for t in threads {
+        let _ = t.join();
+    }
+    r
+}
+
+fn no_overrun_case(label: &str, args: &[&str], loaded: bool) {
+    let _m = machine();
+    let dir = common::temp_dir("rt-deadline");
+    let s = if loaded {
+        with_load(Duration::from_secs(30), || run(args, &dir))
+    } else {
+        run(args, &dir)
+    };
+    report(label, &s);
+    assert_no_overruns(label, &s);
+    assert_eq!(s["deadline"]["ticks"], 10_000, "[{label}] ran every tick");
+}
+
+#[test]
+fn paper_threads_10s_has_no_overruns() {
+    no_overrun_case("paper threads 10 s", &["run", "--duration", "10"], false);
+}
+
+#[test]
+fn paper_processes_10s_has_no_overruns() {
+    no_overrun_case(
+        "paper processes 10 s",
+        &["run", "--processes", "--duration", "10"],
+        false,
+    );
+}
+
+fn chain8() -> String {
+    common::root()
+        .join("scenarios/chain8.toml")
+        .display()
+        .to_string()
+}
+
+#[test]
+fn chain8_threads_10s_has_no_overruns() {
+    no_overrun_case(
+        "chain8 threads 10 s",
+        &["run", &chain8(), "--duration", "10"],
+        false,
+    );
+}
+
+#[test]
+fn paper_threads_10s_under_load_has_no_overruns() {
+    no_overrun_case(
+        "paper threads 10 s, loaded",
+        &["run", "--duration", "10"],
+        true,
+    );
+}
+
+#[test]
+fn paper_processes_10s_under_load_has_no_overruns() {
+    no_overrun_case(
+        "paper processes 10 s, loaded",
+        &["run", "--processes", "--duration", "10"],
+        true,
+    );
+}
+
+#[test]
+fn chain8_threads_10s_under_load_has_no_overruns() {
+    no_overrun_case(
+        "chain8 threads 10 s, loaded",
+        &["run", &chain8(), "--duration", "10"],
+        true,
+    );
+}
+
+#[test]
+fn run_without_duration_stops_cleanly_on_sigint() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-sigint");
+    let child = Command::new(common::armada_bin())
+        .args(["run", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY-free: libc::kill with a valid pid and signal.
+    let rc = unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let out = child.wait_with_output().expect("wait");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json");
+    let ticks = s["ticks"].as_u64().expect("ticks");
+    println!("[sigint] stopped after {ticks} ticks");
+    assert!(ticks >= 1000, "{ticks}");
+    let rows = lines(&dir.join("trajectory.csv")).len() as u64 - 1;
+    assert_eq!(rows, ticks, "every tick's row flushed");
+}
+
+#[test]
+fn kill_9_of_a_processes_run_does_not_break_the_next_run() {
+    use std::os::unix::process::CommandExt;
+    let _m = machine();
+    let dir = common::temp_dir("rt-kill");
+    let mut child = Command::new(common::armada_bin())
+        .args(["run", "--processes", "--duration", "60", "--out"])
+        .arg(&dir)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    std::thread::sleep(Duration::from_millis(2000));
+    // Kill the supervisor and its task processes at once: nobody cleans up.
+    let rc = unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+    assert_eq!(rc, 0);
+    let _ = child.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    let dir2 = common::temp_dir("rt-after-kill");
+    let s = run(&["run", "--processes", "--duration", "2"], &dir2);
+    report("after kill -9", &s);
+    assert_eq!(s["ticks"], 2000);
+    assert_eq!(lines(&dir2.join("trajectory.csv")).len(), 2001);
+}
