@@ -24,10 +24,14 @@ pub struct BaselineReport {
     pub granted: RtGranted,
 }
 
-fn baseline_loop(period: Duration, mut done: impl FnMut(u64) -> bool) -> (Histogram<u64>, u64) {
+fn baseline_loop(
+    period: Duration,
+    first_wake_abs: Option<u64>,
+    mut done: impl FnMut(u64) -> bool,
+) -> (Histogram<u64>, u64) {
     let mut h = new_histogram();
     let period = period.as_nanos() as u64;
-    let mut next = monotonic_now_abs() + period;
+    let mut next = first_wake_abs.unwrap_or_else(|| monotonic_now_abs() + period);
     let mut ticks = 0;
     while !done(ticks) {
         sleep_until_abs(next);
@@ -47,7 +51,7 @@ pub fn run_host_baseline(
     request: &RtRequest,
 ) -> Result<BaselineReport, RtError> {
     let granted = apply_to_current_thread(mode, request)?;
-    let (wakeup, ticks) = baseline_loop(period, |k| k >= ticks);
+    let (wakeup, ticks) = baseline_loop(period, None, |k| k >= ticks);
     Ok(BaselineReport {
         wakeup,
         ticks,
@@ -77,9 +81,13 @@ pub enum BaselineError {
 }
 
 impl HostBaseline {
-    /// Starts the loop with period `period` on a new thread set up with `request`.
+    /// Starts the loop with period `period` on a new thread set up with
+    /// `request`, first waking at `first_wake_abs` (CLOCK_MONOTONIC ns; e.g.
+    /// half a period off the frames, so the baseline and the executors do
+    /// not wake at the same instant) or one period from now.
     pub fn spawn(
         period: Duration,
+        first_wake_abs: Option<u64>,
         mode: RtMode,
         request: RtRequest,
     ) -> Result<Self, BaselineError> {
@@ -89,7 +97,8 @@ impl HostBaseline {
             .name("armada-baseline".to_owned())
             .spawn(move || {
                 let granted = apply_to_current_thread(mode, &request)?;
-                let (wakeup, ticks) = baseline_loop(period, |_| flag.load(Ordering::Relaxed));
+                let (wakeup, ticks) =
+                    baseline_loop(period, first_wake_abs, |_| flag.load(Ordering::Relaxed));
                 Ok(BaselineReport {
                     wakeup,
                     ticks,
@@ -120,7 +129,7 @@ mod tests {
         let r = run_host_baseline(Duration::from_micros(500), 50, RtMode::Off, &req)?;
         assert_eq!(r.ticks, 50);
         assert_eq!(r.wakeup.len(), 50);
-        let b = HostBaseline::spawn(Duration::from_micros(500), RtMode::Off, req)?;
+        let b = HostBaseline::spawn(Duration::from_micros(500), None, RtMode::Off, req)?;
         std::thread::sleep(Duration::from_millis(20));
         let r = b.stop()?;
         assert!(r.ticks > 0 && r.wakeup.len() == r.ticks);

@@ -155,6 +155,71 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// A clock wrapper that adds up the gaps between consecutive [`Clock::now`]
+/// reads beyond the naps it was asked for and [`STALL_THRESHOLD`]: evidence
+/// that the thread did not run (preemption, or a stalled vCPU the guest
+/// cannot see). Between two reads of a polling loop there is at most a nap
+/// and a few µs of work, so a longer gap is time the thread was not running.
+#[derive(Debug)]
+pub struct GapClock<'a, C> {
+    inner: &'a C,
+    last: std::cell::Cell<Nanos>,
+    napped: std::cell::Cell<Nanos>,
+    stalled: std::cell::Cell<Nanos>,
+}
+
+/// A gap between two clock reads longer than this (after naps) counts as a stall, ns.
+pub const STALL_THRESHOLD: Nanos = 30_000;
+
+impl<'a, C: Clock> GapClock<'a, C> {
+    /// Starts observing now.
+    pub fn new(inner: &'a C) -> Self {
+        Self {
+            inner,
+            last: std::cell::Cell::new(inner.now()),
+            napped: std::cell::Cell::new(0),
+            stalled: std::cell::Cell::new(0),
+        }
+    }
+
+    /// Total stalled time since [`GapClock::new`], ns.
+    pub fn stalled(&self) -> Nanos {
+        self.now();
+        self.stalled.get()
+    }
+}
+
+impl<C: Clock> Clock for GapClock<'_, C> {
+    fn now(&self) -> Nanos {
+        let now = self.inner.now();
+        let gap = now
+            .saturating_sub(self.last.get())
+            .saturating_sub(self.napped.replace(0));
+        if gap > STALL_THRESHOLD {
+            self.stalled.set(self.stalled.get() + gap);
+        }
+        self.last.set(now);
+        now
+    }
+
+    fn sleep_until(&mut self, _deadline: Nanos) -> Wake {
+        // Frames are scheduled by the executor's own clock, never through this view.
+        Wake {
+            woke_at: self.now(),
+        }
+    }
+
+    fn advances_while_polling(&self) -> bool {
+        self.inner.advances_while_polling()
+    }
+
+    fn pause(&self, max: Nanos) {
+        self.inner.pause(max);
+        // A nap may overshoot by a wake-up (tens of µs): allow 50 µs on top.
+        self.napped.set(self.napped.get() + max + 50_000);
+    }
+}
+
 fn timespec_to_ns(ts: &libc::timespec) -> u64 {
     (ts.tv_sec as u64)
         .saturating_mul(1_000_000_000)

@@ -72,6 +72,8 @@ fn cause_code(c: MissCause) -> u64 {
         MissCause::Descheduled => 1,
         MissCause::LateInputs => 2,
         MissCause::SlowExecution => 3,
+        MissCause::Stalled => 4,
+        MissCause::UpstreamPreempted => 5,
     }
 }
 
@@ -81,6 +83,8 @@ fn cause_from(code: u64) -> Result<MissCause, MonitorCodecError> {
         1 => MissCause::Descheduled,
         2 => MissCause::LateInputs,
         3 => MissCause::SlowExecution,
+        4 => MissCause::Stalled,
+        5 => MissCause::UpstreamPreempted,
         _ => return Err(MonitorCodecError::Invalid("miss cause")),
     })
 }
@@ -117,6 +121,7 @@ impl TaskMonitor {
                 m.wall_ns,
                 m.cpu_ns,
                 m.involuntary_switches,
+                m.stalled_ns,
             ] {
                 put_u64(out, v);
             }
@@ -150,6 +155,7 @@ impl TaskMonitor {
                 wall_ns: r.u64()?,
                 cpu_ns: r.u64()?,
                 involuntary_switches: r.u64()?,
+                stalled_ns: r.u64()?,
             });
         }
         m.restore_counters(ticks, missed, preempted, overruns, &misses);
@@ -177,6 +183,7 @@ mod tests {
                 deadline: k * 1_000_000 + 700_000,
                 cpu_time: 7_000,
                 involuntary_switches: 0,
+                stalled_ns: 0,
             });
         }
         let mut bytes = Vec::new();

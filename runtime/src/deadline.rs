@@ -18,7 +18,7 @@ use crate::clock::Nanos;
 use crate::histogram::new_histogram;
 
 /// How many misses a monitor keeps in detail for the report.
-pub const RECORDED_MISSES: usize = 64;
+pub const RECORDED_MISSES: usize = 1024;
 
 /// What a task does with a tick it missed. Recorded, never silent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -51,6 +51,11 @@ pub struct TickTiming {
     pub cpu_time: Nanos,
     /// Involuntary context switches between `woke_at` and `finished_at`.
     pub involuntary_switches: u64,
+    /// Time between `woke_at` and `finished_at` in which the thread observed
+    /// itself not running (gaps between consecutive clock reads of a polling
+    /// loop beyond its naps), ns. In a virtual machine a stalled vCPU shows
+    /// up only this way.
+    pub stalled_ns: Nanos,
 }
 
 /// Broad class of a missed deadline.
@@ -70,6 +75,12 @@ pub enum MissCause {
     /// Involuntary switches during the tick and less than half the wall time
     /// on the CPU. ⇒ `Preempted`.
     Descheduled,
+    /// Wake-up latency plus the longest observed stall of the running thread
+    /// is at least the lateness. ⇒ `Preempted`.
+    Stalled,
+    /// Late inputs whose producer missed the same tick as `preempted`
+    /// (assigned when a run's misses are joined). ⇒ `Preempted`.
+    UpstreamPreempted,
     /// Waiting for inputs alone is at least the lateness. ⇒ `Overrun`.
     LateInputs,
     /// Anything else: execution was too long. ⇒ `Overrun`.
@@ -80,7 +91,9 @@ impl MissCause {
     /// The class this cause belongs to.
     pub fn class(self) -> MissClass {
         match self {
-            Self::LateWakeup | Self::Descheduled => MissClass::Preempted,
+            Self::LateWakeup | Self::Descheduled | Self::Stalled | Self::UpstreamPreempted => {
+                MissClass::Preempted
+            }
             Self::LateInputs | Self::SlowExecution => MissClass::Overrun,
         }
     }
@@ -107,15 +120,18 @@ pub struct Miss {
     pub cpu_ns: u64,
     /// Involuntary context switches in the tick.
     pub involuntary_switches: u64,
+    /// Observed stalled time of the running thread in the tick, ns.
+    pub stalled_ns: u64,
 }
 
 /// Classifies one tick. `None` when it finished by its deadline.
 ///
 /// `preempted` when the wake-up latency is at least the lateness (had the OS
-/// woken the task on time it would have made it), or when the thread was
-/// switched out involuntarily and ran less than half of the wall time;
-/// otherwise `overrun` (late inputs if the input wait alone is at least the
-/// lateness, else slow execution).
+/// woken the task on time it would have made it), when the thread was
+/// switched out involuntarily and ran less than half of the wall time, or
+/// when wake-up latency plus observed stalls cover the lateness; otherwise
+/// `overrun`: late inputs if those plus the input wait cover it (the run's
+/// report then asks whether the producer was preempted), else slow execution.
 pub fn classify(t: &TickTiming) -> Option<Miss> {
     if t.finished_at <= t.deadline {
         return None;
@@ -128,7 +144,13 @@ pub fn classify(t: &TickTiming) -> Option<Miss> {
         MissCause::LateWakeup
     } else if t.involuntary_switches > 0 && t.cpu_time < wall / 2 {
         MissCause::Descheduled
-    } else if input_wait >= lateness {
+    } else if wakeup.saturating_add(t.stalled_ns) >= lateness {
+        MissCause::Stalled
+    } else if wakeup
+        .saturating_add(t.stalled_ns)
+        .saturating_add(input_wait)
+        >= lateness
+    {
         MissCause::LateInputs
     } else {
         MissCause::SlowExecution
@@ -143,6 +165,7 @@ pub fn classify(t: &TickTiming) -> Option<Miss> {
         wall_ns: wall,
         cpu_ns: t.cpu_time,
         involuntary_switches: t.involuntary_switches,
+        stalled_ns: t.stalled_ns,
     })
 }
 
@@ -319,7 +342,23 @@ mod tests {
             deadline: start + MS,
             cpu_time: finished - woke,
             involuntary_switches: 0,
+            stalled_ns: 0,
         }
+    }
+
+    #[test]
+    fn an_observed_stall_that_explains_the_lateness_is_preempted() {
+        // 200 µs late; the thread saw itself not running for 250 µs mid-tick.
+        let mut t = timing(10_000, 20_000, MS + 200_000);
+        t.stalled_ns = 250_000;
+        let m = classify(&t).unwrap();
+        assert_eq!(
+            (m.class, m.cause),
+            (MissClass::Preempted, MissCause::Stalled)
+        );
+        // A stall shorter than the lateness does not excuse it.
+        t.stalled_ns = 150_000;
+        assert_eq!(classify(&t).unwrap().class, MissClass::Overrun);
     }
 
     #[test]

@@ -76,6 +76,7 @@ struct Stamp {
     finished_at: Nanos,
     cpu_at_end: Nanos,
     switches_at_end: u64,
+    stalled: Nanos,
     missed_previous: bool,
 }
 
@@ -133,6 +134,13 @@ impl<C: Clock> FrameCtx<'_, C> {
     /// All inputs of `task` for this tick are available.
     pub fn inputs_ready(&mut self, task: TaskId) {
         self.stamps[task].inputs_ready_at = self.clock.now();
+    }
+
+    /// Evidence that this thread did not run for `ns` during `task`'s work
+    /// this tick (see [`TickTiming::stalled_ns`]); the longest is kept.
+    pub fn note_stall(&mut self, task: TaskId, ns: Nanos) {
+        let s = &mut self.stamps[task];
+        s.stalled = s.stalled.max(ns);
     }
 
     /// `task` has published its output.
@@ -246,6 +254,7 @@ impl<C: Clock> Executor<C> {
             for s in &mut self.stamps {
                 s.begun = false;
                 s.ended = false;
+                s.stalled = 0;
             }
             let flow = {
                 let mut ctx = FrameCtx {
@@ -278,6 +287,7 @@ impl<C: Clock> Executor<C> {
                         wall
                     },
                     involuntary_switches: s.switches_at_end.saturating_sub(sw0),
+                    stalled_ns: s.stalled,
                 };
                 let miss = self.monitors[i].record(&timing);
                 s.missed_previous = miss.is_some();

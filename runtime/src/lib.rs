@@ -22,7 +22,7 @@ pub mod rt;
 pub mod signal;
 pub mod telemetry;
 
-pub use clock::{Clock, MonotonicClock, Nanos, SimClock, Wake};
+pub use clock::{Clock, GapClock, MonotonicClock, Nanos, SimClock, Wake};
 pub use deadline::{Miss, MissCause, MissClass, MissPolicy, TaskMonitor, TickTiming};
 pub use executor::{Executor, FrameCtx, RunLimit, RunSummary, TaskId, frame_start};
 pub use histogram::{Percentiles, percentiles};

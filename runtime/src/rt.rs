@@ -157,9 +157,20 @@ fn last_errno() -> i32 {
 /// Locks all current and future pages of the process (`mlockall`).
 /// Returns whether memory is locked. `Off` does nothing; `Auto` reports a
 /// refusal as `Ok(false)`; `On` returns it as an error.
+///
+/// Also tells glibc's allocator never to give memory back to the kernel nor
+/// to serve allocations with fresh `mmap`s: with `MCL_FUTURE` every new page
+/// is faulted in and locked on the spot, so a heap that shrinks and regrows
+/// would pay page faults inside the frame (measured here: 5–10 µs on a
+/// publish whose loan allocates).
 pub fn lock_memory(mode: RtMode) -> Result<bool, RtError> {
     if mode == RtMode::Off {
         return Ok(false);
+    }
+    // SAFETY: mallopt takes two integers and only changes allocator tunables.
+    unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_MMAP_MAX, 0);
     }
     // SAFETY: mlockall takes flags only and has no memory-safety preconditions.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };

@@ -22,7 +22,9 @@ use armada_runtime::histogram::{
     HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
 };
 use armada_runtime::telemetry::TelemetrySender;
-use armada_runtime::{Executor, MonotonicClock, RunLimit, RunSummary, TaskId, TaskMonitor};
+use armada_runtime::{
+    Executor, GapClock, MonotonicClock, RunLimit, RunSummary, TaskId, TaskMonitor,
+};
 use hdrhistogram::Histogram;
 
 use super::placement::{ExecutorSpec, TaskRef};
@@ -294,6 +296,9 @@ pub fn run_group<const N: usize>(
         if k >= stop_at.load(Ordering::Relaxed) {
             return ControlFlow::Break(());
         }
+        // Waits poll through `gc`, which notices if this thread stops running.
+        let clock = *ctx.clock();
+        let gc = GapClock::new(&clock);
         let result: Result<(), BusError> = (|| {
             for p in plants.iter_mut() {
                 ctx.begin(p.id);
@@ -304,11 +309,11 @@ pub fn run_group<const N: usize>(
                     Control::Leader(l) => {
                         ctx.begin(l.id);
                         let until = ctx.deadline(l.id);
-                        let m =
-                            l.meas
-                                .wait(&Expect::new(0, k).with_dof(dof), until, ctx.clock())?;
+                        let m = l.meas.wait(&Expect::new(0, k).with_dof(dof), until, &gc)?;
                         let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
                             held_inputs += 1;
+                            ctx.inputs_ready(l.id);
+                            ctx.note_stall(l.id, gc.stalled());
                             ctx.end(l.id);
                             continue;
                         };
@@ -316,18 +321,19 @@ pub fn run_group<const N: usize>(
                         let (state, command) = system.leader.step(&m.value);
                         l.state.publish(&state)?;
                         l.cmd.publish(&command)?;
+                        ctx.note_stall(l.id, gc.stalled());
                         ctx.end(l.id);
                     }
                     Control::Agent(a) => {
                         ctx.begin(a.id);
                         let until = ctx.deadline(a.id);
                         let me = a.task.id;
-                        let m =
-                            a.meas
-                                .wait(&Expect::new(me, k).with_dof(dof), until, ctx.clock())?;
+                        let m = a.meas.wait(&Expect::new(me, k).with_dof(dof), until, &gc)?;
                         let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
                             // No sample: no command this tick (the plant holds the last one).
                             held_inputs += 1;
+                            ctx.inputs_ready(a.id);
+                            ctx.note_stall(a.id, gc.stalled());
                             ctx.end(a.id);
                             records.try_send(a.last.at_tick(k));
                             continue;
@@ -336,8 +342,7 @@ pub fn run_group<const N: usize>(
                         let mut fresh = true;
                         let mut leader = None;
                         if let (Some(sub), Some(t)) = (a.leader.as_mut(), need) {
-                            let r =
-                                sub.wait(&Expect::new(0, t).with_dof(dof), until, ctx.clock())?;
+                            let r = sub.wait(&Expect::new(0, t).with_dof(dof), until, &gc)?;
                             fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
                             leader = r.map(|r| r.value);
                         }
@@ -363,6 +368,7 @@ pub fn run_group<const N: usize>(
                             a.task.step(&m.value, leader.as_ref(), &a.inputs);
                         a.cmd.publish(&command)?;
                         a.state.publish(&state)?;
+                        ctx.note_stall(a.id, gc.stalled());
                         ctx.end(a.id);
                         a.last = Record::Agent {
                             tick: k,
@@ -387,6 +393,8 @@ pub fn run_group<const N: usize>(
                     Some(r) if r.fresh && r.value.tick == k => p.held = r.value,
                     _ => held_inputs += 1, // hold the last command
                 }
+                ctx.inputs_ready(p.id);
+                ctx.note_stall(p.id, gc.stalled());
                 ctx.end(p.id);
                 last = ctx.now();
                 let m = p.task.measure(k);

@@ -53,7 +53,7 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
-    /// Defaults for `scenario`: 70 % of the period as deadline, 50 µs spin.
+    /// Defaults for `scenario`: 70 % of the period as deadline, 150 µs spin.
     pub fn new(scenario: Scenario, scenario_toml: String, out: PathBuf) -> Self {
         let period = Duration::from_secs_f64(scenario.period);
         Self {
@@ -63,7 +63,7 @@ impl RunConfig {
             out,
             rt: RtMode::Auto,
             deadline: period.mul_f64(0.7),
-            spin_margin: Duration::from_micros(50),
+            spin_margin: Duration::from_micros(150),
             status: false,
             scenario_toml,
             task_exe: None,
@@ -137,16 +137,6 @@ impl DofVisitor for Threads<'_> {
         let csv = output::trajectory_writer(&cfg.out)?;
         let recorder = Recorder::new(s, Some(csv))?;
         let writer = spawn_recorder(rx, recorder)?;
-        let baseline = HostBaseline::spawn(
-            cfg.period(),
-            cfg.rt,
-            RtRequest {
-                priority: BASELINE_PRIORITY,
-                cpu: Some(0),
-            },
-        )
-        .map_err(|e| RunError::Rt(e.to_string()))?;
-
         let n = cfg.placement.executors.len();
         let barrier = Arc::new(Barrier::new(n + 1));
         let t0 = Arc::new(AtomicU64::new(0));
@@ -214,8 +204,9 @@ impl DofVisitor for Threads<'_> {
             let start = monotonic_now_abs() + 100_000_000;
             t0.store(start, Ordering::SeqCst);
             barrier.wait();
+            let baseline = spawn_baseline(cfg, start);
             supervise(cfg, start, ticks, self.stop, &stop_at, None);
-            handles
+            let outcomes: Vec<_> = handles
                 .into_iter()
                 .map(|h| match h {
                     Ok(h) => h.join().unwrap_or_else(|_| {
@@ -223,10 +214,12 @@ impl DofVisitor for Threads<'_> {
                     }),
                     Err(e) => Err(RunError::Io(e)),
                 })
-                .collect::<Vec<_>>()
+                .collect();
+            (outcomes, baseline)
         });
+        let (outcomes, baseline) = outcomes;
         drop(tx);
-        let baseline = baseline.stop().map_err(|e| RunError::Rt(e.to_string()))?;
+        let baseline = baseline?.stop().map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("host baseline: {}", baseline.granted));
         let mut groups = Vec::new();
         for o in outcomes {
@@ -239,6 +232,22 @@ impl DofVisitor for Threads<'_> {
             .map_err(|_| RunError::Process("writer thread panicked".into()))??;
         finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
     }
+}
+
+/// The host baseline, waking half a period off the frames of a run that
+/// starts at `t0_abs`.
+pub(crate) fn spawn_baseline(cfg: &RunConfig, t0_abs: u64) -> Result<HostBaseline, RunError> {
+    let half = cfg.period().as_nanos() as u64 / 2;
+    HostBaseline::spawn(
+        cfg.period(),
+        Some(t0_abs + half),
+        cfg.rt,
+        RtRequest {
+            priority: BASELINE_PRIORITY,
+            cpu: Some(0),
+        },
+    )
+    .map_err(|e| RunError::Rt(e.to_string()))
 }
 
 /// Waits for the run to end; on `stop` sets `stop_at` to a tick all
@@ -301,7 +310,7 @@ pub(crate) fn finish(
     rt: &[String],
 ) -> Result<Summary, RunError> {
     let mut summary = recorder.finish(s)?;
-    summary.deadline = Some(report::deadline_json(groups, baseline, rt));
+    summary.deadline = Some(report::deadline_json(s, groups, baseline, rt));
     report::write_deadline_files(dir, groups, baseline, (s.period * 1e6).round() as u64)?;
     output::write_summary(dir, &summary)?;
     Ok(summary)

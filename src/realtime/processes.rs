@@ -28,9 +28,7 @@ use armada_runtime::telemetry::telemetry;
 
 use super::group::{GroupOutcome, Timing, run_group};
 use super::placement::{ExecutorSpec, TaskRef};
-use super::{
-    BASELINE_PRIORITY, EXECUTOR_PRIORITY, RunConfig, RunError, current_tick, finish, new_run_id,
-};
+use super::{EXECUTOR_PRIORITY, RunConfig, RunError, current_tick, finish, new_run_id};
 use crate::output::{self, OutputError};
 use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
@@ -84,15 +82,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         "memory locked (supervisor): {}",
         lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?
     )];
-    let baseline = HostBaseline::spawn(
-        cfg.period(),
-        cfg.rt,
-        RtRequest {
-            priority: BASELINE_PRIORITY,
-            cpu: Some(0),
-        },
-    )
-    .map_err(|e| RunError::Rt(e.to_string()))?;
+    let mut baseline: Option<HostBaseline> = None;
 
     let mut children: Vec<(String, Child, ChildStdin)> = Vec::new();
     let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
@@ -170,7 +160,8 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 }
             }
         }
-        let t0 = monotonic_now_abs() + 50_000_000;
+        let t0 = monotonic_now_abs() + 100_000_000;
+        baseline = Some(super::spawn_baseline(cfg, t0)?);
         for (_, _, stdin) in children.iter_mut() {
             writeln!(stdin, "START {t0}").and_then(|_| stdin.flush())?;
         }
@@ -239,9 +230,12 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         let _ = child.kill();
         let _ = child.wait();
     }
-    let baseline = baseline.stop().map_err(|e| RunError::Rt(e.to_string()))?;
-    rt_notes.push(format!("host baseline: {}", baseline.granted));
     let groups = result?;
+    let baseline = baseline
+        .ok_or_else(|| RunError::Process("the run never started".into()))?
+        .stop()
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+    rt_notes.push(format!("host baseline: {}", baseline.granted));
     let mut recorder = Recorder::new(s, Some(output::trajectory_writer(&cfg.out)?))?;
     for e in &cfg.placement.executors {
         let path = gdir.join(format!("{}.records", e.name));

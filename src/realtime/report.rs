@@ -7,12 +7,15 @@ use std::io::Write;
 use std::path::Path;
 
 use armada_runtime::histogram::write_hgrm;
-use armada_runtime::{MissClass, TaskMonitor, percentiles};
+use std::collections::HashSet;
+
+use armada_runtime::{Miss, MissCause, MissClass, TaskMonitor, percentiles};
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
 
 use super::group::GroupOutcome;
 use crate::output::OutputError;
+use crate::scenario::Scenario;
 
 fn pct(h: &Histogram<u64>) -> Value {
     let p = percentiles(h);
@@ -38,28 +41,112 @@ pub struct DeadlineTotals {
     pub overruns: u64,
     /// Misses of any task (plants, leader, agents), for the record.
     pub task_misses: u64,
+    /// Whether some monitor kept only the first misses (classes then come
+    /// from its own counters, without upstream attribution).
+    pub truncated: bool,
 }
 
-/// Totals over every executor.
-pub fn totals(groups: &[GroupOutcome]) -> DeadlineTotals {
+/// The tasks whose tick-k output `task` needs in tick k (transitively).
+fn upstream(s: &Scenario, task: &str) -> HashSet<String> {
+    let direct = |t: &str| -> Vec<String> {
+        let (role, id) = t.split_once('/').unwrap_or((t, "0"));
+        let id: usize = id.parse().unwrap_or(0);
+        match role {
+            "plant" if id == 0 => vec!["leader/0".into()],
+            "plant" => vec![format!("agent/{id}")],
+            "leader" => vec!["plant/0".into()],
+            "agent" if (1..=s.agent_count()).contains(&id) => {
+                let mut v = vec![format!("plant/{id}")];
+                if s.graph.pinning(id - 1) > 0.0 {
+                    v.push("leader/0".into());
+                }
+                if s.exchange == armada_agents::ExchangePolicy::SameTick {
+                    v.extend(
+                        s.graph
+                            .in_neighbours(id - 1)
+                            .iter()
+                            .map(|&(j, _)| format!("agent/{}", j + 1)),
+                    );
+                }
+                v
+            }
+            _ => vec![],
+        }
+    };
+    let mut seen = HashSet::new();
+    let mut stack = direct(task);
+    while let Some(t) = stack.pop() {
+        if t != task && seen.insert(t.clone()) {
+            stack.extend(direct(&t));
+        }
+    }
+    seen
+}
+
+/// Every recorded miss of the run, with late-input misses whose upstream
+/// producer was preempted in the same or the previous tick reclassified
+/// `preempted` (cause `UpstreamPreempted`), and the run totals.
+pub fn joined_misses(
+    s: &Scenario,
+    groups: &[GroupOutcome],
+) -> (Vec<(String, Miss)>, DeadlineTotals) {
     let mut t = DeadlineTotals::default();
+    let mut all = Vec::new();
     for g in groups {
         t.ticks = t.ticks.max(g.summary.ticks);
         for m in &g.monitors {
             t.task_misses += m.missed();
-            if m.name().starts_with("plant/") {
+            t.truncated |= m.missed() > m.first_misses().len() as u64;
+            all.extend(m.first_misses().iter().map(|x| (m.name().to_owned(), *x)));
+        }
+    }
+    let preempted: HashSet<(String, u64)> = all
+        .iter()
+        .filter(|(_, m)| m.class == MissClass::Preempted)
+        .map(|(n, m)| (n.clone(), m.tick))
+        .collect();
+    for (name, m) in all.iter_mut() {
+        if m.cause == MissCause::LateInputs {
+            let up = upstream(s, name);
+            let explained = up.iter().any(|u| {
+                preempted.contains(&(u.clone(), m.tick))
+                    || m.tick > 0 && preempted.contains(&(u.clone(), m.tick - 1))
+            });
+            if explained {
+                m.cause = MissCause::UpstreamPreempted;
+                m.class = MissClass::Preempted;
+            }
+        }
+    }
+    all.sort_by_key(|(_, m)| m.tick);
+    if t.truncated {
+        for g in groups {
+            for m in g.monitors.iter().filter(|m| m.name().starts_with("plant/")) {
                 t.missed += m.missed();
                 t.preempted += m.preempted();
                 t.overruns += m.overruns();
             }
         }
+    } else {
+        for (_, m) in all.iter().filter(|(n, _)| n.starts_with("plant/")) {
+            t.missed += 1;
+            match m.class {
+                MissClass::Preempted => t.preempted += 1,
+                MissClass::Overrun => t.overruns += 1,
+            }
+        }
     }
-    t
+    (all, t)
 }
 
 /// The `deadline` object of `summary.json`.
-pub fn deadline_json(groups: &[GroupOutcome], baseline: &Histogram<u64>, rt: &[String]) -> Value {
-    let t = totals(groups);
+pub fn deadline_json(
+    s: &Scenario,
+    groups: &[GroupOutcome],
+    baseline: &Histogram<u64>,
+    rt: &[String],
+) -> Value {
+    let (joined, t) = joined_misses(s, groups);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
     let mut frames = serde_json::Map::new();
@@ -75,20 +162,6 @@ pub fn deadline_json(groups: &[GroupOutcome], baseline: &Histogram<u64>, rt: &[S
             o.insert("overruns".into(), m.overruns().into());
             o.insert("executor".into(), g.name.clone().into());
             tasks.insert(m.name().into(), Value::Object(o));
-            for miss in m.first_misses() {
-                misses.push(json!({
-                    "tick": miss.tick,
-                    "task": m.name(),
-                    "class": match miss.class { MissClass::Preempted => "preempted", MissClass::Overrun => "overrun" },
-                    "cause": format!("{:?}", miss.cause),
-                    "lateness_us": miss.lateness_ns as f64 / 1e3,
-                    "wakeup_us": miss.wakeup_ns as f64 / 1e3,
-                    "input_wait_us": miss.input_wait_ns as f64 / 1e3,
-                    "wall_us": miss.wall_ns as f64 / 1e3,
-                    "cpu_us": miss.cpu_ns as f64 / 1e3,
-                    "involuntary_switches": miss.involuntary_switches,
-                }));
-            }
         }
         if !g.frame.is_empty() {
             frames.insert(g.name.clone(), pct(&g.frame));
@@ -104,13 +177,28 @@ pub fn deadline_json(groups: &[GroupOutcome], baseline: &Histogram<u64>, rt: &[S
             }
         }
     }
-    misses.sort_by_key(|m| m["tick"].as_u64());
+    for (task, miss) in &joined {
+        misses.push(json!({
+            "tick": miss.tick,
+            "task": task,
+            "class": match miss.class { MissClass::Preempted => "preempted", MissClass::Overrun => "overrun" },
+            "cause": format!("{:?}", miss.cause),
+            "lateness_us": miss.lateness_ns as f64 / 1e3,
+            "wakeup_us": miss.wakeup_ns as f64 / 1e3,
+            "input_wait_us": miss.input_wait_ns as f64 / 1e3,
+            "stalled_us": miss.stalled_ns as f64 / 1e3,
+            "wall_us": miss.wall_ns as f64 / 1e3,
+            "cpu_us": miss.cpu_ns as f64 / 1e3,
+            "involuntary_switches": miss.involuntary_switches,
+        }));
+    }
     json!({
         "ticks": t.ticks,
         "missed": t.missed,
         "preempted": t.preempted,
         "overruns": t.overruns,
         "task_misses": t.task_misses,
+        "misses_truncated": t.truncated,
         "held_inputs": groups.iter().map(|g| g.held_inputs).sum::<u64>(),
         "tasks": tasks,
         "frame_latency": frames,
