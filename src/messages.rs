@@ -31,6 +31,9 @@ pub struct Measurement {
     pub tick: u64,
     pub sender: u32,
     pub dof: u32,
+    /// When it was published (CLOCK_MONOTONIC ns; 0 in lockstep `sim`),
+    /// so a receiver can tell a late message from its own late look.
+    pub sent_ns: u64,
     pub q: Joints,
     pub dq: Joints,
     pub tau_applied: Joints,
@@ -44,6 +47,9 @@ pub struct Command {
     pub tick: u64,
     pub sender: u32,
     pub dof: u32,
+    /// When it was published (CLOCK_MONOTONIC ns; 0 in lockstep `sim`),
+    /// so a receiver can tell a late message from its own late look.
+    pub sent_ns: u64,
     pub tau: Joints,
 }
 
@@ -55,6 +61,9 @@ pub struct NeighbourState {
     pub tick: u64,
     pub sender: u32,
     pub dof: u32,
+    /// When it was published (CLOCK_MONOTONIC ns; 0 in lockstep `sim`),
+    /// so a receiver can tell a late message from its own late look.
+    pub sent_ns: u64,
     pub q: Joints,
     pub dq: Joints,
     pub tau_c: Joints,
@@ -68,6 +77,9 @@ pub struct LeaderState {
     pub tick: u64,
     pub sender: u32,
     pub dof: u32,
+    /// When it was published (CLOCK_MONOTONIC ns; 0 in lockstep `sim`),
+    /// so a receiver can tell a late message from its own late look.
+    pub sent_ns: u64,
     pub q: Joints,
     pub dq: Joints,
 }
@@ -96,6 +108,14 @@ macro_rules! validate {
             }
             fn sender(&self) -> u32 {
                 self.sender
+            }
+        }
+
+        impl $t {
+            /// A copy stamped with the publish time.
+            pub fn sent_now(mut self) -> Self {
+                self.sent_ns = armada_runtime::clock::monotonic_now_abs();
+                self
             }
         }
     };

@@ -10,6 +10,8 @@ use std::collections::BTreeMap;
 use std::io::{self, Write};
 
 use armada_plant::math::MAX_DOF;
+use armada_runtime::Miss;
+use armada_runtime::codec::{cause_code, cause_from_code as cause_from};
 
 use crate::messages::Joints;
 use crate::scenario::Scenario;
@@ -34,12 +36,61 @@ pub enum Record {
         theta: Joints,
         e_a: Joints,
     },
+    /// A missed deadline of task `task`.
+    Miss { task: TaskName, miss: Miss },
+}
+
+/// A task's name as plain data: `plant/<i>`, `sample/<i>`, `leader/0`, `agent/<i>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TaskName {
+    pub role: Role,
+    pub id: u32,
+}
+
+/// The role part of a [`TaskName`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
+    Plant,
+    Sample,
+    Leader,
+    Agent,
+}
+
+impl TaskName {
+    /// Parses `plant/<i>`, `sample/<i>`, `leader/<i>`, `agent/<i>`.
+    pub fn parse(s: &str) -> Option<Self> {
+        let (role, id) = s.split_once('/')?;
+        let role = match role {
+            "plant" => Role::Plant,
+            "sample" => Role::Sample,
+            "leader" => Role::Leader,
+            "agent" => Role::Agent,
+            _ => return None,
+        };
+        Some(Self {
+            role,
+            id: id.parse().ok()?,
+        })
+    }
+}
+
+impl std::fmt::Display for TaskName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let role = match self.role {
+            Role::Plant => "plant",
+            Role::Sample => "sample",
+            Role::Leader => "leader",
+            Role::Agent => "agent",
+        };
+        write!(f, "{role}/{}", self.id)
+    }
 }
 
 impl Record {
     pub fn tick(&self) -> u64 {
         match self {
             Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick,
+            Record::Miss { miss, .. } => miss.tick,
         }
     }
 
@@ -47,6 +98,7 @@ impl Record {
     pub fn at_tick(mut self, k: u64) -> Self {
         match &mut self {
             Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick = k,
+            Record::Miss { miss, .. } => miss.tick = k,
         }
         self
     }
@@ -59,6 +111,26 @@ impl Record {
     /// Fixed-size little-endian encoding (for records shipped from a task process).
     pub fn encode(&self) -> [u8; RECORD_BYTES] {
         let mut b = [0u8; RECORD_BYTES];
+        if let Record::Miss { task, miss } = self {
+            b[0] = 2;
+            b[1..9].copy_from_slice(&miss.tick.to_le_bytes());
+            b[9..13].copy_from_slice(&task.id.to_le_bytes());
+            b[13] = task.role as u8;
+            let fields = [
+                cause_code(miss.cause),
+                miss.lateness_ns,
+                miss.wakeup_ns,
+                miss.input_wait_ns,
+                miss.wall_ns,
+                miss.cpu_ns,
+                miss.involuntary_switches,
+                miss.stalled_ns,
+            ];
+            for (i, v) in fields.iter().enumerate() {
+                b[14 + 8 * i..22 + 8 * i].copy_from_slice(&v.to_le_bytes());
+            }
+            return b;
+        }
         let (kind, tick, id, v) = match self {
             Record::Plant {
                 tick,
@@ -74,6 +146,7 @@ impl Record {
                 theta,
                 e_a,
             } => (1u8, *tick, *agent, [tau_c, theta, e_a]),
+            Record::Miss { .. } => return b, // encoded above
         };
         b[0] = kind;
         b[1..9].copy_from_slice(&tick.to_le_bytes());
@@ -116,6 +189,32 @@ impl Record {
                 theta: joints(1),
                 e_a: joints(2),
             }),
+            2 => {
+                let role = match b[13] {
+                    0 => Role::Plant,
+                    1 => Role::Sample,
+                    2 => Role::Leader,
+                    3 => Role::Agent,
+                    _ => return None,
+                };
+                let f = |i: usize| u64_at(14 + 8 * i);
+                let cause = cause_from(f(0))?;
+                Some(Record::Miss {
+                    task: TaskName { role, id },
+                    miss: Miss {
+                        tick,
+                        class: cause.class(),
+                        cause,
+                        lateness_ns: f(1),
+                        wakeup_ns: f(2),
+                        input_wait_ns: f(3),
+                        wall_ns: f(4),
+                        cpu_ns: f(5),
+                        involuntary_switches: f(6),
+                        stalled_ns: f(7),
+                    },
+                })
+            }
             _ => None,
         }
     }
@@ -154,6 +253,7 @@ pub struct Recorder {
     out: Option<Box<dyn Write + Send>>,
     line: String,
     metrics: Metrics,
+    misses: Vec<(TaskName, Miss)>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -181,11 +281,16 @@ impl Recorder {
             out,
             line: String::with_capacity(64 * (agents + 1) * dof),
             metrics: Metrics::new(scenario),
+            misses: Vec::new(),
         })
     }
 
     /// Adds one record; completed rows are written in tick order.
     pub fn push(&mut self, r: Record) -> io::Result<()> {
+        if let Record::Miss { task, miss } = r {
+            self.misses.push((task, miss));
+            return Ok(());
+        }
         let tick = r.tick();
         if tick < self.next {
             return Ok(()); // a row already written; cannot happen with one record per task and tick
@@ -211,6 +316,7 @@ impl Recorder {
                 .agents
                 .get_mut((agent as usize).wrapping_sub(1))
                 .map(|s| (s, [tau_c, theta, e_a])),
+            Record::Miss { .. } => None,
         };
         if let Some((slot, v)) = slot
             && slot.replace(v).is_none()
@@ -263,6 +369,11 @@ impl Recorder {
     /// Rows written so far.
     pub fn rows(&self) -> u64 {
         self.next
+    }
+
+    /// Every miss pushed so far, in arrival order.
+    pub fn misses(&self) -> &[(TaskName, Miss)] {
+        &self.misses
     }
 
     /// Flushes the CSV and computes the summary over the rows written.

@@ -44,6 +44,7 @@ impl<const N: usize> System<N> {
             tick: 0,
             sender: 0,
             dof: N as u32,
+            sent_ns: 0,
             q: [0.0; MAX_DOF],
             dq: [0.0; MAX_DOF],
             tau_c: [0.0; MAX_DOF],
@@ -52,6 +53,7 @@ impl<const N: usize> System<N> {
             tick: 0,
             sender: 0,
             dof: N as u32,
+            sent_ns: 0,
             q: [0.0; MAX_DOF],
             dq: [0.0; MAX_DOF],
         };
@@ -59,6 +61,7 @@ impl<const N: usize> System<N> {
             tick: 0,
             sender: 0,
             dof: N as u32,
+            sent_ns: 0,
             tau: [0.0; MAX_DOF],
         };
         let max_in = self

@@ -63,6 +63,7 @@ impl<const N: usize> PlantTask<N> {
             tick,
             sender: self.id,
             dof: N as u32,
+            sent_ns: 0,
             q: pack(&s.q),
             dq: pack(&s.dq),
             tau_applied: pack(&self.applied),
@@ -97,6 +98,7 @@ impl<const N: usize> LeaderTask<N> {
             tick: m.tick,
             sender: 0,
             dof: N as u32,
+            sent_ns: 0,
             q: m.q,
             dq: m.dq,
         };
@@ -106,6 +108,7 @@ impl<const N: usize> LeaderTask<N> {
                 tick: m.tick,
                 sender: 0,
                 dof: N as u32,
+                sent_ns: 0,
                 tau: pack(&tau),
             },
         )
@@ -200,12 +203,14 @@ impl<const N: usize> AgentTask<N> {
             tick: m.tick,
             sender: self.id,
             dof,
+            sent_ns: 0,
             tau: pack(&out.tau),
         };
         let state = NeighbourState {
             tick: m.tick,
             sender: self.id,
             dof,
+            sent_ns: 0,
             q: m.q,
             dq: m.dq,
             tau_c: pack(&out.tau_c),

@@ -79,16 +79,50 @@ fn report(label: &str, s: &Value) {
 fn assert_no_overruns(label: &str, s: &Value) {
     let d = &s["deadline"];
     assert_eq!(d["overruns"], 0, "[{label}] overruns: {}", d["misses"]);
+    assert_eq!(
+        d["misses_truncated"], false,
+        "[{label}] every miss recorded"
+    );
     let misses = d["misses"].as_array().expect("misses");
+    let preempted_at = |task: &str, tick: u64| {
+        misses.iter().any(|m| {
+            m["task"] != task
+                && m["class"] == "preempted"
+                && m["cause"] != "UpstreamPreempted"
+                && matches!(m["tick"].as_u64(), Some(t) if t == tick || t + 1 == tick)
+        })
+    };
     for m in misses {
         assert_eq!(m["class"], "preempted", "[{label}] {m}");
-        let cause = m["cause"].as_str().unwrap_or("");
-        match cause {
-            "LateWakeup" => assert!(f(&m["wakeup_us"]) >= f(&m["lateness_us"]), "{m}"),
+        let (late, wake, stalled) = (
+            f(&m["lateness_us"]),
+            f(&m["wakeup_us"]),
+            f(&m["stalled_us"]),
+        );
+        match m["cause"].as_str().unwrap_or("") {
+            "LateWakeup" => assert!(wake >= late, "{m}"),
             "Descheduled" => assert!(m["involuntary_switches"].as_u64() > Some(0), "{m}"),
+            "Stalled" => assert!(wake + stalled >= late, "{m}"),
+            // Late inputs from a producer that was itself preempted.
+            "UpstreamPreempted" => {
+                let task = m["task"].as_str().unwrap_or("");
+                let tick = m["tick"].as_u64().unwrap_or(0);
+                assert!(
+                    preempted_at(task, tick),
+                    "[{label}] no preempted producer for {m}"
+                );
+            }
             other => panic!("[{label}] preempted miss with cause {other}: {m}"),
         }
     }
+    let by_cause = |c: &str| misses.iter().filter(|m| m["cause"] == c).count();
+    println!(
+        "[{label}] misses by evidence: late wake-up {}, descheduled {}, stalled {}, upstream preempted {}",
+        by_cause("LateWakeup"),
+        by_cause("Descheduled"),
+        by_cause("Stalled"),
+        by_cause("UpstreamPreempted")
+    );
     assert!(d["ticks"].as_u64() > Some(0));
 }
 
@@ -312,4 +346,60 @@ fn kill_9_of_a_processes_run_does_not_break_the_next_run() {
     report("after kill -9", &s);
     assert_eq!(s["ticks"], 2000);
     assert_eq!(lines(&dir2.join("trajectory.csv")).len(), 2001);
+}
+
+/// The classifier is not a rubber stamp: an agent made to compute 900 µs
+/// longer every 500 ticks (a real overrun, on the CPU) is reported as an
+/// overrun, and the plant it starves as a late-input overrun.
+fn injected_overrun_case(label: &str, extra: &[&str]) {
+    let _m = machine();
+    let dir = common::temp_dir("rt-inject");
+    let mut args = vec![
+        "run",
+        "--duration",
+        "3",
+        "--inject-overrun",
+        "agent/1@500+500:900",
+    ];
+    args.extend_from_slice(extra);
+    let s = run(&args, &dir);
+    report(label, &s);
+    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+    let injected: Vec<&Value> = misses
+        .iter()
+        .filter(|m| {
+            m["task"] == "agent/1" && m["tick"].as_u64().is_some_and(|t| t >= 500 && t % 500 == 0)
+        })
+        .collect();
+    // Every injected tick is a miss of agent 1 …
+    assert_eq!(injected.len(), 5, "[{label}] {injected:?}");
+    // … classified overrun unless the host independently stalled that very tick.
+    let overruns = injected
+        .iter()
+        .filter(|m| m["class"] == "overrun" && m["cause"] == "SlowExecution")
+        .count();
+    println!("[{label}] injected overruns classified overrun: {overruns} of 5");
+    for m in &injected {
+        if m["class"] != "overrun" {
+            assert!(
+                f(&m["wakeup_us"]) + f(&m["stalled_us"]) >= f(&m["lateness_us"]),
+                "[{label}] {m}"
+            );
+        }
+    }
+    assert!(overruns >= 3, "[{label}] {injected:?}");
+    assert!(
+        s["deadline"]["overruns"].as_u64() >= Some(3),
+        "[{label}] plant-level overruns"
+    );
+}
+
+#[test]
+fn an_injected_overrun_is_classified_overrun_threads() {
+    injected_overrun_case("inject threads", &[]);
+}
+
+#[test]
+fn an_injected_overrun_is_classified_overrun_processes() {
+    injected_overrun_case("inject processes", &["--processes"]);
 }

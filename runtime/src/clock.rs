@@ -155,11 +155,11 @@ impl Clock for MonotonicClock {
     }
 }
 
-/// A clock wrapper that adds up the gaps between consecutive [`Clock::now`]
-/// reads beyond the naps it was asked for and [`STALL_THRESHOLD`]: evidence
-/// that the thread did not run (preemption, or a stalled vCPU the guest
-/// cannot see). Between two reads of a polling loop there is at most a nap
-/// and a few µs of work, so a longer gap is time the thread was not running.
+/// A clock wrapper that adds up the gaps longer than [`STALL_THRESHOLD`]
+/// between consecutive [`Clock::now`] reads that do not straddle a nap:
+/// evidence that the thread did not run (preemption, or a stalled vCPU the
+/// guest cannot see). Between two reads of a running polling loop there are
+/// a few µs of work at most, so a longer gap is time the thread lost.
 #[derive(Debug)]
 pub struct GapClock<'a, C> {
     inner: &'a C,
@@ -174,9 +174,15 @@ pub const STALL_THRESHOLD: Nanos = 30_000;
 impl<'a, C: Clock> GapClock<'a, C> {
     /// Starts observing now.
     pub fn new(inner: &'a C) -> Self {
+        Self::since(inner, inner.now())
+    }
+
+    /// Starts observing from `start` (e.g. the frame's wake-up), so a stall
+    /// between then and the first read counts too.
+    pub fn since(inner: &'a C, start: Nanos) -> Self {
         Self {
             inner,
-            last: std::cell::Cell::new(inner.now()),
+            last: std::cell::Cell::new(start),
             napped: std::cell::Cell::new(0),
             stalled: std::cell::Cell::new(0),
         }
@@ -214,9 +220,9 @@ impl<C: Clock> Clock for GapClock<'_, C> {
     }
 
     fn pause(&self, max: Nanos) {
+        self.now();
         self.inner.pause(max);
-        // A nap may overshoot by a wake-up (tens of µs): allow 50 µs on top.
-        self.napped.set(self.napped.get() + max + 50_000);
+        self.napped.set(max.max(1));
     }
 }
 

@@ -66,7 +66,8 @@ impl<'a> Reader<'a> {
     }
 }
 
-fn cause_code(c: MissCause) -> u64 {
+/// A [`MissCause`] as a number (stable across versions of this crate).
+pub fn cause_code(c: MissCause) -> u64 {
     match c {
         MissCause::LateWakeup => 0,
         MissCause::Descheduled => 1,
@@ -75,6 +76,11 @@ fn cause_code(c: MissCause) -> u64 {
         MissCause::Stalled => 4,
         MissCause::UpstreamPreempted => 5,
     }
+}
+
+/// The [`MissCause`] of [`cause_code`]'s number.
+pub fn cause_from_code(code: u64) -> Option<MissCause> {
+    cause_from(code).ok()
 }
 
 fn cause_from(code: u64) -> Result<MissCause, MonitorCodecError> {

@@ -234,9 +234,25 @@ impl<C: Clock> Executor<C> {
     }
 
     /// Runs frames until `limit`, or until the body returns `Break`.
-    pub fn run<F>(&mut self, limit: RunLimit<'_>, mut body: F) -> RunSummary
+    pub fn run<F>(&mut self, limit: RunLimit<'_>, body: F) -> RunSummary
     where
         F: FnMut(&mut FrameCtx<'_, C>) -> ControlFlow<()>,
+    {
+        self.run_with_misses(limit, body, |_, _| {})
+    }
+
+    /// [`Executor::run`], handing every miss to `on_miss` as it is
+    /// classified (e.g. into a telemetry queue: monitors keep only the first
+    /// [`crate::deadline::RECORDED_MISSES`] in detail).
+    pub fn run_with_misses<F, M>(
+        &mut self,
+        limit: RunLimit<'_>,
+        mut body: F,
+        mut on_miss: M,
+    ) -> RunSummary
+    where
+        F: FnMut(&mut FrameCtx<'_, C>) -> ControlFlow<()>,
+        M: FnMut(TaskId, &crate::deadline::Miss),
     {
         let mut summary = RunSummary::default();
         while !limit.done(summary.ticks) {
@@ -292,6 +308,7 @@ impl<C: Clock> Executor<C> {
                 let miss = self.monitors[i].record(&timing);
                 s.missed_previous = miss.is_some();
                 if let Some(m) = miss {
+                    on_miss(i, &m);
                     summary.missed += 1;
                     match m.class {
                         crate::deadline::MissClass::Preempted => summary.preempted += 1,

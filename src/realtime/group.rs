@@ -17,6 +17,7 @@ use armada_agents::NeighbourSample;
 use armada_plant::math::MAX_DOF;
 use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
 use armada_runtime::bus::{BusError, Checked, Expect, Publish, ViolationCounts};
+use armada_runtime::clock::STALL_THRESHOLD;
 use armada_runtime::codec::{MonitorCodecError, Reader};
 use armada_runtime::histogram::{
     HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
@@ -29,7 +30,7 @@ use hdrhistogram::Histogram;
 
 use super::placement::{ExecutorSpec, TaskRef};
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack};
-use crate::record::Record;
+use crate::record::{Record, TaskName};
 use crate::system::{AgentTask, PlantTask, System};
 
 /// Timing settings shared by every executor of a run.
@@ -43,6 +44,68 @@ pub struct Timing {
     pub deadline: Duration,
     /// Sleep to this long before each frame start, then spin.
     pub spin_margin: Duration,
+    /// Test hook: make one task busy for a while in one tick (a real overrun).
+    pub inject: Option<Injection>,
+}
+
+/// A deliberate overrun: `task` computes for `busy` extra in tick `tick`
+/// (and every `every` ticks after it, if set).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Injection {
+    pub task: TaskRef,
+    pub tick: u64,
+    pub every: Option<u64>,
+    pub busy: Duration,
+}
+
+impl Injection {
+    /// Parses `<task>@<tick>[+<every>]:<µs>`, e.g. `agent/1@2000:900` or
+    /// `agent/1@500+500:900`.
+    pub fn parse(s: &str, agents: u32) -> Option<Self> {
+        let (task, rest) = s.split_once('@')?;
+        let (when, us) = rest.split_once(':')?;
+        let (tick, every) = match when.split_once('+') {
+            Some((t, e)) => (
+                t.parse().ok()?,
+                Some(e.parse().ok().filter(|&e: &u64| e > 0)?),
+            ),
+            None => (when.parse().ok()?, None),
+        };
+        Some(Self {
+            task: TaskRef::parse(task, agents)?,
+            tick,
+            every,
+            busy: Duration::from_micros(us.parse().ok()?),
+        })
+    }
+
+    /// The text [`Injection::parse`] reads.
+    pub fn spec(&self) -> String {
+        let every = self.every.map_or(String::new(), |e| format!("+{e}"));
+        format!(
+            "{}@{}{every}:{}",
+            self.task.name(),
+            self.tick,
+            self.busy.as_micros()
+        )
+    }
+
+    fn hits(&self, k: u64) -> bool {
+        k == self.tick
+            || self
+                .every
+                .is_some_and(|e| k > self.tick && (k - self.tick) % e == 0)
+    }
+
+    /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task.
+    fn apply<C: armada_runtime::Clock>(&self, task: TaskRef, k: u64, clock: &C) {
+        if self.task == task && self.hits(k) {
+            let until = clock.now() + self.busy.as_nanos() as u64;
+            while clock.now() < until {
+                std::hint::spin_loop();
+            }
+        }
+    }
 }
 
 /// What an executor measured.
@@ -152,6 +215,23 @@ impl GroupOutcome {
     }
 }
 
+/// Budget of a plant's sample: published this long after the frame start at
+/// the latest. A later sample makes its consumers late (it is their
+/// upstream in the run's miss attribution).
+pub const SAMPLE_BUDGET: Duration = Duration::from_micros(100);
+
+/// How long a message sat unseen while this thread was looking for it
+/// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
+/// stall: the receiver, not the sender, was late. ns.
+fn seen_late(sent_ns: u64, looked_from: u64) -> u64 {
+    let lag = armada_runtime::clock::monotonic_now_abs().saturating_sub(sent_ns.max(looked_from));
+    if sent_ns != 0 && lag > STALL_THRESHOLD {
+        lag
+    } else {
+        0
+    }
+}
+
 fn stream(role: &str, id: u32, s: &str) -> String {
     format!("{role}/{id}/{s}")
 }
@@ -159,6 +239,8 @@ fn stream(role: &str, id: u32, s: &str) -> String {
 struct PlantPorts<const N: usize> {
     task: PlantTask<N>,
     id: TaskId,
+    /// The sample's own monitor (`sample/<i>`): wake-up → measurement published.
+    sample_id: TaskId,
     out: IpcPublisher<Measurement>,
     cmd: Checked<Command, IpcSubscriber<Command>>,
     sender: u32,
@@ -219,9 +301,11 @@ pub fn run_group<const N: usize>(
                 } else {
                     stream("agent", i, "command")
                 };
+                names.push(format!("sample/{i}"));
                 plants.push(PlantPorts {
                     task: system.plants[i as usize].clone(),
                     id,
+                    sample_id: names.len() - 1,
                     out: bus.publisher(&stream("plant", i, "measurement"))?,
                     cmd: Checked::new(bus.subscriber(&cmd_stream)?),
                     sender,
@@ -283,7 +367,12 @@ pub fn run_group<const N: usize>(
     };
     let mut ex = Executor::new(clock, 0, timing.period);
     for n in &names {
-        ex.add_task(n, timing.deadline);
+        let budget = if n.starts_with("sample/") {
+            SAMPLE_BUDGET
+        } else {
+            timing.deadline
+        };
+        ex.add_task(n, budget);
     }
     let mut frame = new_histogram();
     let mut held_inputs = 0u64;
@@ -291,135 +380,179 @@ pub fn run_group<const N: usize>(
     let period_s = timing.period.as_secs_f64();
     let _ = period_s;
 
-    let summary = ex.run(RunLimit::Ticks(ticks), |ctx| {
-        let k = ctx.tick();
-        if k >= stop_at.load(Ordering::Relaxed) {
-            return ControlFlow::Break(());
-        }
-        // Waits poll through `gc`, which notices if this thread stops running.
-        let clock = *ctx.clock();
-        let gc = GapClock::new(&clock);
-        let result: Result<(), BusError> = (|| {
-            for p in plants.iter_mut() {
-                ctx.begin(p.id);
-                p.out.publish(&p.task.measure(k))?;
+    let task_names: Vec<TaskName> = names.iter().filter_map(|n| TaskName::parse(n)).collect();
+    let summary = ex.run_with_misses(
+        RunLimit::Ticks(ticks),
+        |ctx| {
+            let k = ctx.tick();
+            if k >= stop_at.load(Ordering::Relaxed) {
+                return ControlFlow::Break(());
             }
-            for c in control.iter_mut() {
-                match c {
-                    Control::Leader(l) => {
-                        ctx.begin(l.id);
-                        let until = ctx.deadline(l.id);
-                        let m = l.meas.wait(&Expect::new(0, k).with_dof(dof), until, &gc)?;
-                        let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
-                            held_inputs += 1;
+            // Waits poll through `gc`, which notices if this thread stops running.
+            let clock = *ctx.clock();
+            let gc = GapClock::since(&clock, ctx.woke_at());
+            let result: Result<(), BusError> = (|| {
+                for p in plants.iter_mut() {
+                    ctx.begin(p.id);
+                    ctx.begin(p.sample_id);
+                    p.out.publish(&p.task.measure(k).sent_now())?;
+                    ctx.note_stall(p.sample_id, gc.stalled());
+                    ctx.end(p.sample_id);
+                }
+                for c in control.iter_mut() {
+                    match c {
+                        Control::Leader(l) => {
+                            ctx.begin(l.id);
+                            let looked_from = armada_runtime::clock::monotonic_now_abs();
+                            let until = ctx.deadline(l.id);
+                            let m =
+                                l.meas
+                                    .wait_exact(&Expect::new(0, k).with_dof(dof), until, &gc)?;
+                            let Some(m) = m else {
+                                // The input never came: its producer decides the class.
+                                held_inputs += 1;
+                                ctx.inputs_ready(l.id);
+                                ctx.end(l.id);
+                                continue;
+                            };
                             ctx.inputs_ready(l.id);
-                            ctx.note_stall(l.id, gc.stalled());
+                            let lag = seen_late(m.sent_ns, looked_from);
+                            let (state, command) = system.leader.step(&m);
+                            l.state.publish(&state.sent_now())?;
+                            l.cmd.publish(&command.sent_now())?;
+                            ctx.note_stall(l.id, gc.stalled() + lag);
                             ctx.end(l.id);
-                            continue;
-                        };
-                        ctx.inputs_ready(l.id);
-                        let (state, command) = system.leader.step(&m.value);
-                        l.state.publish(&state)?;
-                        l.cmd.publish(&command)?;
-                        ctx.note_stall(l.id, gc.stalled());
-                        ctx.end(l.id);
-                    }
-                    Control::Agent(a) => {
-                        ctx.begin(a.id);
-                        let until = ctx.deadline(a.id);
-                        let me = a.task.id;
-                        let m = a.meas.wait(&Expect::new(me, k).with_dof(dof), until, &gc)?;
-                        let Some(m) = m.filter(|m| m.fresh && m.value.tick == k) else {
-                            // No sample: no command this tick (the plant holds the last one).
-                            held_inputs += 1;
-                            ctx.inputs_ready(a.id);
-                            ctx.note_stall(a.id, gc.stalled());
-                            ctx.end(a.id);
-                            records.try_send(a.last.at_tick(k));
-                            continue;
-                        };
-                        let need = NeighbourSample::<N>::needed_tick(a.task.exchange(), k);
-                        let mut fresh = true;
-                        let mut leader = None;
-                        if let (Some(sub), Some(t)) = (a.leader.as_mut(), need) {
-                            let r = sub.wait(&Expect::new(0, t).with_dof(dof), until, &gc)?;
-                            fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
-                            leader = r.map(|r| r.value);
                         }
-                        if let Some(t) = need {
-                            for ((j, sub), slot) in a.neighbours.iter_mut().zip(a.inputs.iter_mut())
-                            {
-                                let r = sub.wait(
-                                    &Expect::new(*j, t).with_dof(dof),
-                                    until,
-                                    ctx.clock(),
-                                )?;
-                                fresh &= r.is_some_and(|r| r.fresh && r.value.tick == t);
-                                if let Some(r) = r {
-                                    *slot = r.value;
+                        Control::Agent(a) => {
+                            ctx.begin(a.id);
+                            let looked_from = armada_runtime::clock::monotonic_now_abs();
+                            let until = ctx.deadline(a.id);
+                            let me = a.task.id;
+                            let m =
+                                a.meas
+                                    .wait_exact(&Expect::new(me, k).with_dof(dof), until, &gc)?;
+                            let Some(m) = m else {
+                                // No sample: no command this tick (the plant holds the last one).
+                                held_inputs += 1;
+                                ctx.inputs_ready(a.id);
+                                ctx.end(a.id);
+                                records.try_send(a.last.at_tick(k));
+                                continue;
+                            };
+                            let need = NeighbourSample::<N>::needed_tick(a.task.exchange(), k);
+                            let mut lag = seen_late(m.sent_ns, looked_from);
+                            let mut fresh = true;
+                            let mut leader = None;
+                            if let (Some(sub), Some(t)) = (a.leader.as_mut(), need) {
+                                let r =
+                                    sub.wait_exact(&Expect::new(0, t).with_dof(dof), until, &gc)?;
+                                fresh &= r.is_some();
+                                if t == k {
+                                    lag =
+                                        lag.max(r.map_or(0, |r| seen_late(r.sent_ns, looked_from)));
+                                }
+                                leader = r.or(sub.last_good().copied());
+                            }
+                            if let Some(t) = need {
+                                for ((j, sub), slot) in
+                                    a.neighbours.iter_mut().zip(a.inputs.iter_mut())
+                                {
+                                    let r = sub.wait_exact(
+                                        &Expect::new(*j, t).with_dof(dof),
+                                        until,
+                                        &gc,
+                                    )?;
+                                    fresh &= r.is_some();
+                                    if t == k {
+                                        lag = lag.max(
+                                            r.map_or(0, |r| seen_late(r.sent_ns, looked_from)),
+                                        );
+                                    }
+                                    if let Some(r) = r.or(sub.last_good().copied()) {
+                                        *slot = r;
+                                    }
                                 }
                             }
+                            if !fresh {
+                                held_inputs += 1;
+                            }
+                            ctx.inputs_ready(a.id);
+                            let stalled_waiting = gc.stalled();
+                            let (command, state, out) = a.task.step(&m, leader.as_ref(), &a.inputs);
+                            if let Some(inj) = &timing.inject {
+                                inj.apply(TaskRef::Agent(me), k, &gc);
+                            }
+                            a.cmd.publish(&command.sent_now())?;
+                            a.state.publish(&state.sent_now())?;
+                            // Stalls while waiting count only if the inputs came
+                            // (else the producer decides); stalls computing always count.
+                            let stalled = gc.stalled();
+                            let own = if fresh {
+                                stalled + lag
+                            } else {
+                                stalled - stalled_waiting
+                            };
+                            ctx.note_stall(a.id, own);
+                            ctx.end(a.id);
+                            a.last = Record::Agent {
+                                tick: k,
+                                agent: me,
+                                tau_c: pack(&out.tau_c),
+                                theta: pack(&out.theta),
+                                e_a: pack(&out.e_a),
+                            };
+                            records.try_send(a.last);
                         }
-                        if !fresh {
-                            held_inputs += 1;
-                        }
-                        ctx.inputs_ready(a.id);
-                        let (command, state, out) =
-                            a.task.step(&m.value, leader.as_ref(), &a.inputs);
-                        a.cmd.publish(&command)?;
-                        a.state.publish(&state)?;
-                        ctx.note_stall(a.id, gc.stalled());
-                        ctx.end(a.id);
-                        a.last = Record::Agent {
-                            tick: k,
-                            agent: me,
-                            tau_c: pack(&out.tau_c),
-                            theta: pack(&out.theta),
-                            e_a: pack(&out.e_a),
-                        };
-                        records.try_send(a.last);
                     }
                 }
-            }
-            let mut last = 0;
-            for p in plants.iter_mut() {
-                let until = ctx.deadline(p.id);
-                let r = p.cmd.wait(
-                    &Expect::new(p.sender, k).with_dof(N as u32),
-                    until,
-                    ctx.clock(),
-                )?;
-                match r {
-                    Some(r) if r.fresh && r.value.tick == k => p.held = r.value,
-                    _ => held_inputs += 1, // hold the last command
+                let mut last = 0;
+                for p in plants.iter_mut() {
+                    let until = ctx.deadline(p.id);
+                    let looked_from = armada_runtime::clock::monotonic_now_abs();
+                    let r =
+                        p.cmd
+                            .wait_exact(&Expect::new(p.sender, k).with_dof(dof), until, &gc)?;
+                    match r {
+                        Some(r) => {
+                            p.held = r;
+                            let lag = seen_late(r.sent_ns, looked_from);
+                            ctx.note_stall(p.id, gc.stalled() + lag);
+                        }
+                        _ => held_inputs += 1, // hold the last command
+                    }
+                    ctx.inputs_ready(p.id);
+                    ctx.end(p.id);
+                    last = ctx.now();
+                    let m = p.task.measure(k);
+                    let applied = p.task.apply(&p.held);
+                    records.try_send(Record::Plant {
+                        tick: k,
+                        arm: p.task.id,
+                        q: m.q,
+                        dq: m.dq,
+                        tau: pack(&applied),
+                    });
                 }
-                ctx.inputs_ready(p.id);
-                ctx.note_stall(p.id, gc.stalled());
-                ctx.end(p.id);
-                last = ctx.now();
-                let m = p.task.measure(k);
-                let applied = p.task.apply(&p.held);
-                records.try_send(Record::Plant {
-                    tick: k,
-                    arm: p.task.id,
-                    q: m.q,
-                    dq: m.dq,
-                    tau: pack(&applied),
-                });
+                if !plants.is_empty() {
+                    frame.saturating_record(last.saturating_sub(ctx.frame_start()));
+                }
+                Ok(())
+            })();
+            match result {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(e) => {
+                    bus_error = Some(e);
+                    ControlFlow::Break(())
+                }
             }
-            if !plants.is_empty() {
-                frame.saturating_record(last.saturating_sub(ctx.frame_start()));
+        },
+        |i, miss| {
+            // Every miss goes to the writer (the monitors keep only the first ones).
+            if let Some(&task) = task_names.get(i) {
+                records.try_send(Record::Miss { task, miss: *miss });
             }
-            Ok(())
-        })();
-        match result {
-            Ok(()) => ControlFlow::Continue(()),
-            Err(e) => {
-                bus_error = Some(e);
-                ControlFlow::Break(())
-            }
-        }
-    });
+        },
+    );
     if let Some(e) = bus_error {
         return Err(e);
     }

@@ -18,7 +18,7 @@ use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
-pub use group::{GroupOutcome, Timing, run_group};
+pub use group::{GroupOutcome, Injection, Timing, run_group};
 pub use placement::{ExecutorSpec, Placement, PlacementError, TaskRef};
 
 use crate::output::{self, OutputError};
@@ -50,6 +50,8 @@ pub struct RunConfig {
     pub scenario_toml: String,
     /// The `armada` binary that runs task processes (default: this executable).
     pub task_exe: Option<PathBuf>,
+    /// Test hook: a deliberate overrun (`--inject-overrun`).
+    pub inject: Option<Injection>,
 }
 
 impl RunConfig {
@@ -67,6 +69,7 @@ impl RunConfig {
             status: false,
             scenario_toml,
             task_exe: None,
+            inject: None,
         }
     }
 
@@ -146,6 +149,7 @@ impl DofVisitor for Threads<'_> {
             period: cfg.period(),
             deadline: cfg.deadline,
             spin_margin: cfg.spin_margin,
+            inject: cfg.inject,
         };
         let outcomes = std::thread::scope(|scope| {
             let mut handles = Vec::new();
@@ -309,8 +313,9 @@ pub(crate) fn finish(
     baseline: &hdrhistogram::Histogram<u64>,
     rt: &[String],
 ) -> Result<Summary, RunError> {
+    let misses = recorder.misses().to_vec();
     let mut summary = recorder.finish(s)?;
-    summary.deadline = Some(report::deadline_json(s, groups, baseline, rt));
+    summary.deadline = Some(report::deadline_json(s, groups, &misses, baseline, rt));
     report::write_deadline_files(dir, groups, baseline, (s.period * 1e6).round() as u64)?;
     output::write_summary(dir, &summary)?;
     Ok(summary)

@@ -47,6 +47,8 @@ pub struct TaskArgs {
     pub rt: RtMode,
     pub deadline: Duration,
     pub spin_margin: Duration,
+    /// `<task>@<tick>:<µs>` (see [`super::Injection::parse`]).
+    pub inject: Option<String>,
 }
 
 fn groups_dir(dir: &Path) -> PathBuf {
@@ -109,6 +111,9 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 .arg(cfg.spin_margin.as_nanos().to_string());
             if let Some(c) = e.cpu {
                 cmd.arg("--cpu").arg(c.to_string());
+            }
+            if let Some(inj) = &cfg.inject {
+                cmd.arg("--inject").arg(inj.spec());
             }
             let mut child = cmd
                 .stdin(Stdio::piped())
@@ -327,11 +332,19 @@ impl DofVisitor for Task<'_> {
             executor: a.executor.clone(),
             reason: e.to_string(),
         })?;
+        let inject = match &a.inject {
+            Some(t) => Some(
+                super::Injection::parse(t, n)
+                    .ok_or_else(|| RunError::Process(format!("--inject: cannot parse {t:?}")))?,
+            ),
+            None => None,
+        };
         let timing = Timing {
             t0_abs: 0,
             period: Duration::from_secs_f64(s.period),
             deadline: a.deadline,
             spin_margin: a.spin_margin,
+            inject,
         };
         std::thread::scope(|scope| -> Result<(), RunError> {
             let stop_ref = &stop_at;

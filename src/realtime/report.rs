@@ -15,6 +15,7 @@ use serde_json::{Value, json};
 
 use super::group::GroupOutcome;
 use crate::output::OutputError;
+use crate::record::TaskName;
 use crate::scenario::Scenario;
 
 fn pct(h: &Histogram<u64>) -> Value {
@@ -31,8 +32,8 @@ fn metrics(m: &TaskMonitor) -> [(&'static str, &Histogram<u64>); 4] {
     ]
 }
 
-/// Run-level deadline totals: a tick is missed when a command reached its
-/// plant after the deadline, so the totals count plant-task misses.
+/// Run-level deadline totals, in ticks: a tick is missed when a command
+/// reached its plant after the deadline.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DeadlineTotals {
     pub ticks: u64,
@@ -51,12 +52,14 @@ fn upstream(s: &Scenario, task: &str) -> HashSet<String> {
     let direct = |t: &str| -> Vec<String> {
         let (role, id) = t.split_once('/').unwrap_or((t, "0"));
         let id: usize = id.parse().unwrap_or(0);
+        // A plant's sample (`sample/<i>`) feeds its agent; the agent's
+        // command feeds the plant (`plant/<i>`, the command's arrival).
         match role {
             "plant" if id == 0 => vec!["leader/0".into()],
             "plant" => vec![format!("agent/{id}")],
-            "leader" => vec!["plant/0".into()],
+            "leader" => vec!["sample/0".into()],
             "agent" if (1..=s.agent_count()).contains(&id) => {
-                let mut v = vec![format!("plant/{id}")];
+                let mut v = vec![format!("sample/{id}")];
                 if s.graph.pinning(id - 1) > 0.0 {
                     v.push("leader/0".into());
                 }
@@ -89,17 +92,18 @@ fn upstream(s: &Scenario, task: &str) -> HashSet<String> {
 pub fn joined_misses(
     s: &Scenario,
     groups: &[GroupOutcome],
+    recorded: &[(TaskName, Miss)],
 ) -> (Vec<(String, Miss)>, DeadlineTotals) {
     let mut t = DeadlineTotals::default();
-    let mut all = Vec::new();
     for g in groups {
         t.ticks = t.ticks.max(g.summary.ticks);
         for m in &g.monitors {
             t.task_misses += m.missed();
-            t.truncated |= m.missed() > m.first_misses().len() as u64;
-            all.extend(m.first_misses().iter().map(|x| (m.name().to_owned(), *x)));
         }
     }
+    // Misses travel with the records; a full queue drops them, never blocks.
+    t.truncated = (recorded.len() as u64) < t.task_misses;
+    let mut all: Vec<(String, Miss)> = recorded.iter().map(|(n, m)| (n.to_string(), *m)).collect();
     let preempted: HashSet<(String, u64)> = all
         .iter()
         .filter(|(_, m)| m.class == MissClass::Preempted)
@@ -122,19 +126,22 @@ pub fn joined_misses(
     if t.truncated {
         for g in groups {
             for m in g.monitors.iter().filter(|m| m.name().starts_with("plant/")) {
+                // Without every miss, classes come from the monitors' own counters.
                 t.missed += m.missed();
                 t.preempted += m.preempted();
                 t.overruns += m.overruns();
             }
         }
     } else {
+        // A tick is missed when any command reached its plant late; it is an
+        // overrun if any of those late arrivals is one.
+        let mut ticks: std::collections::BTreeMap<u64, bool> = std::collections::BTreeMap::new();
         for (_, m) in all.iter().filter(|(n, _)| n.starts_with("plant/")) {
-            t.missed += 1;
-            match m.class {
-                MissClass::Preempted => t.preempted += 1,
-                MissClass::Overrun => t.overruns += 1,
-            }
+            *ticks.entry(m.tick).or_insert(false) |= m.class == MissClass::Overrun;
         }
+        t.missed = ticks.len() as u64;
+        t.overruns = ticks.values().filter(|&&o| o).count() as u64;
+        t.preempted = t.missed - t.overruns;
     }
     (all, t)
 }
@@ -143,10 +150,11 @@ pub fn joined_misses(
 pub fn deadline_json(
     s: &Scenario,
     groups: &[GroupOutcome],
+    recorded: &[(TaskName, Miss)],
     baseline: &Histogram<u64>,
     rt: &[String],
 ) -> Value {
-    let (joined, t) = joined_misses(s, groups);
+    let (joined, t) = joined_misses(s, groups, recorded);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
     let mut frames = serde_json::Map::new();

@@ -84,6 +84,10 @@ pub struct RunArgs {
     /// Print the summary as JSON on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Test hook: make an agent compute for extra µs in one tick, a real
+    /// overrun: `agent/<i>@<tick>:<µs>`.
+    #[arg(long, value_name = "SPEC", hide = true)]
+    pub inject_overrun: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -107,4 +111,6 @@ pub struct TaskCliArgs {
     pub deadline_ns: u64,
     #[arg(long)]
     pub spin_ns: u64,
+    #[arg(long)]
+    pub inject: Option<String>,
 }

@@ -158,6 +158,8 @@ pub struct Received<T> {
 #[derive(Debug)]
 pub struct Checked<T, S> {
     inner: S,
+    /// A valid message newer than the tick asked for, kept for its own tick.
+    ahead: Option<T>,
     last_good: Option<T>,
     counts: ViolationCounts,
     last_violation: Option<Violation>,
@@ -168,6 +170,7 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
     pub fn new(inner: S) -> Self {
         Self {
             inner,
+            ahead: None,
             last_good: None,
             counts: ViolationCounts::default(),
             last_violation: None,
@@ -242,6 +245,43 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
             self.counts.missing += 1;
         }
         Ok(self.judge(m, expect))
+    }
+
+    /// Waits (bounded by `until`) for the message of exactly tick
+    /// `expect.min_tick`: older ones are dropped, and a newer one (the
+    /// sender ran ahead while this receiver was late) ends the wait and is
+    /// kept for its own tick instead of being lost. `Some` only for a fresh,
+    /// valid message of that tick; otherwise the tick is counted `missing`.
+    pub fn wait_exact<C: Clock>(
+        &mut self,
+        expect: &Expect,
+        until: Nanos,
+        clock: &C,
+    ) -> Result<Option<T>, BusError> {
+        let tick = expect.min_tick;
+        if let Some(a) = self.ahead {
+            if a.tick() > tick {
+                self.counts.missing += 1;
+                return Ok(None);
+            }
+            self.ahead = None;
+            if a.tick() == tick {
+                return Ok(Some(a));
+            }
+        }
+        let m = self.inner.wait_for(|m| m.tick() >= tick, until, clock)?;
+        if m.is_none() {
+            self.counts.missing += 1;
+        }
+        match self.judge(m, expect) {
+            Some(r) if r.fresh && r.value.tick() == tick => Ok(Some(r.value)),
+            Some(r) if r.fresh && r.value.tick() > tick => {
+                self.ahead = Some(r.value);
+                self.counts.missing += 1;
+                Ok(None)
+            }
+            _ => Ok(None),
+        }
     }
 
     /// The last good value.

@@ -24,6 +24,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if until_signal {
         cfg.ticks = None;
     }
+    if let Some(spec) = &args.inject_overrun {
+        let n = cfg.scenario.agent_count() as u32;
+        cfg.inject = Some(
+            armada::realtime::Injection::parse(spec, n).with_context(|| {
+                format!("--inject-overrun {spec:?}: expected agent/<i>@<tick>:<µs>")
+            })?,
+        );
+    }
     if let Some(p) = &args.placement {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read placement {}", p.display()))?;

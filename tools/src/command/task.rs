@@ -18,6 +18,7 @@ pub fn run(a: &TaskCliArgs) -> Result<()> {
         rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
         deadline: Duration::from_nanos(a.deadline_ns),
         spin_margin: Duration::from_nanos(a.spin_ns),
+        inject: a.inject.clone(),
     };
     task_main(&args)?;
     Ok(())
