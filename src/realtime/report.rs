@@ -244,7 +244,11 @@ pub fn write_deadline_files(
             index += 1;
         }
         if !g.frame.is_empty() {
-            write(format!("frame-{}.hgrm", g.name), &g.frame)?;
+            let frames = d.join("frame");
+            fs::create_dir_all(&frames).map_err(OutputError::at(&frames))?;
+            let path = frames.join(format!("{}.hgrm", g.name));
+            let mut f = fs::File::create(&path).map_err(OutputError::at(&path))?;
+            write_hgrm(&g.frame, &mut f).map_err(OutputError::at(&path))?;
         }
     }
     write("host_baseline-wakeup.hgrm".into(), baseline)?;

@@ -113,11 +113,16 @@ fn deadline_tables(out: &mut String, summary: &Summary) {
 }
 
 fn misses(out: &mut String, summary: &Summary) {
-    if summary.misses.is_empty() {
+    // A real-time run lists its misses under `deadline`; older files at the top.
+    let list = match &summary.deadline {
+        Some(d) if !d.misses.is_empty() => &d.misses,
+        _ => &summary.misses,
+    };
+    if list.is_empty() {
         return;
     }
-    let _ = writeln!(out, "## Missed deadlines ({})\n", summary.misses.len());
-    for m in summary.misses.iter().take(MAX_MISSES_LISTED) {
+    let _ = writeln!(out, "## Missed deadlines ({})\n", list.len());
+    for m in list.iter().take(MAX_MISSES_LISTED) {
         let tick = m.tick.map_or_else(|| "?".into(), |t| t.to_string());
         let task = m.task.as_deref().unwrap_or("?");
         let class = m
@@ -131,12 +136,8 @@ fn misses(out: &mut String, summary: &Summary) {
             .unwrap_or_default();
         let _ = writeln!(out, "- tick {tick}: `{task}`{class}{late}");
     }
-    if summary.misses.len() > MAX_MISSES_LISTED {
-        let _ = writeln!(
-            out,
-            "- … and {} more",
-            summary.misses.len() - MAX_MISSES_LISTED
-        );
+    if list.len() > MAX_MISSES_LISTED {
+        let _ = writeln!(out, "- … and {} more", list.len() - MAX_MISSES_LISTED);
     }
     out.push('\n');
 }

@@ -53,9 +53,33 @@ pub(crate) struct Deadline {
     pub missed: Option<u64>,
     pub preempted: Option<u64>,
     pub overruns: Option<u64>,
-    /// task → metric → percentiles.
+    /// task → metric → percentiles (non-histogram fields of a task, such
+    /// as its miss counters, are skipped).
+    #[serde(deserialize_with = "percentile_tasks")]
     pub tasks: BTreeMap<String, BTreeMap<String, Percentiles>>,
+    /// Every classified miss of a real-time run.
+    pub misses: Vec<Miss>,
     pub host_baseline: Option<Percentiles>,
+}
+
+fn percentile_tasks<'de, D>(
+    d: D,
+) -> Result<BTreeMap<String, BTreeMap<String, Percentiles>>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    let raw: BTreeMap<String, BTreeMap<String, serde_json::Value>> = BTreeMap::deserialize(d)?;
+    Ok(raw
+        .into_iter()
+        .map(|(task, metrics)| {
+            let metrics = metrics
+                .into_iter()
+                .filter(|(_, v)| v.get("p50_us").is_some())
+                .filter_map(|(m, v)| serde_json::from_value(v).ok().map(|p| (m, p)))
+                .collect();
+            (task, metrics)
+        })
+        .collect())
 }
 
 /// Latency percentiles [µs].
