@@ -39,6 +39,11 @@ pub trait Clock {
         true
     }
 
+    /// CLOCK_MONOTONIC ns of this clock's zero (0 for clocks not tied to it).
+    fn epoch_offset(&self) -> u64 {
+        0
+    }
+
     /// Gives the CPU away for at most `max` ns (a bounded nap inside a polling
     /// loop, so that a producer on the same core can run). The default only
     /// hints the CPU.
@@ -130,6 +135,10 @@ impl Clock for MonotonicClock {
         monotonic_now_abs().saturating_sub(self.epoch_abs)
     }
 
+    fn epoch_offset(&self) -> u64 {
+        self.epoch_abs
+    }
+
     fn sleep_until(&mut self, deadline: Nanos) -> Wake {
         let target = self.epoch_abs.saturating_add(deadline);
         let sleep_to = target.saturating_sub(self.margin);
@@ -186,6 +195,13 @@ impl<'a, C: Clock> GapClock<'a, C> {
             napped: std::cell::Cell::new(0),
             stalled: std::cell::Cell::new(0),
         }
+    }
+
+    /// The absolute CLOCK_MONOTONIC time of this clock's reading `t`, if
+    /// the wrapped clock is a [`MonotonicClock`]-like clock whose epoch is
+    /// known; otherwise `t`.
+    pub fn epoch_abs(&self, t: Nanos) -> u64 {
+        t.saturating_add(self.inner.epoch_offset())
     }
 
     /// Total stalled time since [`GapClock::new`], ns.

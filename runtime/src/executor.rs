@@ -146,6 +146,14 @@ impl<C: Clock> FrameCtx<'_, C> {
     /// `task` has published its output.
     pub fn end(&mut self, task: TaskId) {
         let now = self.clock.now();
+        self.end_at(task, now);
+    }
+
+    /// `task`'s output took effect at `at` (clock ns, not after now): e.g.
+    /// a command reached its plant when it was published into shared memory,
+    /// even if the plant's thread looked a little later.
+    pub fn end_at(&mut self, task: TaskId, at: Nanos) {
+        let now = at.min(self.clock.now());
         let (cpu, switches) = if self.evidence {
             (thread_cpu_time(), involuntary_context_switches())
         } else {

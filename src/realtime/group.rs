@@ -15,8 +15,11 @@ use std::time::Duration;
 
 use armada_agents::NeighbourSample;
 use armada_plant::math::MAX_DOF;
+use armada_runtime::Clock as _;
 use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
-use armada_runtime::bus::{BusError, Checked, Expect, Publish, ViolationCounts};
+use armada_runtime::bus::{
+    BusError, Checked, Expect, Publish, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS,
+};
 use armada_runtime::clock::STALL_THRESHOLD;
 use armada_runtime::codec::{MonitorCodecError, Reader};
 use armada_runtime::histogram::{
@@ -94,7 +97,7 @@ impl Injection {
         k == self.tick
             || self
                 .every
-                .is_some_and(|e| k > self.tick && (k - self.tick) % e == 0)
+                .is_some_and(|e| k > self.tick && (k - self.tick).is_multiple_of(e))
     }
 
     /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task.
@@ -218,7 +221,7 @@ impl GroupOutcome {
 /// Budget of a plant's sample: published this long after the frame start at
 /// the latest. A later sample makes its consumers late (it is their
 /// upstream in the run's miss attribution).
-pub const SAMPLE_BUDGET: Duration = Duration::from_micros(100);
+pub const SAMPLE_BUDGET: Duration = Duration::from_micros(300);
 
 /// How long a message sat unseen while this thread was looking for it
 /// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
@@ -245,6 +248,23 @@ struct PlantPorts<const N: usize> {
     cmd: Checked<Command, IpcSubscriber<Command>>,
     sender: u32,
     held: Command,
+    /// Whether this tick's command has been taken.
+    done: bool,
+}
+
+impl<const N: usize> PlantPorts<N> {
+    /// Holds `self.held` over the tick and records the row's plant part.
+    fn apply_and_record(&mut self, k: u64, records: &TelemetrySender<Record>) {
+        let m = self.task.measure(k);
+        let applied = self.task.apply(&self.held);
+        records.try_send(Record::Plant {
+            tick: k,
+            arm: self.task.id,
+            q: m.q,
+            dq: m.dq,
+            tau: pack(&applied),
+        });
+    }
 }
 
 struct LeaderPorts {
@@ -315,6 +335,7 @@ pub fn run_group<const N: usize>(
                         dof,
                         ..Default::default()
                     },
+                    done: false,
                 });
             }
             TaskRef::Leader => control.push(Control::Leader(Box::new(LeaderPorts {
@@ -505,33 +526,60 @@ pub fn run_group<const N: usize>(
                         }
                     }
                 }
+                // Commands are taken in arrival order, not plant order, so a
+                // late command does not make the others look late.
                 let mut last = 0;
+                let phase_start = gc.now();
+                let mut left = plants.len();
                 for p in plants.iter_mut() {
-                    let until = ctx.deadline(p.id);
-                    let looked_from = armada_runtime::clock::monotonic_now_abs();
-                    let r =
-                        p.cmd
-                            .wait_exact(&Expect::new(p.sender, k).with_dof(dof), until, &gc)?;
-                    match r {
-                        Some(r) => {
-                            p.held = r;
-                            let lag = seen_late(r.sent_ns, looked_from);
-                            ctx.note_stall(p.id, gc.stalled() + lag);
-                        }
-                        _ => held_inputs += 1, // hold the last command
+                    p.done = false;
+                }
+                loop {
+                    for p in plants.iter_mut().filter(|p| !p.done) {
+                        let expect = Expect::new(p.sender, k).with_dof(dof);
+                        let Some(c) = p.cmd.try_exact(&expect)? else {
+                            continue;
+                        };
+                        p.held = c;
+                        p.done = true;
+                        left -= 1;
+                        // The command reached the plant when it was published.
+                        let arrived = c.sent_ns.saturating_sub(gc.epoch_abs(0)).max(phase_start);
+                        ctx.inputs_ready(p.id);
+                        ctx.end_at(p.id, arrived);
+                        last = last.max(arrived);
+                        p.apply_and_record(k, records);
                     }
-                    ctx.inputs_ready(p.id);
-                    ctx.end(p.id);
-                    last = ctx.now();
-                    let m = p.task.measure(k);
-                    let applied = p.task.apply(&p.held);
-                    records.try_send(Record::Plant {
-                        tick: k,
-                        arm: p.task.id,
-                        q: m.q,
-                        dq: m.dq,
-                        tau: pack(&applied),
-                    });
+                    let now = gc.now();
+                    // All plants share the frame deadline.
+                    let until = plants.first().map_or(now, |p| ctx.deadline(p.id));
+                    if left == 0 || now >= until {
+                        break;
+                    }
+                    if now - phase_start < WAIT_SPIN_NS {
+                        std::hint::spin_loop();
+                    } else {
+                        gc.pause((until - now).min(WAIT_NAP_NS));
+                    }
+                }
+                for p in plants.iter_mut().filter(|p| !p.done) {
+                    let expect = Expect::new(p.sender, k).with_dof(dof);
+                    if let Some(c) = p.cmd.try_exact(&expect)? {
+                        // Published around the deadline: late if after it.
+                        p.held = c;
+                        let arrived = c.sent_ns.saturating_sub(gc.epoch_abs(0)).max(phase_start);
+                        ctx.inputs_ready(p.id);
+                        ctx.end_at(p.id, arrived);
+                        last = last.max(arrived);
+                    } else {
+                        // No command in time: hold the last one (the miss policy).
+                        held_inputs += 1;
+                        p.cmd.count_missing();
+                        ctx.inputs_ready(p.id);
+                        ctx.end(p.id);
+                        last = ctx.now();
+                    }
+                    p.apply_and_record(k, records);
                 }
                 if !plants.is_empty() {
                     frame.saturating_record(last.saturating_sub(ctx.frame_start()));

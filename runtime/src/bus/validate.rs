@@ -284,6 +284,40 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
         }
     }
 
+    /// Non-blocking [`Checked::wait_exact`]: the message of exactly tick
+    /// `expect.min_tick` if it is here now. Does not count a miss.
+    pub fn try_exact(&mut self, expect: &Expect) -> Result<Option<T>, BusError> {
+        let tick = expect.min_tick;
+        if let Some(a) = self.ahead {
+            if a.tick() > tick {
+                return Ok(None);
+            }
+            self.ahead = None;
+            if a.tick() == tick {
+                return Ok(Some(a));
+            }
+        }
+        while let Some(m) = self.inner.try_recv()? {
+            if m.tick() < tick {
+                continue;
+            }
+            match self.judge(Some(m), expect) {
+                Some(r) if r.fresh && r.value.tick() == tick => return Ok(Some(r.value)),
+                Some(r) if r.fresh && r.value.tick() > tick => {
+                    self.ahead = Some(r.value);
+                    return Ok(None);
+                }
+                _ => {}
+            }
+        }
+        Ok(None)
+    }
+
+    /// Counts a tick whose message never came (after [`Checked::try_exact`] polling).
+    pub fn count_missing(&mut self) {
+        self.counts.missing += 1;
+    }
+
     /// The last good value.
     pub fn last_good(&self) -> Option<&T> {
         self.last_good.as_ref()
