@@ -22,25 +22,53 @@ pub struct BaselineReport {
     pub ticks: u64,
     /// What the baseline thread was granted.
     pub granted: RtGranted,
+    /// Host stalls: windows `[planned, woke)` (CLOCK_MONOTONIC ns) in which
+    /// the bare loop woke more than [`STALL_LATENCY`] late; the first
+    /// [`MAX_STALLS`] of them.
+    pub stalls: Vec<(u64, u64)>,
+}
+
+/// A baseline wake-up later than this is recorded as a host stall window, ns.
+pub const STALL_LATENCY: u64 = 200_000;
+/// Stall windows kept (preallocated).
+pub const MAX_STALLS: usize = 1 << 16;
+
+impl BaselineReport {
+    /// Whether the host stalled the baseline for at least `min_len` ns in a
+    /// window overlapping `[from, to]`.
+    pub fn stalled_within(&self, from: u64, to: u64, min_len: u64) -> bool {
+        self.stalls
+            .iter()
+            .any(|&(a, b)| a <= to && b >= from && b - a >= min_len)
+    }
 }
 
 fn baseline_loop(
     period: Duration,
     first_wake_abs: Option<u64>,
     mut done: impl FnMut(u64) -> bool,
-) -> (Histogram<u64>, u64) {
+) -> (Histogram<u64>, u64, Vec<(u64, u64)>) {
     let mut h = new_histogram();
+    let mut stalls = Vec::with_capacity(MAX_STALLS);
     let period = period.as_nanos() as u64;
     let mut next = first_wake_abs.unwrap_or_else(|| monotonic_now_abs() + period);
     let mut ticks = 0;
     while !done(ticks) {
         sleep_until_abs(next);
         let now = monotonic_now_abs();
-        h.saturating_record(now.saturating_sub(next));
+        let late = now.saturating_sub(next);
+        h.saturating_record(late);
+        if late > STALL_LATENCY && stalls.len() < MAX_STALLS {
+            stalls.push((next, now));
+        }
         ticks += 1;
         next += period;
+        // After a stall, resume the grid instead of replaying missed wake-ups.
+        while next + period < now {
+            next += period;
+        }
     }
-    (h, ticks)
+    (h, ticks, stalls)
 }
 
 /// Runs `ticks` iterations on the calling thread after applying `request`.
@@ -51,11 +79,12 @@ pub fn run_host_baseline(
     request: &RtRequest,
 ) -> Result<BaselineReport, RtError> {
     let granted = apply_to_current_thread(mode, request)?;
-    let (wakeup, ticks) = baseline_loop(period, None, |k| k >= ticks);
+    let (wakeup, ticks, stalls) = baseline_loop(period, None, |k| k >= ticks);
     Ok(BaselineReport {
         wakeup,
         ticks,
         granted,
+        stalls,
     })
 }
 
@@ -97,12 +126,13 @@ impl HostBaseline {
             .name("armada-baseline".to_owned())
             .spawn(move || {
                 let granted = apply_to_current_thread(mode, &request)?;
-                let (wakeup, ticks) =
+                let (wakeup, ticks, stalls) =
                     baseline_loop(period, first_wake_abs, |_| flag.load(Ordering::Relaxed));
                 Ok(BaselineReport {
                     wakeup,
                     ticks,
                     granted,
+                    stalls,
                 })
             })?;
         Ok(Self { stop, handle })

@@ -75,6 +75,7 @@ pub fn cause_code(c: MissCause) -> u64 {
         MissCause::SlowExecution => 3,
         MissCause::Stalled => 4,
         MissCause::UpstreamPreempted => 5,
+        MissCause::HostStall => 6,
     }
 }
 
@@ -91,6 +92,7 @@ fn cause_from(code: u64) -> Result<MissCause, MonitorCodecError> {
         3 => MissCause::SlowExecution,
         4 => MissCause::Stalled,
         5 => MissCause::UpstreamPreempted,
+        6 => MissCause::HostStall,
         _ => return Err(MonitorCodecError::Invalid("miss cause")),
     })
 }

@@ -81,6 +81,10 @@ pub enum MissCause {
     /// Late inputs whose producer missed the same tick as `preempted`
     /// (assigned when a run's misses are joined). ⇒ `Preempted`.
     UpstreamPreempted,
+    /// The host baseline, a bare sleep loop running beside the tasks, was
+    /// itself stalled within the tick's window (assigned when a run's misses
+    /// are joined). ⇒ `Preempted`.
+    HostStall,
     /// Waiting for inputs alone is at least the lateness. ⇒ `Overrun`.
     LateInputs,
     /// Anything else: execution was too long. ⇒ `Overrun`.
@@ -91,9 +95,11 @@ impl MissCause {
     /// The class this cause belongs to.
     pub fn class(self) -> MissClass {
         match self {
-            Self::LateWakeup | Self::Descheduled | Self::Stalled | Self::UpstreamPreempted => {
-                MissClass::Preempted
-            }
+            Self::LateWakeup
+            | Self::Descheduled
+            | Self::Stalled
+            | Self::UpstreamPreempted
+            | Self::HostStall => MissClass::Preempted,
             Self::LateInputs | Self::SlowExecution => MissClass::Overrun,
         }
     }

@@ -234,7 +234,14 @@ impl DofVisitor for Threads<'_> {
         let recorder = writer
             .join()
             .map_err(|_| RunError::Process("writer thread panicked".into()))??;
-        finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
+        finish(
+            cfg,
+            recorder,
+            &groups,
+            &baseline,
+            t0.load(Ordering::SeqCst),
+            &rt_notes,
+        )
     }
 }
 
@@ -306,17 +313,29 @@ fn spawn_recorder(
 
 /// Summary with the deadline section, `summary.json` and `deadline/` files.
 pub(crate) fn finish(
-    s: &Scenario,
-    dir: &std::path::Path,
+    cfg: &RunConfig,
     recorder: Recorder,
     groups: &[GroupOutcome],
-    baseline: &hdrhistogram::Histogram<u64>,
+    baseline: &armada_runtime::baseline::BaselineReport,
+    t0_abs: u64,
     rt: &[String],
 ) -> Result<Summary, RunError> {
+    let (s, dir) = (&cfg.scenario, cfg.out.as_path());
     let misses = recorder.misses().to_vec();
     let mut summary = recorder.finish(s)?;
-    summary.deadline = Some(report::deadline_json(s, groups, &misses, baseline, rt));
-    report::write_deadline_files(dir, groups, baseline, (s.period * 1e6).round() as u64)?;
+    let host = report::HostEvidence {
+        baseline,
+        t0_abs,
+        period_ns: cfg.period().as_nanos() as u64,
+        deadline_ns: cfg.deadline.as_nanos() as u64,
+    };
+    summary.deadline = Some(report::deadline_json(s, groups, &misses, &host, rt));
+    report::write_deadline_files(
+        dir,
+        groups,
+        &baseline.wakeup,
+        (s.period * 1e6).round() as u64,
+    )?;
     output::write_summary(dir, &summary)?;
     Ok(summary)
 }

@@ -85,6 +85,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?
     )];
     let mut baseline: Option<HostBaseline> = None;
+    let mut t0_abs = 0;
 
     let mut children: Vec<(String, Child, ChildStdin)> = Vec::new();
     let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
@@ -166,6 +167,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             }
         }
         let t0 = monotonic_now_abs() + 100_000_000;
+        t0_abs = t0;
         baseline = Some(super::spawn_baseline(cfg, t0)?);
         for (_, _, stdin) in children.iter_mut() {
             writeln!(stdin, "START {t0}").and_then(|_| stdin.flush())?;
@@ -253,7 +255,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             }
         }
     }
-    finish(s, &cfg.out, recorder, &groups, &baseline.wakeup, &rt_notes)
+    finish(cfg, recorder, &groups, &baseline, t0_abs, &rt_notes)
 }
 
 fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<String, RunError> {

@@ -9,6 +9,7 @@ use std::path::Path;
 use armada_runtime::histogram::write_hgrm;
 use std::collections::HashSet;
 
+use armada_runtime::baseline::BaselineReport;
 use armada_runtime::{Miss, MissCause, MissClass, TaskMonitor, percentiles};
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
@@ -86,6 +87,16 @@ fn upstream(s: &Scenario, task: &str) -> HashSet<String> {
     seen
 }
 
+/// What the host baseline saw, and where the run's frames lay in time.
+#[derive(Debug)]
+pub struct HostEvidence<'a> {
+    pub baseline: &'a BaselineReport,
+    /// CLOCK_MONOTONIC ns of tick 0.
+    pub t0_abs: u64,
+    pub period_ns: u64,
+    pub deadline_ns: u64,
+}
+
 /// Every recorded miss of the run, with late-input misses whose upstream
 /// producer was preempted in the same or the previous tick reclassified
 /// `preempted` (cause `UpstreamPreempted`), and the run totals.
@@ -93,6 +104,7 @@ pub fn joined_misses(
     s: &Scenario,
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
+    host: &HostEvidence<'_>,
 ) -> (Vec<(String, Miss)>, DeadlineTotals) {
     let mut t = DeadlineTotals::default();
     for g in groups {
@@ -118,6 +130,21 @@ pub fn joined_misses(
             });
             if explained {
                 m.cause = MissCause::UpstreamPreempted;
+                m.class = MissClass::Preempted;
+            }
+        }
+    }
+    // An overrun during which the bare baseline loop beside it was stalled
+    // at least as long as the overrun's lateness is the host's.
+    for (_, m) in all.iter_mut() {
+        if m.class == MissClass::Overrun {
+            let start = host.t0_abs + m.tick * host.period_ns;
+            let end = start + host.deadline_ns + m.lateness_ns;
+            if host
+                .baseline
+                .stalled_within(start.saturating_sub(host.period_ns), end)
+            {
+                m.cause = MissCause::HostStall;
                 m.class = MissClass::Preempted;
             }
         }
@@ -151,10 +178,11 @@ pub fn deadline_json(
     s: &Scenario,
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
-    baseline: &Histogram<u64>,
+    host: &HostEvidence<'_>,
     rt: &[String],
 ) -> Value {
-    let (joined, t) = joined_misses(s, groups, recorded);
+    let baseline = &host.baseline.wakeup;
+    let (joined, t) = joined_misses(s, groups, recorded, host);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
     let mut frames = serde_json::Map::new();
@@ -211,6 +239,7 @@ pub fn deadline_json(
         "tasks": tasks,
         "frame_latency": frames,
         "host_baseline": pct(baseline),
+        "host_stalls": host.baseline.stalls.len(),
         "misses": misses,
         "rejected_inputs": violations,
         "rt": rt,
