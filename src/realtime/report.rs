@@ -140,10 +140,11 @@ pub fn joined_misses(
         if m.class == MissClass::Overrun {
             let start = host.t0_abs + m.tick * host.period_ns;
             let end = start + host.deadline_ns + m.lateness_ns;
-            if host
-                .baseline
-                .stalled_within(start.saturating_sub(host.period_ns), end)
-            {
+            if host.baseline.stalled_within(
+                start.saturating_sub(host.period_ns),
+                end,
+                m.lateness_ns,
+            ) {
                 m.cause = MissCause::HostStall;
                 m.class = MissClass::Preempted;
             }
