@@ -9,7 +9,6 @@
 use std::io;
 
 use armada_agents::ExchangePolicy;
-use armada_plant::math::MAX_DOF;
 
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack};
 use crate::record::{Record, Recorder};
@@ -40,29 +39,18 @@ impl<const N: usize> System<N> {
         progress: Option<Progress<'_>>,
     ) -> io::Result<()> {
         let agents = self.agents.len();
+        let dof = N as u32;
         let zero_state = NeighbourState {
-            tick: 0,
-            sender: 0,
-            dof: N as u32,
-            sent_ns: 0,
-            q: [0.0; MAX_DOF],
-            dq: [0.0; MAX_DOF],
-            tau_c: [0.0; MAX_DOF],
+            dof,
+            ..Default::default()
         };
         let zero_leader = LeaderState {
-            tick: 0,
-            sender: 0,
-            dof: N as u32,
-            sent_ns: 0,
-            q: [0.0; MAX_DOF],
-            dq: [0.0; MAX_DOF],
+            dof,
+            ..Default::default()
         };
         let zero_command = Command {
-            tick: 0,
-            sender: 0,
-            dof: N as u32,
-            sent_ns: 0,
-            tau: [0.0; MAX_DOF],
+            dof,
+            ..Default::default()
         };
         let max_in = self
             .agents

@@ -76,15 +76,16 @@ fn report(label: &str, s: &Value) {
 }
 
 /// The host's own latency, measured in the same run by the bare sleep loop,
-/// is within what a 1 kHz deadline needs: its p99 below the frame deadline.
+/// is within what a 1 kHz deadline needs: its p99.9 below the frame
+/// deadline (a host that stalls "a few times per 20 000 ticks" qualifies).
 fn host_in_spec(s: &Value) -> bool {
-    f(&s["deadline"]["host_baseline"]["p99_us"]) < 700.0
+    f(&s["deadline"]["host_baseline"]["p999_us"]) < 700.0
 }
 
 /// Every miss is `preempted`, and the evidence says why. On a host whose own
-/// baseline is out of spec (p99 wake-up beyond the deadline: the run cannot
-/// be judged for overruns) the test says so and allows at most one overrun
-/// tick per thousand, each listed.
+/// baseline is out of spec (p99.9 wake-up beyond the deadline: the run
+/// cannot be judged for overruns) the test says so and allows at most one
+/// overrun tick per thousand.
 fn assert_no_overruns(label: &str, s: &Value) {
     let d = &s["deadline"];
     let overruns = d["overruns"].as_u64().unwrap_or(u64::MAX);
@@ -93,8 +94,8 @@ fn assert_no_overruns(label: &str, s: &Value) {
     } else {
         let ticks = d["ticks"].as_u64().unwrap_or(0);
         println!(
-            "[{label}] HOST OUT OF SPEC: baseline wake-up p99 {:.0} µs > 700 µs deadline; {overruns} overrun ticks",
-            f(&d["host_baseline"]["p99_us"])
+            "[{label}] HOST OUT OF SPEC: baseline wake-up p99.9 {:.0} µs > 700 µs deadline; {overruns} overrun ticks",
+            f(&d["host_baseline"]["p999_us"])
         );
         assert!(
             overruns * 1000 <= ticks,
