@@ -107,41 +107,12 @@ fn assert_no_overruns(label: &str, s: &Value) {
         "[{label}] every miss recorded"
     );
     let misses = d["misses"].as_array().expect("misses");
-    let preempted_at = |task: &str, tick: u64| {
-        misses.iter().any(|m| {
-            m["task"] != task
-                && m["class"] == "preempted"
-                && m["cause"] != "UpstreamPreempted"
-                && matches!(m["tick"].as_u64(), Some(t) if t == tick || t + 1 == tick)
-        })
-    };
     for m in misses
         .iter()
         .filter(|m| host_in_spec(s) || m["class"] == "preempted")
     {
         assert_eq!(m["class"], "preempted", "[{label}] {m}");
-        let (late, wake, stalled) = (
-            f(&m["lateness_us"]),
-            f(&m["wakeup_us"]),
-            f(&m["stalled_us"]),
-        );
-        match m["cause"].as_str().unwrap_or("") {
-            "LateWakeup" => assert!(wake >= late, "{m}"),
-            "Descheduled" => assert!(m["involuntary_switches"].as_u64() > Some(0), "{m}"),
-            "Stalled" => assert!(wake + stalled >= late, "{m}"),
-            // Late inputs from a producer that was itself preempted.
-            "UpstreamPreempted" => {
-                let task = m["task"].as_str().unwrap_or("");
-                let tick = m["tick"].as_u64().unwrap_or(0);
-                assert!(
-                    preempted_at(task, tick),
-                    "[{label}] no preempted producer for {m}"
-                );
-            }
-            // The bare baseline loop beside the run was stalled in the same window.
-            "HostStall" => assert!(d["host_stalls"].as_u64() > Some(0), "{m}"),
-            other => panic!("[{label}] preempted miss with cause {other}: {m}"),
-        }
+        assert_evidence(label, m, misses, d);
     }
     let by_cause = |c: &str| misses.iter().filter(|m| m["cause"] == c).count();
     println!(
@@ -153,6 +124,40 @@ fn assert_no_overruns(label: &str, s: &Value) {
         by_cause("HostStall")
     );
     assert!(d["ticks"].as_u64() > Some(0));
+}
+
+/// A `preempted` miss carries the evidence its cause names.
+fn assert_evidence(label: &str, m: &Value, misses: &[Value], d: &Value) {
+    let preempted_at = |task: &str, tick: u64| {
+        misses.iter().any(|o| {
+            o["task"] != task
+                && o["class"] == "preempted"
+                && o["cause"] != "UpstreamPreempted"
+                && matches!(o["tick"].as_u64(), Some(t) if t == tick || t + 1 == tick)
+        })
+    };
+    let (late, wake, stalled) = (
+        f(&m["lateness_us"]),
+        f(&m["wakeup_us"]),
+        f(&m["stalled_us"]),
+    );
+    match m["cause"].as_str().unwrap_or("") {
+        "LateWakeup" => assert!(wake >= late, "{m}"),
+        "Descheduled" => assert!(m["involuntary_switches"].as_u64() > Some(0), "{m}"),
+        "Stalled" => assert!(wake + stalled >= late, "{m}"),
+        // Late inputs from a producer that was itself preempted.
+        "UpstreamPreempted" => {
+            let task = m["task"].as_str().unwrap_or("");
+            let tick = m["tick"].as_u64().unwrap_or(0);
+            assert!(
+                preempted_at(task, tick),
+                "[{label}] no preempted producer for {m}"
+            );
+        }
+        // The bare baseline loop beside the run was stalled in the same window.
+        "HostStall" => assert!(d["host_stalls"].as_u64() > Some(0), "{m}"),
+        other => panic!("[{label}] preempted miss with cause {other}: {m}"),
+    }
 }
 
 fn first_miss(s: &Value) -> Option<u64> {
@@ -410,10 +415,7 @@ fn injected_overrun_case(label: &str, extra: &[&str]) {
     println!("[{label}] injected overruns classified overrun: {overruns} of 5");
     for m in &injected {
         if m["class"] != "overrun" {
-            assert!(
-                f(&m["wakeup_us"]) + f(&m["stalled_us"]) >= f(&m["lateness_us"]),
-                "[{label}] {m}"
-            );
+            assert_evidence(label, m, &misses, &s["deadline"]);
         }
     }
     assert!(overruns >= 3, "[{label}] {injected:?}");

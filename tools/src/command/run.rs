@@ -46,11 +46,35 @@ pub fn run(args: &RunArgs) -> Result<()> {
             dir.display()
         );
     }
+    tracing::info!(
+        scenario = %cfg.scenario.name,
+        processes = args.processes,
+        rt = %cfg.rt,
+        executors = cfg.placement.executors.len(),
+        "starting real-time run"
+    );
+    for e in &cfg.placement.executors {
+        let tasks: Vec<String> = e.tasks.iter().map(|t| t.name()).collect();
+        tracing::debug!(executor = %e.name, cpu = ?e.cpu, tasks = %tasks.join(","), "placement");
+    }
     let summary = if args.processes {
         armada::realtime::processes::run_processes(&cfg, stop)?
     } else {
         run_threads(&cfg, stop)?
     };
+    if let Some(d) = &summary.deadline {
+        for note in d["rt"].as_array().into_iter().flatten() {
+            tracing::info!("rt: {}", note.as_str().unwrap_or_default());
+        }
+        if let Some(rejected) = d["rejected_inputs"].as_object() {
+            for (stream, c) in rejected {
+                tracing::debug!(%stream, counts = %c, "inputs rejected or missing");
+            }
+        }
+        if d["overruns"].as_u64().is_some_and(|o| o > 0) {
+            tracing::warn!(overruns = %d["overruns"], "ticks missed by overrun (not explained by preemption)");
+        }
+    }
     if args.report {
         crate::report::write_report(&dir)?;
     }

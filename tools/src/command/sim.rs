@@ -23,6 +23,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/{}-sim", scenario.name)));
     output::create_dir(&dir)?;
+    tracing::debug!(scenario = %scenario.name, ticks = scenario.ticks(), dir = %dir.display(), "lockstep simulation");
     let csv = output::trajectory_writer(&dir)?;
     let mut recorder = Recorder::new(&scenario, Some(csv))?;
     let show = std::io::stdout().is_terminal() && scenario.duration > 1.0 && !args.json;
