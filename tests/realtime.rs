@@ -25,15 +25,7 @@ fn machine() -> MutexGuard<'static, ()> {
 }
 
 fn run(args: &[&str], dir: &Path) -> Value {
-    let out = Command::new(common::armada_bin())
-        .args(args)
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .expect("spawn armada");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "armada {args:?} failed: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
+    common::armada_ok(args, dir);
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary.json parses")
 }

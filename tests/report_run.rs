@@ -4,7 +4,6 @@
 mod common;
 
 use std::path::Path;
-use std::process::Command;
 
 fn png_size(path: &Path) -> (u32, u32) {
     let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -15,21 +14,10 @@ fn png_size(path: &Path) -> (u32, u32) {
     (info.width, info.height)
 }
 
-fn armada(args: &[&str], dir: &Path) {
-    let out = Command::new(common::armada_bin())
-        .args(args)
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .expect("spawn armada");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "armada {args:?}: {stderr}");
-}
-
 #[test]
 fn sim_report_writes_every_figure_at_1200_by_800() {
     let dir = common::temp_dir("report-sim");
-    armada(&["sim", "--report"], &dir);
+    common::armada_ok(&["sim", "--report"], &dir);
     for name in ["tracking", "estimates", "errors", "torques"] {
         let path = dir.join(format!("{name}.png"));
         assert_eq!(png_size(&path), (1200, 800), "{name}.png");
@@ -46,7 +34,7 @@ fn sim_report_writes_every_figure_at_1200_by_800() {
 fn a_forced_miss_shows_in_jitter_png_and_report_md() {
     let dir = common::temp_dir("report-miss");
     // Agent 1 computes 900 µs longer every 500 ticks: real overruns.
-    armada(
+    common::armada_ok(
         &[
             "run",
             "--duration",

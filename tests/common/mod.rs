@@ -191,3 +191,16 @@ pub fn armada(cwd: &Path, args: &[&std::ffi::OsStr]) -> Output {
         .output()
         .unwrap_or_else(|e| panic!("spawning armada: {e}"))
 }
+
+/// Runs `armada args… --out dir`, asserting success and no panic.
+pub fn armada_ok(args: &[&str], dir: &Path) {
+    let out = Command::new(armada_bin())
+        .args(args)
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("spawning armada: {e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "armada {args:?} failed: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

@@ -48,7 +48,14 @@ pub struct SimArgs {
     /// Run length in seconds (default: the scenario's duration_s).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// Output directory (default: out/<scenario>-sim).
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// Where a run's files go and what is printed.
+#[derive(Debug, Args)]
+pub struct OutputArgs {
+    /// Output directory (default: out/<scenario>-<command>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Write PNG plots and report.md into the output directory.
@@ -72,9 +79,8 @@ pub struct RunArgs {
     /// Run length in seconds (default: until Ctrl-C).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// Output directory (default: out/<scenario>-run).
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub output: OutputArgs,
     /// One OS process per executor (task group) instead of threads.
     #[arg(long)]
     pub processes: bool,
@@ -84,12 +90,6 @@ pub struct RunArgs {
     /// Placement file (TOML: [[executor]] name, cpu, tasks).
     #[arg(long, value_name = "FILE")]
     pub placement: Option<PathBuf>,
-    /// Write PNG plots and report.md into the output directory.
-    #[arg(long)]
-    pub report: bool,
-    /// Print the summary as JSON on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
     /// Test hook: make an agent compute for extra µs in one tick, a real
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]

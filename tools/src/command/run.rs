@@ -15,12 +15,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let until_signal = args.duration.is_none();
     let scenario = with_duration(scenario, args.duration)?;
     let dir = args
+        .output
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/{}-run", scenario.name)));
     let mut cfg = RunConfig::new(scenario, text, dir.clone());
     cfg.rt = rt;
-    cfg.status = !args.json;
+    cfg.status = !args.output.json;
     if until_signal {
         cfg.ticks = None;
     }
@@ -39,7 +40,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     let stop =
         armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
-    if until_signal && !args.json {
+    if until_signal && !args.output.json {
         println!(
             "running {:?} in real time until Ctrl-C -> {}",
             cfg.scenario.name,
@@ -75,10 +76,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
             tracing::warn!(overruns = %d["overruns"], "ticks missed by overrun (not explained by preemption)");
         }
     }
-    if args.report {
+    if args.output.report {
         crate::report::write_report(&dir)?;
     }
-    if args.json {
+    if args.output.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
         return Ok(());
     }

@@ -19,6 +19,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         args.duration,
     )?;
     let dir = args
+        .output
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/{}-sim", scenario.name)));
@@ -26,7 +27,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
     tracing::debug!(scenario = %scenario.name, ticks = scenario.ticks(), dir = %dir.display(), "lockstep simulation");
     let csv = output::trajectory_writer(&dir)?;
     let mut recorder = Recorder::new(&scenario, Some(csv))?;
-    let show = std::io::stdout().is_terminal() && scenario.duration > 1.0 && !args.json;
+    let show = std::io::stdout().is_terminal() && scenario.duration > 1.0 && !args.output.json;
     with_dof(
         &scenario,
         Simulate {
@@ -36,10 +37,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
     )?;
     let summary = recorder.finish(&scenario)?;
     output::write_summary(&dir, &summary)?;
-    if args.report {
+    if args.output.report {
         crate::report::write_report(&dir)?;
     }
-    print_summary(&summary, args.json, &dir.display().to_string())
+    print_summary(&summary, args.output.json, &dir.display().to_string())
 }
 
 /// Prints the table (or JSON) and where the files went.
