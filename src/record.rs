@@ -295,13 +295,12 @@ impl Recorder {
         if tick < self.next {
             return Ok(()); // a row already written; cannot happen with one record per task and tick
         }
-        let (agents, dof) = (self.agents, self.dof);
+        let agents = self.agents;
         let row = self.pending.entry(tick).or_insert_with(|| Row {
             plants: vec![None; agents + 1],
             agents: vec![None; agents],
             missing: 2 * agents + 1,
         });
-        let _ = dof;
         let slot = match r {
             Record::Plant {
                 arm, q, dq, tau, ..

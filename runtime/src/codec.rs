@@ -19,11 +19,13 @@ pub enum MonitorCodecError {
     Invalid(&'static str),
 }
 
-fn put_u64(out: &mut Vec<u8>, v: u64) {
+/// Appends `v` little-endian.
+pub fn put_u64(out: &mut Vec<u8>, v: u64) {
     out.extend_from_slice(&v.to_le_bytes());
 }
 
-fn put_bytes(out: &mut Vec<u8>, b: &[u8]) {
+/// Appends `b` with a u64 length prefix (read back by [`Reader::bytes`]).
+pub fn put_bytes(out: &mut Vec<u8>, b: &[u8]) {
     put_u64(out, b.len() as u64);
     out.extend_from_slice(b);
 }

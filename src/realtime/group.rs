@@ -21,7 +21,7 @@ use armada_runtime::bus::{
     BusError, Checked, Expect, Publish, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS,
 };
 use armada_runtime::clock::STALL_THRESHOLD;
-use armada_runtime::codec::{MonitorCodecError, Reader};
+use armada_runtime::codec::{MonitorCodecError, Reader, put_bytes, put_u64};
 use armada_runtime::histogram::{
     HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
 };
@@ -129,9 +129,7 @@ impl GroupOutcome {
     /// Binary encoding (what a task process hands its supervisor).
     pub fn encode(&self) -> Result<Vec<u8>, HistogramCodecError> {
         let mut out = Vec::new();
-        let put = |out: &mut Vec<u8>, v: u64| out.extend_from_slice(&v.to_le_bytes());
-        put(&mut out, self.name.len() as u64);
-        out.extend_from_slice(self.name.as_bytes());
+        put_bytes(&mut out, self.name.as_bytes());
         let s = &self.summary;
         for v in [
             s.ticks,
@@ -141,19 +139,17 @@ impl GroupOutcome {
             s.late_frames,
             self.held_inputs,
         ] {
-            put(&mut out, v);
+            put_u64(&mut out, v);
         }
         let frame = serialize_histogram(&self.frame)?;
-        put(&mut out, frame.len() as u64);
-        out.extend_from_slice(&frame);
-        put(&mut out, self.monitors.len() as u64);
+        put_bytes(&mut out, &frame);
+        put_u64(&mut out, self.monitors.len() as u64);
         for m in &self.monitors {
             m.encode(&mut out)?;
         }
-        put(&mut out, self.violations.len() as u64);
+        put_u64(&mut out, self.violations.len() as u64);
         for (name, c) in &self.violations {
-            put(&mut out, name.len() as u64);
-            out.extend_from_slice(name.as_bytes());
+            put_bytes(&mut out, name.as_bytes());
             for v in [
                 c.wrong_sender,
                 c.stale_tick,
@@ -163,7 +159,7 @@ impl GroupOutcome {
                 c.other,
                 c.missing,
             ] {
-                put(&mut out, v);
+                put_u64(&mut out, v);
             }
         }
         Ok(out)
@@ -398,8 +394,6 @@ pub fn run_group<const N: usize>(
     let mut frame = new_histogram();
     let mut held_inputs = 0u64;
     let mut bus_error: Option<BusError> = None;
-    let period_s = timing.period.as_secs_f64();
-    let _ = period_s;
 
     let task_names: Vec<TaskName> = names.iter().filter_map(|n| TaskName::parse(n)).collect();
     let summary = ex.run_with_misses(
