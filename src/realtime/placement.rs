@@ -105,24 +105,17 @@ pub fn available_cpus() -> usize {
 }
 
 impl Placement {
-    /// The default: with two or more cores, plants on CPU 0 (their samples in
-    /// the order the control executor consumes them) and the leader and
-    /// agents (topological order) on CPU 1; with one core, one executor.
+    /// The default: with two or more cores, plants on CPU 0 and the leader
+    /// and agents (topological order) on CPU 1; with one core, one executor.
     pub fn default_for(s: &Scenario) -> Self {
+        let n = s.agent_count() as u32;
+        let plants: Vec<TaskRef> = (0..=n).map(TaskRef::Plant).collect();
         let mut control = vec![TaskRef::Leader];
         control.extend(
             s.graph
                 .topological_order()
                 .map(|i| TaskRef::Agent(i as u32 + 1)),
         );
-        // Samples go out in the order the control executor consumes them.
-        let plants: Vec<TaskRef> = control
-            .iter()
-            .map(|t| match t {
-                TaskRef::Agent(i) => TaskRef::Plant(*i),
-                _ => TaskRef::Plant(0),
-            })
-            .collect();
         if available_cpus() >= 2 {
             Self {
                 executors: vec![
