@@ -12,7 +12,16 @@ use armada_agents::ExchangePolicy;
 
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack};
 use crate::record::{Record, Recorder};
-use crate::system::System;
+use crate::system::{Diverged, System};
+
+/// Why a simulation stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Io(#[from] io::Error),
+    #[error(transparent)]
+    Diverged(#[from] Diverged),
+}
 
 /// Progress callback: (ticks done, ticks total).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
@@ -37,7 +46,7 @@ impl<const N: usize> System<N> {
         ticks: u64,
         mut recorder: Option<&mut Recorder>,
         progress: Option<Progress<'_>>,
-    ) -> io::Result<()> {
+    ) -> Result<(), SimError> {
         let agents = self.agents.len();
         let dof = N as u32;
         let zero_state = NeighbourState {
@@ -84,7 +93,7 @@ impl<const N: usize> System<N> {
         k: u64,
         mb: &mut Mailboxes,
         mut rec: Option<&mut Recorder>,
-    ) -> io::Result<()> {
+    ) -> Result<(), SimError> {
         for (m, p) in mb.measurements.iter_mut().zip(&self.plants) {
             *m = p.measure(k);
         }
@@ -121,7 +130,7 @@ impl<const N: usize> System<N> {
             }
         }
         for (i, plant) in self.plants.iter_mut().enumerate() {
-            let applied = plant.apply(&mb.commands[i]);
+            let applied = plant.apply(k, &mb.commands[i])?;
             if let Some(r) = rec.as_deref_mut() {
                 let m = &mb.measurements[i];
                 r.push(Record::Plant {

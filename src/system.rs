@@ -45,6 +45,20 @@ pub fn with_dof<V: DofVisitor>(scenario: &Scenario, v: V) -> V::Output {
     }
 }
 
+/// A simulated arm's state stopped being finite.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error(
+    "plant {arm} diverged in tick {tick}: its state is not finite \
+     (|τ| up to {tau_max:e} N·m was applied; set arm.torque_limit to bound it)"
+)]
+pub struct Diverged {
+    /// Arm index (0 = leader).
+    pub arm: u32,
+    pub tick: u64,
+    /// Largest |τ| component applied in that tick, N·m.
+    pub tau_max: f64,
+}
+
 /// A simulated arm behind the plant's ports.
 #[derive(Debug, Clone)]
 pub struct PlantTask<const N: usize> {
@@ -70,11 +84,22 @@ impl<const N: usize> PlantTask<N> {
         }
     }
 
-    /// Holds the command's torque (clamped to the actuator limit) over one
-    /// period, advancing the arm to t_{k+1}; returns the applied torque.
-    pub fn apply(&mut self, command: &Command) -> Vector<N> {
+    /// Holds the command's torque (clamped to the actuator limit) over
+    /// [t_k, t_{k+1}), advancing the arm; returns the applied torque. An arm
+    /// whose state is no longer finite is an error: a simulated plant that
+    /// diverged cannot stand in for hardware, so the run stops and says so.
+    pub fn apply(&mut self, tick: u64, command: &Command) -> Result<Vector<N>, Diverged> {
         self.applied = self.arm.step(&unpack(&command.tau), self.period);
-        self.applied
+        let s = self.arm.state();
+        if s.q.iter().chain(s.dq.iter()).all(|x| x.is_finite()) {
+            Ok(self.applied)
+        } else {
+            Err(Diverged {
+                arm: self.id,
+                tick,
+                tau_max: self.applied.amax(),
+            })
+        }
     }
 
     pub fn arm(&self) -> &SimulatedArm<N> {

@@ -426,3 +426,69 @@ fn an_injected_overrun_is_classified_overrun_threads() {
 fn an_injected_overrun_is_classified_overrun_processes() {
     injected_overrun_case("inject processes", &["--processes"]);
 }
+
+/// An explicit estimator update with ω2 = 5 breaks T·Γ·ω2·λ_max(W) < 2
+/// within a fraction of a second: agent 1's arm diverges. Every mode stops
+/// with an error naming the plant and the tick, keeps the rows before it,
+/// and the real-time modes stop at once instead of running out the clock.
+#[test]
+fn a_diverging_plant_stops_every_mode_with_an_error() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-diverge");
+    let text = common::replace_once(
+        &common::scenario_text("paper"),
+        "omega2 = 0.05",
+        "omega2 = 5.0\ndiscretisation = \"explicit\"",
+    );
+    let file = dir.join("diverging.toml");
+    std::fs::write(&file, text).expect("write scenario");
+    let file = file.display().to_string();
+    let modes: [&[&str]; 3] = [
+        &["sim", &file],
+        &["run", &file, "--duration", "60"],
+        &["run", &file, "--duration", "60", "--processes"],
+    ];
+    for args in modes {
+        let out_dir = dir.join(args.join("-").replace(['/', '.'], "_"));
+        let started = Instant::now();
+        let out = Command::new(common::armada_bin())
+            .args(args)
+            .arg("--out")
+            .arg(&out_dir)
+            .arg("-q")
+            .output()
+            .expect("spawn armada");
+        let took = started.elapsed();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        println!(
+            "[diverge] armada {}: {} in {took:?}\n{stderr}",
+            args[0], out.status
+        );
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
+        let line = stderr
+            .lines()
+            .find(|l| l.starts_with("armada: error:"))
+            .unwrap_or_else(|| panic!("{args:?}: no error line: {stderr}"));
+        let tick: u64 = line
+            .split("diverged in tick ")
+            .nth(1)
+            .and_then(|r| r.split(':').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{args:?}: error does not name the tick: {line}"));
+        assert!(line.contains("plant 1"), "{args:?}: {line}");
+        // The divergence is about 0.15 s in.
+        assert!(tick < 2000, "{args:?}: diverged only at tick {tick}");
+        let rows = lines(&out_dir.join("trajectory.csv")).len() as u64 - 1;
+        assert!(
+            rows + 50 >= tick && rows <= tick,
+            "{args:?}: {rows} rows kept for a divergence in tick {tick}"
+        );
+        // Not a timing assertion of a unit of work: a run that ignored the
+        // failure would take its full 60 s.
+        assert!(
+            took < Duration::from_secs(30),
+            "{args:?} ran on for {took:?}"
+        );
+    }
+}

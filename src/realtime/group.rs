@@ -34,7 +34,7 @@ use hdrhistogram::Histogram;
 use super::placement::{ExecutorSpec, TaskRef};
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack};
 use crate::record::{Record, TaskName};
-use crate::system::{AgentTask, PlantTask, System};
+use crate::system::{AgentTask, Diverged, PlantTask, System};
 
 /// Timing settings shared by every executor of a run.
 #[derive(Debug, Clone, Copy)]
@@ -250,9 +250,13 @@ struct PlantPorts<const N: usize> {
 
 impl<const N: usize> PlantPorts<N> {
     /// Holds `self.held` over the tick and records the row's plant part.
-    fn apply_and_record(&mut self, k: u64, records: &TelemetrySender<Record>) {
+    fn apply_and_record(
+        &mut self,
+        k: u64,
+        records: &TelemetrySender<Record>,
+    ) -> Result<(), Diverged> {
         let m = self.task.measure(k);
-        let applied = self.task.apply(&self.held);
+        let applied = self.task.apply(k, &self.held)?;
         records.try_send(Record::Plant {
             tick: k,
             arm: self.task.id,
@@ -260,7 +264,17 @@ impl<const N: usize> PlantPorts<N> {
             dq: m.dq,
             tau: pack(&applied),
         });
+        Ok(())
     }
+}
+
+/// Why an executor stopped before its last tick.
+#[derive(Debug, thiserror::Error)]
+pub enum GroupError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Diverged(#[from] Diverged),
 }
 
 struct LeaderPorts {
@@ -300,7 +314,7 @@ pub fn run_group<const N: usize>(
     stop_at: &AtomicU64,
     records: &TelemetrySender<Record>,
     ready: &mut dyn FnMut() -> u64,
-) -> Result<GroupOutcome, BusError> {
+) -> Result<GroupOutcome, GroupError> {
     let clock = MonotonicClock::with_epoch(timing.t0_abs, timing.spin_margin);
     let dof = N as u32;
     let mut plants = Vec::new();
@@ -393,7 +407,7 @@ pub fn run_group<const N: usize>(
     }
     let mut frame = new_histogram();
     let mut held_inputs = 0u64;
-    let mut bus_error: Option<BusError> = None;
+    let mut failure: Option<GroupError> = None;
 
     let task_names: Vec<TaskName> = names.iter().filter_map(|n| TaskName::parse(n)).collect();
     let summary = ex.run_with_misses(
@@ -406,7 +420,7 @@ pub fn run_group<const N: usize>(
             // Waits poll through `gc`, which notices if this thread stops running.
             let clock = *ctx.clock();
             let gc = GapClock::since(&clock, ctx.woke_at());
-            let result: Result<(), BusError> = (|| {
+            let result: Result<(), GroupError> = (|| {
                 for p in plants.iter_mut() {
                     ctx.begin(p.id);
                     ctx.begin(p.sample_id);
@@ -542,7 +556,7 @@ pub fn run_group<const N: usize>(
                         ctx.inputs_ready(p.id);
                         ctx.end_at(p.id, arrived);
                         last = last.max(arrived);
-                        p.apply_and_record(k, records);
+                        p.apply_and_record(k, records)?;
                     }
                     let now = gc.now();
                     // All plants share the frame deadline.
@@ -573,7 +587,7 @@ pub fn run_group<const N: usize>(
                         ctx.end(p.id);
                         last = ctx.now();
                     }
-                    p.apply_and_record(k, records);
+                    p.apply_and_record(k, records)?;
                 }
                 if !plants.is_empty() {
                     frame.saturating_record(last.saturating_sub(ctx.frame_start()));
@@ -583,7 +597,9 @@ pub fn run_group<const N: usize>(
             match result {
                 Ok(()) => ControlFlow::Continue(()),
                 Err(e) => {
-                    bus_error = Some(e);
+                    // The other executors of this run stop at the next frame.
+                    stop_at.fetch_min(k + 1, Ordering::SeqCst);
+                    failure = Some(e);
                     ControlFlow::Break(())
                 }
             }
@@ -595,7 +611,7 @@ pub fn run_group<const N: usize>(
             }
         },
     );
-    if let Some(e) = bus_error {
+    if let Some(e) = failure {
         return Err(e);
     }
     let mut violations = Vec::new();

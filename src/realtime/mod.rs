@@ -276,7 +276,8 @@ pub(crate) fn supervise(
     loop {
         std::thread::sleep(Duration::from_millis(20));
         let now_tick = current_tick(t0_abs, period);
-        if now_tick >= ticks.saturating_add(2) {
+        // Done, or an executor failed and told the others to stop.
+        if now_tick >= ticks.saturating_add(2) || now_tick > stop_at.load(Ordering::SeqCst) {
             return;
         }
         if stop.load(Ordering::Relaxed) {

@@ -255,6 +255,16 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             }
         }
     }
+    // An executor that failed (e.g. a diverged plant) fails the run, after
+    // its records up to the failure are in trajectory.csv.
+    for e in &cfg.placement.executors {
+        if let Ok(reason) = fs::read_to_string(gdir.join(format!("{}.error", e.name))) {
+            return Err(RunError::Executor {
+                executor: e.name.clone(),
+                reason,
+            });
+        }
+    }
     finish(cfg, recorder, &groups, &baseline, t0_abs, &rt_notes)
 }
 
@@ -373,12 +383,20 @@ impl DofVisitor for Task<'_> {
             };
             let outcome = run_group(
                 &system, &spec, &bus, timing, a.ticks, &stop_at, &tx, &mut ready,
-            )
-            .map_err(|e| RunError::Executor {
-                executor: a.executor.clone(),
-                reason: e.to_string(),
-            })?;
+            );
             drop(tx);
+            let outcome = match outcome {
+                Ok(o) => o,
+                Err(e) => {
+                    // Keep the records up to the failure, tell the supervisor
+                    // why, and exit (the stdin thread never returns by itself).
+                    let _ = writer.join();
+                    let path = gdir.join(format!("{}.error", a.executor));
+                    let _ = fs::write(&path, e.to_string());
+                    eprintln!("armada task {}: {e}", a.executor);
+                    std::process::exit(1);
+                }
+            };
             let bytes = outcome
                 .encode()
                 .map_err(|e| RunError::Process(e.to_string()))?;

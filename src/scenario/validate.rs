@@ -292,8 +292,11 @@ fn gains(agent: &str, g: &RawGains, dof: usize) -> Result<GainSpec> {
 fn estimator(agent: &str, e: &RawEstimator, dof: usize) -> Result<EstimatorSpec> {
     let f = |name: &str| format!("{agent}.estimator.{name}");
     let discretisation = match e.discretisation.as_deref() {
-        None | Some("explicit") => Discretisation::Explicit,
-        Some("semi-implicit") => Discretisation::SemiImplicit,
+        // Semi-implicit by default: the explicit form diverges once
+        // T·Γ·ω2·λ_max(W) > 2, which a fast-moving arm reaches (see
+        // agents/tests/estimator_stability.rs).
+        None | Some("semi-implicit") => Discretisation::SemiImplicit,
+        Some("explicit") => Discretisation::Explicit,
         Some(other) => {
             return err(
                 f("discretisation"),
