@@ -8,6 +8,7 @@
 //! recording and summaries.
 
 pub mod check;
+pub mod hil;
 pub mod messages;
 pub mod output;
 pub mod realtime;

@@ -1,0 +1,1 @@
+//! Plant-side hardware models (being written).
