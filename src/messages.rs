@@ -3,7 +3,8 @@
 //! stamped with its tick and sender. Conversions to nalgebra types happen at
 //! the edge ([`Joints`]).
 
-use armada_plant::math::{MAX_DOF, Real, Vector};
+use armada_agents::estimator::EstimatorState;
+use armada_plant::math::{MAX_DOF, Matrix, Real, Vector};
 use armada_runtime::bus::{Expect, Validate, Violation};
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -84,6 +85,182 @@ pub struct LeaderState {
     pub dq: Joints,
 }
 
+/// Agent i → its supervisor: the estimator's full state after tick k
+/// ([`EstimatorState`]), so a restarted agent resumes from it instead of
+/// Θ̂(0). Matrices are row-major in the first `dof`×`dof` entries.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("armada::EstimatorSnapshot")]
+pub struct EstimatorSnapshot {
+    pub tick: u64,
+    pub sender: u32,
+    pub dof: u32,
+    pub sent_ns: u64,
+    /// 1 once the tick-0 initialisation happened.
+    pub started: u64,
+    /// Θ̂, τ_f, N, previous φ_fᵀτ_f.
+    pub vectors: [Joints; 4],
+    /// φ_m1f, φ_hf, W, previous φ_m1, previous φ_h, previous φ_fᵀφ_f.
+    pub matrices: [[Real; MAX_DOF * MAX_DOF]; 6],
+}
+
+impl Default for EstimatorSnapshot {
+    fn default() -> Self {
+        Self {
+            tick: 0,
+            sender: 0,
+            dof: 0,
+            sent_ns: 0,
+            started: 0,
+            vectors: [[0.0; MAX_DOF]; 4],
+            matrices: [[0.0; MAX_DOF * MAX_DOF]; 6],
+        }
+    }
+}
+
+impl EstimatorSnapshot {
+    /// Agent `sender`'s estimator state after tick `tick`.
+    pub fn capture<const N: usize>(tick: u64, sender: u32, s: &EstimatorState<N>) -> Self {
+        let mut out = Self {
+            tick,
+            sender,
+            dof: N as u32,
+            started: u64::from(s.started),
+            ..Self::default()
+        };
+        for (slot, v) in out
+            .vectors
+            .iter_mut()
+            .zip([&s.theta, &s.tau_f, &s.n, &s.prev_wn])
+        {
+            *slot = pack(v);
+        }
+        let mats = [
+            &s.phi_m1f,
+            &s.phi_hf,
+            &s.w,
+            &s.prev_phi_m1,
+            &s.prev_phi_h,
+            &s.prev_ww,
+        ];
+        for (slot, m) in out.matrices.iter_mut().zip(mats) {
+            for i in 0..N {
+                for j in 0..N {
+                    slot[i * N + j] = m[(i, j)];
+                }
+            }
+        }
+        out
+    }
+
+    /// The state it carries (call only with `N == self.dof`, as validated).
+    pub fn state<const N: usize>(&self) -> EstimatorState<N> {
+        let v = |k: usize| unpack::<N>(&self.vectors[k]);
+        let m = |k: usize| Matrix::<N>::from_fn(|i, j| self.matrices[k][i * N + j]);
+        EstimatorState {
+            theta: v(0),
+            tau_f: v(1),
+            n: v(2),
+            prev_wn: v(3),
+            phi_m1f: m(0),
+            phi_hf: m(1),
+            w: m(2),
+            prev_phi_m1: m(3),
+            prev_phi_h: m(4),
+            prev_ww: m(5),
+            started: self.started != 0,
+        }
+    }
+
+    /// A copy stamped with the publish time.
+    pub fn sent_now(mut self) -> Self {
+        self.sent_ns = armada_runtime::clock::monotonic_now_abs();
+        self
+    }
+
+    /// The raw bytes (a restarted agent reads them from its supervisor).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(size_of::<Self>());
+        for v in [
+            self.tick,
+            u64::from(self.sender),
+            u64::from(self.dof),
+            self.started,
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for x in self
+            .vectors
+            .iter()
+            .flatten()
+            .chain(self.matrices.iter().flatten())
+        {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+        out
+    }
+
+    /// Parses [`EstimatorSnapshot::to_bytes`]; `None` if the length is wrong.
+    pub fn from_bytes(b: &[u8]) -> Option<Self> {
+        let floats = 4 * MAX_DOF + 6 * MAX_DOF * MAX_DOF;
+        if b.len() != 32 + 8 * floats {
+            return None;
+        }
+        let word = |i: usize| u64::from_le_bytes(b[i * 8..i * 8 + 8].try_into().unwrap_or([0; 8]));
+        let mut s = Self {
+            tick: word(0),
+            sender: u32::try_from(word(1)).ok()?,
+            dof: u32::try_from(word(2)).ok()?,
+            started: word(3),
+            ..Self::default()
+        };
+        for (k, x) in s
+            .vectors
+            .iter_mut()
+            .flatten()
+            .chain(s.matrices.iter_mut().flatten())
+            .enumerate()
+        {
+            *x = f64::from_bits(word(k + 4));
+        }
+        Some(s)
+    }
+}
+
+impl Validate for EstimatorSnapshot {
+    fn validate(&self, expect: &Expect) -> Result<(), Violation> {
+        let expected = expect.dof.unwrap_or(self.dof);
+        if self.dof != expected || self.dof == 0 || self.dof as usize > MAX_DOF {
+            return Err(Violation::WrongDof {
+                expected,
+                got: self.dof,
+            });
+        }
+        let n = self.dof as usize;
+        if self
+            .vectors
+            .iter()
+            .any(|v| v[..n].iter().any(|x| !x.is_finite()))
+        {
+            return Err(Violation::NonFinite { field: "vectors" });
+        }
+        if self
+            .matrices
+            .iter()
+            .any(|m| m[..n * n].iter().any(|x| !x.is_finite()))
+        {
+            return Err(Violation::NonFinite { field: "matrices" });
+        }
+        Ok(())
+    }
+    fn tick(&self) -> u64 {
+        self.tick
+    }
+    fn sender(&self) -> u32 {
+        self.sender
+    }
+}
+
 /// Content checks of every message kind (the runtime's `Checked` receiver
 /// checks sender and tick): dof within 1..=MAX_DOF and equal to the expected
 /// one, every joint-space value of the first `dof` entries finite.
@@ -129,6 +306,36 @@ validate!(LeaderState, q, dq);
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn estimator_snapshot_round_trips_bit_exactly() {
+        let mut st = EstimatorState::<3> {
+            theta: Vector::<3>::new(1.0, 2.0, 3.0),
+            phi_m1f: Matrix::<3>::from_fn(|i, j| (i * 3 + j) as f64 + 0.5),
+            phi_hf: Matrix::<3>::from_fn(|i, j| -((i + j) as f64)),
+            tau_f: Vector::<3>::new(0.1, 0.2, 0.3),
+            w: Matrix::<3>::identity() * 7.0,
+            n: Vector::<3>::new(-1.0, 0.0, 1.0),
+            prev_phi_m1: Matrix::<3>::from_fn(|i, j| (i as f64) - (j as f64)),
+            prev_phi_h: Matrix::<3>::from_fn(|i, _| i as f64),
+            prev_ww: Matrix::<3>::from_fn(|_, j| j as f64),
+            prev_wn: Vector::<3>::new(9.0, 8.0, 7.0),
+            started: true,
+        };
+        st.w[(0, 2)] = 1e-300;
+        let snap = EstimatorSnapshot::capture(42, 3, &st);
+        assert_eq!(snap.state::<3>(), st);
+        let back = EstimatorSnapshot::from_bytes(&snap.to_bytes()).expect("length");
+        assert_eq!(back, snap);
+        assert!(back.validate(&Expect::new(3, 42).with_dof(3)).is_ok());
+        let mut bad = snap;
+        bad.matrices[2][4] = f64::NAN;
+        assert_eq!(
+            bad.validate(&Expect::new(3, 42).with_dof(3)),
+            Err(Violation::NonFinite { field: "matrices" })
+        );
+        assert!(EstimatorSnapshot::from_bytes(&[0u8; 10]).is_none());
+    }
 
     fn state() -> NeighbourState {
         NeighbourState {

@@ -40,6 +40,9 @@ pub struct Summary {
     pub agents: Vec<AgentSummary>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub deadline: Option<serde_json::Value>,
+    /// `armada hil`: commands, staleness, graph health, faults and restarts.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hil: Option<serde_json::Value>,
 }
 
 #[derive(Debug, Clone)]
@@ -154,6 +157,7 @@ impl Metrics {
                 })
                 .collect(),
             deadline: None,
+            hil: None,
         }
     }
 }

@@ -64,6 +64,11 @@ impl<R: Send + 'static> TelemetryReceiver<R> {
         self.dropped.load(Ordering::Relaxed)
     }
 
+    /// Whether no record is waiting.
+    pub fn is_empty(&self) -> bool {
+        self.rx.is_empty()
+    }
+
     /// Spawns a writer thread that hands every record to `sink` until all
     /// senders are dropped. Its result is `(written, dropped)`.
     pub fn spawn_writer<F>(self, mut sink: F) -> std::io::Result<TelemetryWriter>

@@ -13,6 +13,8 @@ mod validate;
 use armada_agents::estimator::Discretisation;
 use armada_agents::{ExchangePolicy, Graph, SignMode};
 
+pub use crate::hil::hardware::HilSpec;
+pub(crate) use generate::SplitMix64;
 pub use raw::RawScenario;
 
 /// The paper's Section VII example, embedded as the default scenario.
@@ -117,6 +119,8 @@ pub struct Scenario {
     pub leader: LeaderSpec,
     pub graph: Graph,
     pub agents: Vec<AgentSpec>,
+    /// Hardware-in-the-loop rehearsal settings (`[hil]`, all defaulted).
+    pub hil: HilSpec,
 }
 
 impl Scenario {

@@ -33,6 +33,9 @@ pub struct RawScenario {
     pub estimator: RawEstimator,
     #[serde(default)]
     pub agents: Vec<RawAgent>,
+    /// Hardware-in-the-loop rehearsal settings; every field optional.
+    #[serde(default)]
+    pub hil: RawHil,
 }
 
 fn default_exchange() -> String {
@@ -138,6 +141,23 @@ pub struct RawAgent {
     pub gains: RawGains,
     #[serde(default)]
     pub estimator: RawEstimator,
+}
+
+/// The optional `[hil]` table (defaults in [`crate::hil::hardware::HilSpec`]).
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RawHil {
+    pub clock_offset_ms: Option<f64>,
+    pub drift_ppm: Option<f64>,
+    pub watchdog_ms: Option<f64>,
+    pub resume: Option<String>,
+    pub resume_after: Option<u32>,
+    pub safe_stop_damping: Option<PerJoint>,
+    pub encoder_counts: Option<u64>,
+    pub position_noise: Option<f64>,
+    pub velocity_noise: Option<f64>,
+    pub noise_seed: Option<u64>,
+    pub slew_rate: Option<PerJoint>,
 }
 
 impl RawGains {

@@ -6,10 +6,11 @@ use armada_agents::{ExchangePolicy, Graph, SignMode};
 use armada_plant::math::MAX_DOF;
 
 use super::generate::{SplitMix64, topology};
-use super::raw::{PerJoint, RawEstimator, RawGains, RawScenario};
+use super::raw::{PerJoint, RawEstimator, RawGains, RawHil, RawScenario};
 use super::{
     AgentSpec, ArmSpec, EstimatorSpec, GainSpec, LeaderSpec, Scenario, ScenarioError, SineSpec,
 };
+use crate::hil::hardware::{HilSpec, ResumePolicy};
 
 type Result<T> = std::result::Result<T, ScenarioError>;
 
@@ -250,6 +251,8 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
         }
     };
 
+    let hil = hil(&raw.hil, dof)?;
+
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "unnamed".into()),
         dof,
@@ -262,6 +265,81 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
         leader,
         graph,
         agents,
+        hil,
+    })
+}
+
+/// The `[hil]` table; an absent field takes its [`HilSpec`] default.
+fn hil(h: &RawHil, dof: usize) -> Result<HilSpec> {
+    let d = HilSpec::defaults(dof);
+    let clock_offset_ms = match h.clock_offset_ms {
+        Some(v) => non_negative("hil.clock_offset_ms", v)?,
+        None => d.clock_offset_ms,
+    };
+    let drift_ppm = match h.drift_ppm {
+        Some(v) if v.is_finite() && v.abs() < 1e6 => v,
+        Some(v) => {
+            return err(
+                "hil.drift_ppm",
+                format!("must be finite and in (-1e6, 1e6), got {v}"),
+            );
+        }
+        None => d.drift_ppm,
+    };
+    let watchdog_ms = match h.watchdog_ms {
+        Some(v) => positive("hil.watchdog_ms", v)?,
+        None => d.watchdog_ms,
+    };
+    let resume = match (h.resume.as_deref(), h.resume_after) {
+        (Some("latch"), None) => ResumePolicy::Latch,
+        (Some("latch"), Some(_)) => {
+            return err(
+                "hil.resume_after",
+                "is only meaningful with hil.resume = \"fresh\"",
+            );
+        }
+        (None | Some("fresh"), Some(0)) => return err("hil.resume_after", "must be >= 1, got 0"),
+        (None | Some("fresh"), Some(n)) => ResumePolicy::Fresh(n),
+        (None | Some("fresh"), None) => d.resume,
+        (Some(other), _) => {
+            return err(
+                "hil.resume",
+                format!("must be \"latch\" or \"fresh\", got {other:?}"),
+            );
+        }
+    };
+    let safe_stop_damping = match &h.safe_stop_damping {
+        Some(v) => per_joint("hil.safe_stop_damping", v, dof, positive)?,
+        None => d.safe_stop_damping,
+    };
+    let encoder_counts = match h.encoder_counts {
+        Some(0) => {
+            return err(
+                "hil.encoder_counts",
+                "must be >= 1 count per revolution, got 0",
+            );
+        }
+        other => other,
+    };
+    let noise = |field: &str, v: Option<f64>, default: f64| match v {
+        Some(v) => non_negative(field, v),
+        None => Ok(default),
+    };
+    Ok(HilSpec {
+        clock_offset_ms,
+        drift_ppm,
+        watchdog_ms,
+        resume,
+        safe_stop_damping,
+        encoder_counts,
+        position_noise: noise("hil.position_noise", h.position_noise, d.position_noise)?,
+        velocity_noise: noise("hil.velocity_noise", h.velocity_noise, d.velocity_noise)?,
+        noise_seed: h.noise_seed.unwrap_or(d.noise_seed),
+        slew_rate: h
+            .slew_rate
+            .as_ref()
+            .map(|v| per_joint("hil.slew_rate", v, dof, positive))
+            .transpose()?,
     })
 }
 

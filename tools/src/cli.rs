@@ -29,6 +29,12 @@ pub enum Command {
     /// One executor of a `run --processes` (started by the supervisor).
     #[command(hide = true)]
     Task(TaskCliArgs),
+    /// Hardware-in-the-loop rehearsal: plants in their own process on their
+    /// own clock, controllers as processes, seeded faults, crash-restart.
+    Hil(HilArgs),
+    /// One process of an `armada hil` (started by the supervisor).
+    #[command(hide = true)]
+    HilChild(HilChildArgs),
     /// Validate a scenario: graph, topological order, Lemma 1, gain warnings.
     Check(ScenarioArg),
     /// Plots and tables from a run directory.
@@ -119,4 +125,47 @@ pub struct TaskCliArgs {
     pub spin_ns: u64,
     #[arg(long)]
     pub inject: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct HilArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Run length in seconds (default: the scenario's duration_s).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub output: OutputArgs,
+    /// A fault, repeatable: drop:edge=2->1,p=0.05 | delay:edge=2->1,by=3 |
+    /// stall:agent=1,at=2.0,ms=50 | kill:agent=1,at=2.0 |
+    /// leader-loss:at=1.0,ms=200 | nan:plant=2,at=1.0,ticks=20 | drift:ppm=200
+    #[arg(long = "fault", value_name = "SPEC")]
+    pub faults: Vec<String>,
+    /// Seed of the fault plan's random decisions.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Real-time setup: auto (take what the host grants), on (fail if refused), off.
+    #[arg(long, value_name = "MODE", default_value = "auto")]
+    pub rt: String,
+}
+
+#[derive(Debug, Args)]
+pub struct HilChildArgs {
+    #[arg(long)]
+    pub dir: PathBuf,
+    #[arg(long)]
+    pub run_id: String,
+    /// plant-host, leader or agent/<i>.
+    #[arg(long)]
+    pub role: String,
+    #[arg(long, default_value_t = 0)]
+    pub generation: u32,
+    #[arg(long)]
+    pub ticks: u64,
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    #[arg(long, default_value = "auto")]
+    pub rt: String,
+    #[arg(long)]
+    pub restore: Option<PathBuf>,
 }

@@ -24,6 +24,8 @@ fn main() -> ExitCode {
         Command::Sim(a) => command::sim::run(a),
         Command::Run(a) => command::run::run(a),
         Command::Task(a) => command::task::run(a),
+        Command::Hil(a) => command::hil::run(a),
+        Command::HilChild(a) => command::hil::child(a),
         Command::Check(a) => command::check::run(a),
         Command::Report(a) => command::report::run(a),
     };

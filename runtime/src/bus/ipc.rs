@@ -83,6 +83,7 @@ impl IpcBus {
                 name: name.clone(),
                 reason: e.to_string(),
             })?;
+        restrict_global_segment();
         Ok(Self {
             node,
             run_id: run_id.to_owned(),
@@ -290,4 +291,32 @@ pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     })
     .map_err(|e| BusError::Cleanup(format!("{e:?}")))?;
     Ok(report)
+}
+
+/// iceoryx2 0.10 creates its per-domain node counter in `/dev/shm` with mode
+/// 0666 (its global management segment, opened with global access and no
+/// option to turn that off). Every Armada process runs as one user, so the
+/// segment is made owner-only (0600) once the node exists: no other user can
+/// write into the domain's shared memory. Segments of other owners are left
+/// alone.
+fn restrict_global_segment() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    for entry in dir.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with("iox2_") && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        if let Ok(meta) = entry.metadata()
+            && meta.uid() == me
+            && meta.mode() & 0o077 != 0
+        {
+            let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }

@@ -331,6 +331,11 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
         self.last_violation
     }
     /// The wrapped subscriber.
+    pub fn inner(&self) -> &S {
+        &self.inner
+    }
+
+    /// The wrapped subscriber, mutably.
     pub fn inner_mut(&mut self) -> &mut S {
         &mut self.inner
     }

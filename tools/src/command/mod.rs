@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod check;
+pub mod hil;
 pub mod report;
 pub mod run;
 pub mod sim;

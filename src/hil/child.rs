@@ -1,0 +1,159 @@
+//! What every HIL child process shares: the stdin/stdout protocol with the
+//! supervisor (`READY`, then `START <t0>`, `STOP <tick>`; a closed stdin
+//! stops the child at once) and the record files it streams through a
+//! crossbeam queue written by a non-real-time thread.
+
+use std::fs::File;
+use std::io::{BufRead, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use armada_runtime::telemetry::{TelemetrySender, telemetry};
+
+use crate::record::Record;
+
+/// The run directory's HIL subfolder: per-process records and outcomes.
+pub fn hil_dir(dir: &Path) -> PathBuf {
+    dir.join("hil")
+}
+
+/// How old the neighbour (or leader) message an agent used at `tick` was,
+/// in ticks past the one its exchange policy needs. Also carries
+/// `age = MISSING_AGE` when nothing good was ever received.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EdgeAge {
+    pub tick: u64,
+    pub from: u32,
+    pub to: u32,
+    pub age: u32,
+}
+
+/// Age recorded when an edge never delivered a valid message.
+pub const MISSING_AGE: u32 = u32::MAX;
+
+/// Size of an encoded [`EdgeAge`].
+pub const EDGE_BYTES: usize = 20;
+
+impl EdgeAge {
+    pub fn encode(&self) -> [u8; EDGE_BYTES] {
+        let mut b = [0u8; EDGE_BYTES];
+        b[..8].copy_from_slice(&self.tick.to_le_bytes());
+        b[8..12].copy_from_slice(&self.from.to_le_bytes());
+        b[12..16].copy_from_slice(&self.to.to_le_bytes());
+        b[16..].copy_from_slice(&self.age.to_le_bytes());
+        b
+    }
+
+    pub fn decode(b: &[u8; EDGE_BYTES]) -> Self {
+        let u32_at = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&b[..8]);
+        Self {
+            tick: u64::from_le_bytes(t),
+            from: u32_at(8),
+            to: u32_at(12),
+            age: u32_at(16),
+        }
+    }
+}
+
+/// One item for a child's writer thread.
+#[derive(Debug, Clone, Copy)]
+pub enum ChildRecord {
+    Row(Record),
+    Edge(EdgeAge),
+}
+
+/// The child's end of the supervisor protocol.
+#[derive(Debug)]
+pub struct Link {
+    /// Stop before this tick (`u64::MAX` until told).
+    pub stop_at: Arc<AtomicU64>,
+    start: mpsc::Receiver<u64>,
+}
+
+impl Link {
+    /// Starts the stdin reader thread.
+    pub fn open() -> std::io::Result<Self> {
+        let stop_at = Arc::new(AtomicU64::new(u64::MAX));
+        let (tx, start) = mpsc::channel();
+        let stop = Arc::clone(&stop_at);
+        std::thread::Builder::new()
+            .name("armada-link".into())
+            .spawn(move || {
+                for line in std::io::stdin().lock().lines() {
+                    let Ok(line) = line else { break };
+                    let mut it = line.split_whitespace();
+                    match (it.next(), it.next().and_then(|v| v.parse::<u64>().ok())) {
+                        (Some("START"), Some(t0)) => {
+                            let _ = tx.send(t0);
+                        }
+                        (Some("STOP"), Some(k)) => stop.store(k, Ordering::SeqCst),
+                        _ => {}
+                    }
+                }
+                // The supervisor is gone (or closed our stdin): stop now.
+                stop.store(0, Ordering::SeqCst);
+            })?;
+        Ok(Self { stop_at, start })
+    }
+
+    /// Says `READY` and waits for `START <t0>` (CLOCK_MONOTONIC ns of tick 0).
+    pub fn ready(&self) -> Option<u64> {
+        println!("READY");
+        let _ = std::io::stdout().flush();
+        self.start.recv_timeout(Duration::from_secs(60)).ok()
+    }
+
+    /// Whether to stop before tick `k`.
+    pub fn stopped(&self, k: u64) -> bool {
+        k >= self.stop_at.load(Ordering::Relaxed)
+    }
+}
+
+/// The writer thread of a child: rows to `<stem>.records`, edge ages to
+/// `<stem>.edges`, both in the HIL folder.
+#[derive(Debug)]
+pub struct Writer {
+    pub tx: TelemetrySender<ChildRecord>,
+    handle: std::thread::JoinHandle<std::io::Result<()>>,
+}
+
+impl Writer {
+    pub fn spawn(dir: &Path, stem: &str) -> std::io::Result<Self> {
+        let hdir = hil_dir(dir);
+        let mut rows = BufWriter::new(File::create(hdir.join(format!("{stem}.records")))?);
+        let mut edges = BufWriter::new(File::create(hdir.join(format!("{stem}.edges")))?);
+        let (tx, rx) = telemetry::<ChildRecord>(1 << 16);
+        let handle = std::thread::Builder::new()
+            .name("armada-writer".into())
+            .spawn(move || {
+                while let Some(r) = rx.recv() {
+                    match r {
+                        ChildRecord::Row(r) => rows.write_all(&r.encode())?,
+                        ChildRecord::Edge(e) => edges.write_all(&e.encode())?,
+                    }
+                    // Records of a process that may be killed reach the file
+                    // promptly: flush whenever the queue runs dry.
+                    if rx.is_empty() {
+                        rows.flush()?;
+                        edges.flush()?;
+                    }
+                }
+                rows.flush()?;
+                edges.flush()
+            })?;
+        Ok(Self { tx, handle })
+    }
+
+    /// Drops the sender and waits for the files to be written.
+    pub fn finish(self) -> std::io::Result<()> {
+        drop(self.tx);
+        self.handle
+            .join()
+            .map_err(|_| std::io::Error::other("writer thread panicked"))?
+    }
+}

@@ -1,0 +1,639 @@
+//! `armada hil`: starts the plant host and one process per controller,
+//! applies the fault plan's kills (and restarts the killed agent from its
+//! last published estimator snapshot), then merges every process's records
+//! into `trajectory.csv`, `summary.json` (with a `hil` section) and
+//! `timeline.jsonl`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::{self, File};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
+
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::bus::{Checked, Expect};
+use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use serde_json::{Value, json};
+
+use super::child::{EDGE_BYTES, EdgeAge, Link, MISSING_AGE, Writer, hil_dir};
+use super::fault::{Fault, FaultPlan};
+use crate::messages::EstimatorSnapshot;
+use crate::output;
+use crate::realtime::{EXECUTOR_PRIORITY, RunError, current_tick, new_run_id};
+use crate::record::{RECORD_BYTES, Record, Recorder};
+use crate::scenario::Scenario;
+use crate::summary::Summary;
+use crate::system::{DofVisitor, with_dof};
+
+/// A HIL run's settings.
+#[derive(Debug, Clone)]
+pub struct HilConfig {
+    pub scenario: Scenario,
+    pub scenario_toml: String,
+    pub out: PathBuf,
+    pub ticks: u64,
+    pub faults: Vec<String>,
+    pub seed: u64,
+    pub rt: RtMode,
+    pub status: bool,
+    /// The `armada` binary for the child processes (default: this executable).
+    pub exe: Option<PathBuf>,
+}
+
+/// The arguments of one child (`armada hil-child`).
+#[derive(Debug, Clone)]
+pub struct ChildArgs {
+    pub dir: PathBuf,
+    pub run_id: String,
+    /// `plant-host`, `leader` or `agent/<i>`.
+    pub role: String,
+    pub generation: u32,
+    pub ticks: u64,
+    pub cpu: Option<usize>,
+    pub rt: RtMode,
+    /// An estimator snapshot to resume from (agents).
+    pub restore: Option<PathBuf>,
+}
+
+fn stem(role: &str, generation: u32) -> String {
+    format!("{}.{generation}", role.replace('/', "-"))
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+    move |e| RunError::Process(format!("{}: {e}", path.display()))
+}
+
+/// The body of `armada hil-child`.
+pub fn child_main(a: &ChildArgs) -> Result<(), RunError> {
+    armada_runtime::signal::ignore_interrupt();
+    let path = a.dir.join("scenario.toml");
+    let text = fs::read_to_string(&path).map_err(io_err(&path))?;
+    let scenario = Scenario::from_toml(&text)?;
+    let plan = FaultPlan::load(&a.dir, &scenario).map_err(|e| RunError::Process(e.to_string()))?;
+    with_dof(&scenario, Child_ { a, plan: &plan })
+}
+
+struct Child_<'a> {
+    a: &'a ChildArgs,
+    plan: &'a FaultPlan,
+}
+
+impl DofVisitor for Child_<'_> {
+    type Output = Result<(), RunError>;
+
+    fn visit<const N: usize>(self, s: &Scenario) -> Result<(), RunError> {
+        let a = self.a;
+        let restore = match &a.restore {
+            Some(p) => {
+                let bytes = fs::read(p).map_err(io_err(p))?;
+                Some(EstimatorSnapshot::from_bytes(&bytes).ok_or_else(|| {
+                    RunError::Process(format!("{}: not an estimator snapshot", p.display()))
+                })?)
+            }
+            None => None,
+        };
+        let link = Link::open()?;
+        let locked = lock_memory(a.rt).map_err(|e| RunError::Rt(e.to_string()))?;
+        let granted = apply_to_current_thread(
+            a.rt,
+            &RtRequest {
+                priority: EXECUTOR_PRIORITY,
+                cpu: a.cpu,
+            },
+        )
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+        println!("RT {granted} (mlockall: {locked})");
+        let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Process(e.to_string()))?;
+        let name = stem(&a.role, a.generation);
+        let writer = Writer::spawn(&a.dir, &name)?;
+        let result = if a.role == "plant-host" {
+            super::plant_host::run::<N>(
+                s,
+                self.plan,
+                &bus,
+                &link,
+                &writer,
+                a.ticks,
+                Duration::from_micros(150),
+            )
+            .and_then(|o| serde_json::to_value(o).map_err(|e| e.to_string()))
+        } else {
+            super::controller::run::<N>(
+                s,
+                self.plan,
+                &a.role,
+                a.generation,
+                restore.as_ref(),
+                &bus,
+                &link,
+                &writer,
+                a.ticks,
+            )
+            .and_then(|o| serde_json::to_value(o).map_err(|e| e.to_string()))
+        };
+        writer.finish()?;
+        let hdir = hil_dir(&a.dir);
+        match result {
+            Ok(v) => {
+                let path = hdir.join(format!("{name}.json"));
+                fs::write(&path, v.to_string()).map_err(io_err(&path))?;
+                println!("DONE");
+                let _ = std::io::stdout().flush();
+                // The link thread blocks on stdin: leave now.
+                std::process::exit(0);
+            }
+            Err(e) => {
+                let path = hdir.join(format!("{name}.error"));
+                let _ = fs::write(&path, &e);
+                eprintln!("armada hil-child {}: {e}", a.role);
+                std::process::exit(1);
+            }
+        }
+    }
+}
+
+struct Proc {
+    role: String,
+    generation: u32,
+    child: Child,
+    stdin: ChildStdin,
+}
+
+/// A timeline entry.
+fn event(tick: u64, period: f64, what: &str, detail: Value) -> Value {
+    json!({ "tick": tick, "t_s": tick as f64 * period, "event": what, "detail": detail })
+}
+
+/// Runs a HIL rehearsal; `stop` (SIGINT/SIGTERM) ends it early.
+pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> {
+    let s = &cfg.scenario;
+    let plan =
+        FaultPlan::parse(&cfg.faults, cfg.seed, s).map_err(|e| RunError::Process(e.to_string()))?;
+    let _ = cleanup_dead_nodes();
+    output::create_dir(&cfg.out)?;
+    let hdir = hil_dir(&cfg.out);
+    if hdir.exists() {
+        fs::remove_dir_all(&hdir).map_err(io_err(&hdir))?;
+    }
+    output::create_dir(&hdir)?;
+    let scenario_path = cfg.out.join("scenario.toml");
+    fs::write(&scenario_path, &cfg.scenario_toml).map_err(io_err(&scenario_path))?;
+    plan.write(&cfg.out).map_err(io_err(&cfg.out))?;
+    let exe = match &cfg.exe {
+        Some(p) => p.clone(),
+        None => std::env::current_exe()?,
+    };
+    let run_id = new_run_id();
+    let period = Duration::from_secs_f64(s.period);
+    let (line_tx, line_rx) = mpsc::channel::<(String, String)>();
+    let spawn = |role: &str, generation: u32, restore: Option<&Path>| -> Result<Proc, RunError> {
+        let mut cmd = Command::new(&exe);
+        cmd.arg("hil-child")
+            .arg("--dir")
+            .arg(&cfg.out)
+            .arg("--run-id")
+            .arg(&run_id)
+            .arg("--role")
+            .arg(role)
+            .arg("--generation")
+            .arg(generation.to_string())
+            .arg("--ticks")
+            .arg(cfg.ticks.to_string())
+            .arg("--rt")
+            .arg(cfg.rt.to_string())
+            .arg("--cpu")
+            .arg(if role == "plant-host" { "0" } else { "1" });
+        if let Some(r) = restore {
+            cmd.arg("--restore").arg(r);
+        }
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| RunError::Process(format!("cannot start {role}: {e}")))?;
+        let stdin = child
+            .stdin
+            .take()
+            .ok_or_else(|| RunError::Process("no stdin".into()))?;
+        let stdout = child
+            .stdout
+            .take()
+            .ok_or_else(|| RunError::Process("no stdout".into()))?;
+        let tx = line_tx.clone();
+        let name = stem(role, generation);
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send((name.clone(), line)).is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Proc {
+            role: role.to_owned(),
+            generation,
+            child,
+            stdin,
+        })
+    };
+    let wait_ready = |names: &[String]| -> Result<Vec<String>, RunError> {
+        let mut notes = Vec::new();
+        let mut left: Vec<&String> = names.iter().collect();
+        let until = Instant::now() + Duration::from_secs(30);
+        while !left.is_empty() {
+            let (name, line) = line_rx
+                .recv_timeout(until.saturating_duration_since(Instant::now()))
+                .map_err(|_| RunError::Process(format!("{left:?} did not become ready")))?;
+            if line.trim() == "READY" {
+                left.retain(|n| **n != name);
+            } else if let Some(n) = line.strip_prefix("RT ") {
+                notes.push(format!("{name}: {n}"));
+            }
+        }
+        Ok(notes)
+    };
+
+    let agents = s.agent_count() as u32;
+    let mut roles = vec!["plant-host".to_owned(), "leader".to_owned()];
+    roles.extend((1..=agents).map(|i| format!("agent/{i}")));
+    let mut procs = Vec::new();
+    for r in &roles {
+        procs.push(spawn(r, 0, None)?);
+    }
+    let names: Vec<String> = roles.iter().map(|r| stem(r, 0)).collect();
+    let mut rt_notes = wait_ready(&names)?;
+    let t0 = monotonic_now_abs() + 100_000_000;
+    for p in procs.iter_mut() {
+        writeln!(p.stdin, "START {t0}").and_then(|_| p.stdin.flush())?;
+    }
+
+    // The latest estimator snapshot of every agent, kept off the real-time path.
+    let snapshots: Arc<Mutex<Vec<Option<EstimatorSnapshot>>>> =
+        Arc::new(Mutex::new(vec![None; agents as usize + 1]));
+    let keeper_stop = Arc::new(AtomicBool::new(false));
+    let keeper = {
+        let snapshots = Arc::clone(&snapshots);
+        let stop = Arc::clone(&keeper_stop);
+        let run_id = run_id.clone();
+        let dof = s.dof as u32;
+        std::thread::spawn(move || -> Result<(), String> {
+            let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
+            let mut subs = Vec::new();
+            for i in 1..=agents {
+                let sub = bus
+                    .subscriber::<EstimatorSnapshot>(&format!("agent/{i}/estimator"))
+                    .map_err(|e| e.to_string())?;
+                subs.push((i, Checked::new(sub)));
+            }
+            while !stop.load(Ordering::Relaxed) {
+                for (i, sub) in subs.iter_mut() {
+                    if let Ok(Some(r)) = sub.recv(&Expect::new(*i, 0).with_dof(dof))
+                        && r.fresh
+                        && let Ok(mut v) = snapshots.lock()
+                    {
+                        v[*i as usize] = Some(r.value);
+                    }
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
+            Ok(())
+        })
+    };
+
+    let mut timeline = Vec::new();
+    let mut kills: Vec<(u32, u64)> = plan.kills().collect();
+    kills.sort_by_key(|k| k.1);
+    let mut restarts = Vec::new();
+    let mut failure = None;
+    let mut last_status = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(2));
+        while let Ok((name, l)) = line_rx.try_recv() {
+            if let Some(n) = l.strip_prefix("RT ") {
+                rt_notes.push(format!("{name}: {n}"));
+            }
+        }
+        let now_tick = current_tick(t0, period);
+        if let Some(&(agent, at)) = kills.first()
+            && now_tick >= at
+        {
+            kills.remove(0);
+            let role = format!("agent/{agent}");
+            if let Some(idx) = procs.iter().position(|p| p.role == role) {
+                let mut old = procs.remove(idx);
+                let _ = old.child.kill();
+                let _ = old.child.wait();
+                let killed_at = current_tick(t0, period);
+                timeline.push(event(
+                    killed_at,
+                    s.period,
+                    "killed",
+                    json!({ "agent": agent, "signal": "SIGKILL" }),
+                ));
+                let snap = snapshots.lock().ok().and_then(|v| v[agent as usize]);
+                let restore = match snap {
+                    Some(sn) => {
+                        let path =
+                            hdir.join(format!("restore-agent-{agent}.{}.bin", old.generation + 1));
+                        fs::write(&path, sn.to_bytes()).map_err(io_err(&path))?;
+                        Some((path, sn.tick))
+                    }
+                    None => None,
+                };
+                let generation = old.generation + 1;
+                let mut p = spawn(&role, generation, restore.as_ref().map(|r| r.0.as_path()))?;
+                rt_notes.extend(wait_ready(&[stem(&role, generation)])?);
+                writeln!(p.stdin, "START {t0}").and_then(|_| p.stdin.flush())?;
+                let restarted_at = current_tick(t0, period);
+                let from = restore.as_ref().map(|r| r.1);
+                timeline.push(event(
+                    restarted_at,
+                    s.period,
+                    "restarted",
+                    json!({ "agent": agent, "generation": generation, "resumed_from_snapshot_of_tick": from }),
+                ));
+                restarts.push(json!({ "agent": agent, "killed_at_tick": killed_at, "restarted_at_tick": restarted_at, "snapshot_tick": from }));
+                procs.push(p);
+            }
+        }
+        let mut all_done = true;
+        for p in procs.iter_mut() {
+            match p.child.try_wait()? {
+                Some(st) if !st.success() => {
+                    let path = hdir.join(format!("{}.error", stem(&p.role, p.generation)));
+                    let why = fs::read_to_string(&path).unwrap_or_else(|_| st.to_string());
+                    failure = Some(RunError::Executor {
+                        executor: p.role.clone(),
+                        reason: why,
+                    });
+                }
+                Some(_) => {}
+                None => all_done = false,
+            }
+        }
+        if failure.is_some()
+            || stop.load(Ordering::Relaxed)
+            || all_done
+            || now_tick > cfg.ticks + 200
+        {
+            let at = now_tick + 5;
+            for p in procs.iter_mut() {
+                let _ = writeln!(p.stdin, "STOP {at}").and_then(|_| p.stdin.flush());
+            }
+            break;
+        }
+        if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
+            last_status = Instant::now();
+            println!(
+                "[armada hil] tick {now_tick} ({:.1} s)",
+                now_tick as f64 * s.period
+            );
+        }
+    }
+    for p in procs.iter_mut() {
+        let end = Instant::now() + Duration::from_secs(10);
+        while p.child.try_wait()?.is_none() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = p.child.kill();
+        let _ = p.child.wait();
+    }
+    keeper_stop.store(true, Ordering::Relaxed);
+    let _ = keeper.join();
+    if let Some(f) = failure {
+        return Err(f);
+    }
+    merge(cfg, &plan, &hdir, timeline, restarts, rt_notes)
+}
+
+fn read_fixed<const B: usize>(path: &Path) -> Vec<[u8; B]> {
+    let mut out = Vec::new();
+    let Ok(f) = File::open(path) else { return out };
+    let mut r = BufReader::new(f);
+    let mut buf = [0u8; B];
+    while r.read_exact(&mut buf).is_ok() {
+        out.push(buf);
+    }
+    out
+}
+
+fn files_with(hdir: &Path, ext: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = fs::read_dir(hdir)
+        .map(|d| d.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    v.retain(|p| p.extension().is_some_and(|e| e == ext));
+    v.sort();
+    v
+}
+
+/// Merges the children's files into the run directory's outputs.
+fn merge(
+    cfg: &HilConfig,
+    plan: &FaultPlan,
+    hdir: &Path,
+    mut timeline: Vec<Value>,
+    restarts: Vec<Value>,
+    rt_notes: Vec<String>,
+) -> Result<Summary, RunError> {
+    let s = &cfg.scenario;
+    let agents = s.agent_count() as u32;
+    let mut plant_rows = Vec::new();
+    let mut agent_rows: HashMap<(u32, u64), Record> = HashMap::new();
+    for path in files_with(hdir, "records") {
+        for b in read_fixed::<RECORD_BYTES>(&path) {
+            match Record::decode(&b) {
+                Some(r @ Record::Plant { .. }) => plant_rows.push(r),
+                Some(r @ Record::Agent { tick, agent, .. }) => {
+                    agent_rows.insert((agent, tick), r);
+                }
+                _ => {}
+            }
+        }
+    }
+    let ticks = plant_rows
+        .iter()
+        .filter_map(|r| match r {
+            Record::Plant { tick, arm: 0, .. } => Some(*tick + 1),
+            _ => None,
+        })
+        .max()
+        .unwrap_or(0);
+    let mut recorder = Recorder::new(s, Some(output::trajectory_writer(&cfg.out)?))?;
+    for r in plant_rows {
+        recorder.push(r)?;
+    }
+    // A tick an agent did not compute (stalled, killed, no sample) holds
+    // its last outputs, as in `armada run`.
+    let mut computed = vec![0u64; agents as usize + 1];
+    for a in 1..=agents {
+        let mut last = Record::Agent {
+            tick: 0,
+            agent: a,
+            tau_c: [0.0; armada_plant::math::MAX_DOF],
+            theta: [f64::NAN; armada_plant::math::MAX_DOF],
+            e_a: [f64::NAN; armada_plant::math::MAX_DOF],
+        };
+        for k in 0..ticks {
+            if let Some(r) = agent_rows.get(&(a, k)) {
+                last = *r;
+                computed[a as usize] += 1;
+            }
+            recorder.push(last.at_tick(k))?;
+        }
+    }
+    let mut summary = recorder.finish(s)?;
+
+    // Staleness per edge and graph health per tick.
+    let mut staleness: BTreeMap<(u32, u32), BTreeMap<String, u64>> = BTreeMap::new();
+    let mut fresh: HashMap<u64, Vec<(u32, u32)>> = HashMap::new();
+    for path in files_with(hdir, "edges") {
+        for b in read_fixed::<EDGE_BYTES>(&path) {
+            let e = EdgeAge::decode(&b);
+            let key = if e.age == MISSING_AGE {
+                "never".to_owned()
+            } else {
+                e.age.to_string()
+            };
+            *staleness
+                .entry((e.from, e.to))
+                .or_default()
+                .entry(key)
+                .or_default() += 1;
+            if e.age == 0 {
+                fresh.entry(e.tick).or_default().push((e.from, e.to));
+            }
+        }
+    }
+    let mut healthy_ticks = 0u64;
+    let mut min_reachable = agents;
+    let mut unhealthy_since: Option<u64> = None;
+    for k in 0..ticks {
+        let f = fresh.get(&k).map(Vec::as_slice).unwrap_or(&[]);
+        let mut reached = vec![false; agents as usize + 1];
+        reached[0] = true;
+        // L+B upper triangular: agents listen to higher numbers; sweep from N down.
+        for _ in 0..2 {
+            for i in (1..=agents).rev() {
+                if f.iter()
+                    .any(|&(from, to)| to == i && reached[from as usize])
+                {
+                    reached[i as usize] = true;
+                }
+            }
+        }
+        let n = reached.iter().skip(1).filter(|r| **r).count() as u32;
+        min_reachable = min_reachable.min(n);
+        if n == agents {
+            healthy_ticks += 1;
+            if let Some(since) = unhealthy_since.take() {
+                timeline.push(event(
+                    k,
+                    s.period,
+                    "graph recovered",
+                    json!({ "unhealthy_since_tick": since }),
+                ));
+            }
+        } else if unhealthy_since.is_none() {
+            unhealthy_since = Some(k);
+            timeline.push(event(
+                k,
+                s.period,
+                "graph unhealthy",
+                json!({ "reachable": n }),
+            ));
+        }
+    }
+    for f in plan.faults() {
+        let (tick, what) = match f {
+            Fault::Kill { agent, at } => (*at, json!({ "fault": "kill", "agent": agent })),
+            Fault::Stall { agent, at, ms } => {
+                (*at, json!({ "fault": "stall", "agent": agent, "ms": ms }))
+            }
+            Fault::LeaderLoss { at, ticks } => {
+                (*at, json!({ "fault": "leader-loss", "ticks": ticks }))
+            }
+            Fault::NanBurst { plant, at, ticks } => (
+                *at,
+                json!({ "fault": "nan", "plant": plant, "ticks": ticks }),
+            ),
+            Fault::Drop {
+                from,
+                to,
+                p,
+                window,
+            } => (
+                window.as_ref().map_or(0, |w| w.start),
+                json!({ "fault": "drop", "edge": format!("{from}->{to}"), "p": p }),
+            ),
+            Fault::Delay {
+                from,
+                to,
+                by,
+                window,
+            } => (
+                window.as_ref().map_or(0, |w| w.start),
+                json!({ "fault": "delay", "edge": format!("{from}->{to}"), "by_ticks": by }),
+            ),
+            Fault::Drift { ppm } => (0, json!({ "fault": "drift", "ppm": ppm })),
+        };
+        timeline.push(event(tick, s.period, "fault", what));
+    }
+    let read_json = |path: PathBuf| -> Option<Value> {
+        fs::read_to_string(path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+    };
+    let plant_host = read_json(hdir.join("plant-host.0.json")).unwrap_or(Value::Null);
+    if let Some(evs) = plant_host.get("events").and_then(Value::as_array) {
+        for e in evs {
+            let tick = e["tick"].as_u64().unwrap_or(0);
+            timeline.push(event(
+                tick,
+                s.period,
+                e["event"].as_str().unwrap_or(""),
+                json!({ "plant": e["plant"] }),
+            ));
+        }
+    }
+    let controllers: Vec<Value> = files_with(hdir, "json")
+        .into_iter()
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("plant-host"))
+        })
+        .filter_map(read_json)
+        .collect();
+    timeline.sort_by_key(|e| e["tick"].as_u64().unwrap_or(0));
+    let tl_path = cfg.out.join("timeline.jsonl");
+    let mut tl = String::new();
+    for e in &timeline {
+        tl.push_str(&e.to_string());
+        tl.push('\n');
+    }
+    fs::write(&tl_path, tl).map_err(io_err(&tl_path))?;
+    let staleness: BTreeMap<String, &BTreeMap<String, u64>> = staleness
+        .iter()
+        .map(|((f, t), h)| (format!("{f}->{t}"), h))
+        .collect();
+    summary.hil = Some(json!({
+        "seed": plan.seed(),
+        "faults": plan.specs(),
+        "plant_host": plant_host,
+        "controllers": controllers,
+        "computed_ticks": computed.iter().skip(1).collect::<Vec<_>>(),
+        "staleness_ticks": staleness,
+        "graph_health": {
+            "ticks": ticks,
+            "all_reachable_ticks": healthy_ticks,
+            "min_reachable": min_reachable,
+        },
+        "restarts": restarts,
+        "rt": rt_notes,
+    }));
+    output::write_summary(&cfg.out, &summary)?;
+    Ok(summary)
+}

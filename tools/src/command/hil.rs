@@ -1,0 +1,75 @@
+//! `armada hil`: a hardware-in-the-loop rehearsal (see `armada::hil`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use armada::hil::supervisor::{ChildArgs, HilConfig, child_main, run_hil};
+use armada_runtime::rt::RtMode;
+
+use super::{load_scenario_text, with_duration};
+use crate::cli::{HilArgs, HilChildArgs};
+
+pub fn run(args: &HilArgs) -> Result<()> {
+    let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
+    let (scenario, text) = load_scenario_text(args.scenario.scenario.as_deref())?;
+    let scenario = with_duration(scenario, args.duration)?;
+    let out = args
+        .output
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("out/{}-hil", scenario.name)));
+    let cfg = HilConfig {
+        ticks: scenario.ticks(),
+        scenario,
+        scenario_toml: text,
+        out: out.clone(),
+        faults: args.faults.clone(),
+        seed: args.seed,
+        rt,
+        status: !args.output.json,
+        exe: None,
+    };
+    let stop =
+        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
+    let summary = run_hil(&cfg, stop)?;
+    if args.output.report {
+        crate::report::write_report(&out)?;
+    }
+    super::sim::print_summary(&summary, args.output.json, &out.display().to_string())?;
+    if !args.output.json
+        && let Some(h) = &summary.hil
+    {
+        let ph = &h["plant_host"];
+        for (i, c) in ph["commands"].as_array().into_iter().flatten().enumerate() {
+            println!(
+                "plant {i}: commands on time {}, late {}, missing {}, rejected {}, safe-stop ticks {}",
+                c["on_time"], c["late"], c["missing"], c["rejected"], c["safe_stop_ticks"]
+            );
+        }
+        println!(
+            "graph health: all agents reachable over fresh edges in {} of {} ticks (min {})",
+            h["graph_health"]["all_reachable_ticks"],
+            h["graph_health"]["ticks"],
+            h["graph_health"]["min_reachable"]
+        );
+        for r in h["restarts"].as_array().into_iter().flatten() {
+            println!("restart: {r}");
+        }
+    }
+    Ok(())
+}
+
+pub fn child(a: &HilChildArgs) -> Result<()> {
+    let args = ChildArgs {
+        dir: a.dir.clone(),
+        run_id: a.run_id.clone(),
+        role: a.role.clone(),
+        generation: a.generation,
+        ticks: a.ticks,
+        cpu: a.cpu,
+        rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
+        restore: a.restore.clone(),
+    };
+    child_main(&args)?;
+    Ok(())
+}
