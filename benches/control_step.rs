@@ -63,6 +63,7 @@ fn controller<const N: usize>() -> AgentController<N> {
             q: &q,
             dq: &dq,
             tau_applied_prev: (k > 0).then_some(&tau),
+            gap: 1,
             leader: Some((&q0, &dq0)),
             neighbours: &[],
         });
@@ -84,6 +85,7 @@ fn control_step<const N: usize>(c: &mut Criterion) {
                     q: &q,
                     dq: &dq,
                     tau_applied_prev: Some(&tau),
+                    gap: 1,
                     leader: Some((&q0, &dq0)),
                     neighbours: &none,
                 }))

@@ -157,6 +157,8 @@ pub struct AgentTask<const N: usize> {
     leader_before_start: NeighbourSample<N>,
     exchange: ExchangePolicy,
     period: f64,
+    /// Tick of the last step (to tell the estimator about lost samples).
+    last_tick: Option<u64>,
 }
 
 impl<const N: usize> AgentTask<N> {
@@ -179,6 +181,13 @@ impl<const N: usize> AgentTask<N> {
 
     pub fn exchange(&self) -> ExchangePolicy {
         self.exchange
+    }
+
+    /// Resumes a restarted agent from the estimator state it published
+    /// after tick `tick` (the next step sees the gap since then).
+    pub fn resume_from(&mut self, tick: u64, state: armada_agents::estimator::EstimatorState<N>) {
+        self.controller.estimator_mut().restore(state);
+        self.last_tick = Some(tick);
     }
 
     /// One tick. `neighbours[n]` is the message of `self.neighbours()[n]` of
@@ -220,9 +229,13 @@ impl<const N: usize> AgentTask<N> {
             q: &q,
             dq: &dq,
             tau_applied_prev: if first { None } else { Some(&tau_prev) },
+            gap: self
+                .last_tick
+                .map_or(1, |t| m.tick.saturating_sub(t).max(1)),
             leader: Some((&leader_used.q, &leader_used.dq)),
             neighbours: &self.samples,
         });
+        self.last_tick = Some(m.tick);
         let dof = N as u32;
         let command = Command {
             tick: m.tick,
@@ -341,6 +354,7 @@ fn agent_task<const N: usize>(
         leader_before_start: leader_start,
         exchange: s.exchange,
         period: s.period,
+        last_tick: None,
     })
 }
 

@@ -177,6 +177,30 @@ impl<const N: usize> Estimator<N> {
     /// `tau_prev` is the torque held over [t_{k−1}, t_k), `None` at k = 0,
     /// where the filters take their initial values and Θ̂ stays Θ̂(0).
     pub fn update(&mut self, regs: &Regressors<N>, tau_prev: Option<&Vector<N>>) {
+        self.update_after(regs, tau_prev, 1);
+    }
+
+    /// [`Estimator::update`] when `gap` ticks passed since the last update
+    /// (1 normally; more after samples were lost). The filters of eq. 24
+    /// need every interval's torque and the regressors at both ends, so
+    /// after a gap they restart from this sample — φ_fΘ = τ_f holds from
+    /// any start with those initial values — while W and N keep their data,
+    /// forgotten over the gap (a_W^gap), and Θ̂ is not stepped this tick.
+    pub fn update_after(&mut self, regs: &Regressors<N>, tau_prev: Option<&Vector<N>>, gap: u64) {
+        if gap > 1 && self.state.started && tau_prev.is_some() {
+            let s = &mut self.state;
+            let forget = self.a_w.powi(i32::try_from(gap).unwrap_or(i32::MAX));
+            s.phi_m1f = regs.m1;
+            s.phi_hf = Matrix::<N>::zeros();
+            s.tau_f = Vector::<N>::zeros();
+            s.w *= forget;
+            s.n *= forget;
+            s.prev_phi_m1 = regs.m1;
+            s.prev_phi_h = regs.h();
+            s.prev_ww = Matrix::<N>::zeros();
+            s.prev_wn = Vector::<N>::zeros();
+            return;
+        }
         let s = &mut self.state;
         let phi_h = regs.h();
         let Some(tau_prev) = tau_prev.filter(|_| s.started) else {
