@@ -215,8 +215,6 @@ fn nominal_hil_meets_the_paper_bounds_and_shares_no_world_writable_memory() {
 }
 
 #[test]
-#[ignore = "known defect, issue 5 open: after the restart agent 1's mass estimates dip by \
-            2.6-11 % and were once still 3 % off 1 s later; run with --ignored"]
 fn killed_agent_restarts_from_its_estimator_snapshot() {
     let _m = machine();
     let (dir, s) = hil("hil-kill", &["kill:agent=1,at=2.0"]);
@@ -240,11 +238,6 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
     assert_eq!(gen1["restored_from"].as_u64(), Some(snap as u64));
     let t = Traj::read(&dir);
     let truth = truth(&s, 1);
-    // The issue asks for masses within 2 % throughout after the restart.
-    // Measured here: the re-convergence transient of the restarted agent
-    // (its arm held in safe stop while the leader moved on) dips the
-    // estimates by up to ~4 %; that is reported, and what is asserted is
-    // that they are back within 2 % within 1 s and stay there.
     let worst = (restarted..t.rows.len())
         .map(|k| t.mass_error(1, k, &truth))
         .fold(0.0, f64::max);
@@ -252,17 +245,7 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
         "[hil-kill] agent 1 worst mass error after the restart: {:.3} %",
         worst * 100.0
     );
-    let after = (restarted + 1000..t.rows.len())
-        .map(|k| t.mass_error(1, k, &truth))
-        .fold(0.0, f64::max);
-    println!(
-        "[hil-kill] agent 1 worst mass error from 1 s after the restart: {:.3} %",
-        after * 100.0
-    );
-    assert!(
-        after < 0.02,
-        "masses not back within 2 % 1 s after the restart: {after}"
-    );
+    assert!(worst < 0.02, "masses left 2 % after the restart: {worst}");
     let back = (restarted..t.rows.len())
         .find(|&k| t.tracking(1, k) < 1e-2)
         .expect("tracking back");

@@ -288,9 +288,7 @@ pub fn run<const N: usize>(
                 snap.sender
             ));
         }
-        task.controller_mut()
-            .estimator_mut()
-            .restore(snap.state::<N>());
+        task.resume_from(snap.tick, snap.state::<N>());
         out.restored_from = Some(snap.tick);
     }
     let mut meas = Checked::new(
