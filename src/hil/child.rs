@@ -1,18 +1,14 @@
-//! What every HIL child process shares: the stdin/stdout protocol with the
-//! supervisor (`READY`, then `START <t0>`, `STOP <tick>`; a closed stdin
-//! stops the child at once) and the record files it streams through a
-//! crossbeam queue written by a non-real-time thread.
+//! What every HIL child process shares: the supervisor protocol
+//! ([`Link`]) and the record files it streams through a crossbeam queue
+//! written by a non-real-time thread.
 
 use std::fs::File;
-use std::io::{BufRead, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc;
-use std::time::Duration;
 
 use armada_runtime::telemetry::{TelemetrySender, telemetry};
 
+pub use crate::realtime::link::Link;
 use crate::record::Record;
 
 /// The run directory's HIL subfolder: per-process records and outcomes.
@@ -65,53 +61,6 @@ impl EdgeAge {
 pub enum ChildRecord {
     Row(Record),
     Edge(EdgeAge),
-}
-
-/// The child's end of the supervisor protocol.
-#[derive(Debug)]
-pub struct Link {
-    /// Stop before this tick (`u64::MAX` until told).
-    pub stop_at: Arc<AtomicU64>,
-    start: mpsc::Receiver<u64>,
-}
-
-impl Link {
-    /// Starts the stdin reader thread.
-    pub fn open() -> std::io::Result<Self> {
-        let stop_at = Arc::new(AtomicU64::new(u64::MAX));
-        let (tx, start) = mpsc::channel();
-        let stop = Arc::clone(&stop_at);
-        std::thread::Builder::new()
-            .name("armada-link".into())
-            .spawn(move || {
-                for line in std::io::stdin().lock().lines() {
-                    let Ok(line) = line else { break };
-                    let mut it = line.split_whitespace();
-                    match (it.next(), it.next().and_then(|v| v.parse::<u64>().ok())) {
-                        (Some("START"), Some(t0)) => {
-                            let _ = tx.send(t0);
-                        }
-                        (Some("STOP"), Some(k)) => stop.store(k, Ordering::SeqCst),
-                        _ => {}
-                    }
-                }
-                // The supervisor is gone (or closed our stdin): stop now.
-                stop.store(0, Ordering::SeqCst);
-            })?;
-        Ok(Self { stop_at, start })
-    }
-
-    /// Says `READY` and waits for `START <t0>` (CLOCK_MONOTONIC ns of tick 0).
-    pub fn ready(&self) -> Option<u64> {
-        println!("READY");
-        let _ = std::io::stdout().flush();
-        self.start.recv_timeout(Duration::from_secs(60)).ok()
-    }
-
-    /// Whether to stop before tick `k`.
-    pub fn stopped(&self, k: u64) -> bool {
-        k >= self.stop_at.load(Ordering::Relaxed)
-    }
 }
 
 /// The writer thread of a child: rows to `<stem>.records`, edge ages to

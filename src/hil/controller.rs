@@ -164,7 +164,22 @@ struct Follower<'a> {
     skipped: u64,
 }
 
-impl Follower<'_> {
+impl<'a> Follower<'a> {
+    /// Follows the samples of a run whose tick 0 is at `t0` (CLOCK_MONOTONIC
+    /// ns); the plant host's ticks are due `offset` + j·`period` after it.
+    fn new(t0: u64, period: u64, offset: u64, link: &'a Link, ticks: u64) -> Self {
+        Self {
+            clock: MonotonicClock::with_epoch(t0, Duration::from_micros(20)),
+            period,
+            offset,
+            link,
+            ticks,
+            last: None,
+            last_arrival: None,
+            skipped: 0,
+        }
+    }
+
     fn next(
         &mut self,
         meas: &mut Checked<Measurement, IpcSubscriber<Measurement>>,
@@ -242,16 +257,7 @@ pub fn run<const N: usize>(
         let mut state = bus.publisher::<LeaderState>("leader/0/state").map_err(e)?;
         let mut cmd = bus.publisher("leader/0/command").map_err(e)?;
         let t0 = link.ready().ok_or("no START from the supervisor")?;
-        let mut f = Follower {
-            clock: MonotonicClock::with_epoch(t0, Duration::from_micros(20)),
-            period,
-            offset,
-            link,
-            ticks,
-            last: None,
-            last_arrival: None,
-            skipped: 0,
-        };
+        let mut f = Follower::new(t0, period, offset, link, ticks);
         while let Some(m) = f.next(&mut meas, 0, dof).map_err(e)? {
             let (st, c) = system.leader.step(&m);
             cmd.publish(&c.sent_now()).map_err(e)?;
@@ -324,16 +330,7 @@ pub fn run<const N: usize>(
         .publisher::<EstimatorSnapshot>(&format!("agent/{me}/estimator"))
         .map_err(e)?;
     let t0 = link.ready().ok_or("no START from the supervisor")?;
-    let mut f = Follower {
-        clock: MonotonicClock::with_epoch(t0, Duration::from_micros(20)),
-        period,
-        offset,
-        link,
-        ticks,
-        last: None,
-        last_arrival: None,
-        skipped: 0,
-    };
+    let mut f = Follower::new(t0, period, offset, link, ticks);
     let budget = INPUT_BUDGET.as_nanos() as u64;
     while let Some(m) = f.next(&mut meas, me, dof).map_err(e)? {
         let k = m.tick;

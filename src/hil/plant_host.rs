@@ -35,7 +35,7 @@ pub struct CommandStats {
     pub late: u64,
     /// No new command this tick.
     pub missing: u64,
-    /// Late commands by age in ticks (ticks past on time).
+    /// Late commands by age in ticks past on time (64: that or older).
     pub late_by_age: BTreeMap<u64, u64>,
     /// Commands rejected by validation (NaN, wrong dof, sender, stale tick).
     pub rejected: u64,
@@ -79,7 +79,16 @@ struct Arm<const N: usize> {
     held: Command,
     last_cmd_tick: Option<u64>,
     stats: CommandStats,
+    /// Late commands by age 1..=LATE_AGES (the last bucket: that or older);
+    /// a fixed array, so the tick allocates nothing.
+    late_ages: [u64; LATE_AGES],
 }
+
+/// Ages of late commands told apart, in ticks.
+const LATE_AGES: usize = 64;
+
+/// Timeline events kept (allocated before the first tick).
+const MAX_EVENTS: usize = 4096;
 
 /// Runs the plant host until `ticks` or the supervisor's STOP.
 pub fn run<const N: usize>(
@@ -120,6 +129,7 @@ pub fn run<const N: usize>(
             },
             last_cmd_tick: None,
             stats: CommandStats::default(),
+            late_ages: [0; LATE_AGES],
         });
     }
     let t0 = link.ready().ok_or("no START from the supervisor")?;
@@ -129,7 +139,10 @@ pub fn run<const N: usize>(
     let clock = MonotonicClock::with_epoch(t0 + offset, spin_margin);
     let mut ex = Executor::new(clock, 0, period);
     let me = ex.add_task("plant-host", period);
-    let mut out = PlantHostOutcome::default();
+    let mut out = PlantHostOutcome {
+        events: Vec::with_capacity(MAX_EVENTS),
+        ..Default::default()
+    };
     let mut failure = None;
     let summary = ex.run(RunLimit::Ticks(ticks), |ctx| {
         let j = ctx.tick();
@@ -172,14 +185,16 @@ pub fn run<const N: usize>(
                         a.stats.on_time += 1;
                     } else {
                         a.stats.late += 1;
-                        *a.stats.late_by_age.entry(age).or_default() += 1;
+                        a.late_ages[(age as usize).min(LATE_AGES) - 1] += 1;
                     }
                     a.held = c;
                     a.last_cmd_tick = Some(c.tick);
                 }
                 None => a.stats.missing += 1,
             }
-            if let Some(ev) = a.watchdog.observe(j, fresh.is_some()) {
+            if let Some(ev) = a.watchdog.observe(j, fresh.is_some())
+                && out.events.len() < MAX_EVENTS
+            {
                 let event = match ev {
                     WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
                     WatchdogEvent::Resumed { .. } => "watchdog resumed: commands fresh again",
@@ -225,7 +240,16 @@ pub fn run<const N: usize>(
     }
     out.ticks = summary.ticks;
     out.late_frames = summary.late_frames;
-    out.commands = arms.iter().map(|a| a.stats.clone()).collect();
+    out.commands = arms
+        .iter()
+        .map(|a| {
+            let mut c = a.stats.clone();
+            for (i, &n) in a.late_ages.iter().enumerate().filter(|(_, n)| **n > 0) {
+                c.late_by_age.insert(i as u64 + 1, n);
+            }
+            c
+        })
+        .collect();
     let w = &ex.monitors()[me].wakeup;
     let us = |v: u64| v as f64 / 1e3;
     out.wakeup_p50_us = us(w.value_at_quantile(0.5));

@@ -16,14 +16,14 @@ use std::time::{Duration, Instant};
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
 use armada_runtime::bus::{Checked, Expect};
 use armada_runtime::clock::monotonic_now_abs;
-use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use armada_runtime::rt::RtMode;
 use serde_json::{Value, json};
 
 use super::child::{EDGE_BYTES, EdgeAge, Link, MISSING_AGE, Writer, hil_dir};
 use super::fault::{Fault, FaultPlan};
 use crate::messages::EstimatorSnapshot;
 use crate::output;
-use crate::realtime::{EXECUTOR_PRIORITY, RunError, current_tick, new_run_id};
+use crate::realtime::{RunError, current_tick, new_run_id};
 use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
 use crate::summary::Summary;
@@ -97,16 +97,7 @@ impl DofVisitor for Child_<'_> {
             None => None,
         };
         let link = Link::open()?;
-        let locked = lock_memory(a.rt).map_err(|e| RunError::Rt(e.to_string()))?;
-        let granted = apply_to_current_thread(
-            a.rt,
-            &RtRequest {
-                priority: EXECUTOR_PRIORITY,
-                cpu: a.cpu,
-            },
-        )
-        .map_err(|e| RunError::Rt(e.to_string()))?;
-        println!("RT {granted} (mlockall: {locked})");
+        crate::realtime::link::setup_rt(a.rt, a.cpu)?;
         let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Process(e.to_string()))?;
         let name = stem(&a.role, a.generation);
         let writer = Writer::spawn(&a.dir, &name)?;

@@ -3,6 +3,7 @@
 //! every task exchanging its tick-stamped messages over iceoryx2.
 
 mod group;
+pub mod link;
 pub mod placement;
 pub mod processes;
 pub mod report;

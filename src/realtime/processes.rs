@@ -16,19 +16,20 @@ use std::fs::{self, File};
 use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use armada_runtime::baseline::HostBaseline;
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
 use armada_runtime::clock::monotonic_now_abs;
-use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
 use super::group::{GroupOutcome, Timing, run_group};
+use super::link::{Link, setup_rt};
 use super::placement::{ExecutorSpec, TaskRef};
-use super::{EXECUTOR_PRIORITY, RunConfig, RunError, current_tick, finish, new_run_id};
+use super::{RunConfig, RunError, current_tick, finish, new_run_id};
 use crate::output::{self, OutputError};
 use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
@@ -315,18 +316,8 @@ impl DofVisitor for Task<'_> {
             tasks,
         };
         let system = System::<N>::new(s)?;
-        let locked = lock_memory(a.rt).map_err(|e| RunError::Rt(e.to_string()))?;
-        let granted = apply_to_current_thread(
-            a.rt,
-            &RtRequest {
-                priority: EXECUTOR_PRIORITY,
-                cpu: a.cpu,
-            },
-        )
-        .map_err(|e| RunError::Rt(e.to_string()))?;
-        println!("RT {granted} (mlockall: {locked})");
-        let stop_at = AtomicU64::new(u64::MAX);
-        let (start_tx, start_rx) = mpsc::channel::<u64>();
+        let link = Link::open()?;
+        setup_rt(a.rt, a.cpu)?;
         let gdir = groups_dir(&a.dir);
         let rec_path = gdir.join(format!("{}.records", a.executor));
         let file = File::create(&rec_path).map_err(io_err(&rec_path))?;
@@ -358,57 +349,41 @@ impl DofVisitor for Task<'_> {
             spin_margin: a.spin_margin,
             inject,
         };
-        std::thread::scope(|scope| -> Result<(), RunError> {
-            let stop_ref = &stop_at;
-            scope.spawn(move || {
-                let stdin = std::io::stdin();
-                for line in stdin.lock().lines() {
-                    let Ok(line) = line else { break };
-                    let mut it = line.split_whitespace();
-                    match (it.next(), it.next().and_then(|v| v.parse::<u64>().ok())) {
-                        (Some("START"), Some(t0)) => {
-                            let _ = start_tx.send(t0);
-                        }
-                        (Some("STOP"), Some(k)) => stop_ref.store(k, Ordering::SeqCst),
-                        _ => {}
-                    }
-                }
-                // The supervisor is gone (or closed our stdin): stop now.
-                stop_ref.store(0, Ordering::SeqCst);
-            });
-            let mut ready = || {
-                println!("READY");
-                let _ = std::io::stdout().flush();
-                start_rx.recv_timeout(Duration::from_secs(60)).unwrap_or(0)
-            };
-            let outcome = run_group(
-                &system, &spec, &bus, timing, a.ticks, &stop_at, &tx, &mut ready,
-            );
-            drop(tx);
-            let outcome = match outcome {
-                Ok(o) => o,
-                Err(e) => {
-                    // Keep the records up to the failure, tell the supervisor
-                    // why, and exit (the stdin thread never returns by itself).
-                    let _ = writer.join();
-                    let path = gdir.join(format!("{}.error", a.executor));
-                    let _ = fs::write(&path, e.to_string());
-                    eprintln!("armada task {}: {e}", a.executor);
-                    std::process::exit(1);
-                }
-            };
-            let bytes = outcome
-                .encode()
-                .map_err(|e| RunError::Process(e.to_string()))?;
-            let path = gdir.join(format!("{}.outcome", a.executor));
-            fs::write(&path, bytes).map_err(io_err(&path))?;
-            writer
-                .join()
-                .map_err(|_| RunError::Process("writer panicked".into()))??;
-            println!("DONE");
-            let _ = std::io::stdout().flush();
-            // Unblock the stdin thread's scope join: we exit right after.
-            std::process::exit(0);
-        })
+        let mut ready = || link.ready().unwrap_or(0);
+        let outcome = run_group(
+            &system,
+            &spec,
+            &bus,
+            timing,
+            a.ticks,
+            &link.stop_at,
+            &tx,
+            &mut ready,
+        );
+        drop(tx);
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                // Keep the records up to the failure, tell the supervisor
+                // why, and exit (the stdin thread never returns by itself).
+                let _ = writer.join();
+                let path = gdir.join(format!("{}.error", a.executor));
+                let _ = fs::write(&path, e.to_string());
+                eprintln!("armada task {}: {e}", a.executor);
+                std::process::exit(1);
+            }
+        };
+        let bytes = outcome
+            .encode()
+            .map_err(|e| RunError::Process(e.to_string()))?;
+        let path = gdir.join(format!("{}.outcome", a.executor));
+        fs::write(&path, bytes).map_err(io_err(&path))?;
+        writer
+            .join()
+            .map_err(|_| RunError::Process("writer panicked".into()))??;
+        println!("DONE");
+        let _ = std::io::stdout().flush();
+        // The link thread blocks on stdin: leave now.
+        std::process::exit(0);
     }
 }
