@@ -26,10 +26,15 @@ fn machine() -> MutexGuard<'static, ()> {
 }
 
 fn hil(label: &str, faults: &[&str]) -> (std::path::PathBuf, Value) {
+    hil_with(label, faults, &[])
+}
+
+fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf, Value) {
     let dir = common::temp_dir(label);
     let mut cmd = Command::new(common::armada_bin());
     cmd.args(["hil", "--duration", "5", "--json", "--out"])
-        .arg(&dir);
+        .arg(&dir)
+        .args(extra);
     for f in faults {
         cmd.arg("--fault").arg(f);
     }
@@ -268,7 +273,7 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
 #[test]
 fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
     let _m = machine();
-    let (dir, s) = hil("hil-drop", &["drop:edge=2->1,p=0.05"]);
+    let (dir, s) = hil_with("hil-drop", &["drop:edge=2->1,p=0.05"], &["--report"]);
     let h = &s["hil"];
     let st = h["staleness_ticks"]["2->1"]
         .as_object()
@@ -294,6 +299,22 @@ fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
         "every drop makes a tick stale: {stale} < {dropped}"
     );
     assert_paper_bounds("hil-drop", &s, &Traj::read(&dir));
+    // The drops show in the report's staleness figure and its data.
+    let csv = std::fs::read_to_string(dir.join("staleness.csv")).expect("staleness.csv");
+    let age1: u64 = csv
+        .lines()
+        .filter_map(|l| l.strip_prefix("2->1,1,"))
+        .map(|c| c.parse::<u64>().expect("count"))
+        .sum();
+    assert!(
+        age1 >= dropped / 2,
+        "age-1 uses of 2->1: {age1} for {dropped} drops"
+    );
+    let png = std::fs::File::open(dir.join("staleness.png")).expect("staleness.png");
+    let info = png::Decoder::new(std::io::BufReader::new(png))
+        .read_info()
+        .expect("staleness.png decodes");
+    assert_eq!((info.info().width, info.info().height), (1200, 800));
 }
 
 #[test]

@@ -606,6 +606,21 @@ fn merge(
         tl.push('\n');
     }
     fs::write(&tl_path, tl).map_err(io_err(&tl_path))?;
+    // staleness.csv (what `armada report` draws as staleness.png): numeric
+    // ages only; edges that never delivered are in summary.json.
+    let csv_path = cfg.out.join("staleness.csv");
+    let mut csv = String::from("edge,age_ticks,count\n");
+    for ((f, t), h) in &staleness {
+        let mut ages: Vec<(u64, u64)> = h
+            .iter()
+            .filter_map(|(a, c)| a.parse::<u64>().ok().map(|a| (a, *c)))
+            .collect();
+        ages.sort_unstable();
+        for (a, c) in ages {
+            csv.push_str(&format!("{f}->{t},{a},{c}\n"));
+        }
+    }
+    fs::write(&csv_path, csv).map_err(io_err(&csv_path))?;
     let staleness: BTreeMap<String, &BTreeMap<String, u64>> = staleness
         .iter()
         .map(|((f, t), h)| (format!("{f}->{t}"), h))
