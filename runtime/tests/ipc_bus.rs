@@ -200,6 +200,51 @@ fn checked_rejects_and_holds_last_good() -> Result<(), BusError> {
     Ok(())
 }
 
+/// A message too old for the tick a receiver waits for is not used for that
+/// tick, but if valid it becomes the held value (the freshest news of its
+/// sender); an invalid old one is counted.
+#[test]
+fn wait_exact_holds_a_late_message_without_using_it_for_the_tick() -> Result<(), BusError> {
+    let run = run_id("exact");
+    let bus = IpcBus::new(&run)?;
+    let mut publisher = bus.publisher::<TestState>("agent/2/state")?;
+    let mut checked = Checked::new(bus.subscriber::<TestState>("agent/2/state")?);
+    let clock = MonotonicClock::new(Duration::from_micros(20));
+    let msg = |tick, q| TestState {
+        tick,
+        sender: 2,
+        dof: 2,
+        q: [q; 7],
+    };
+    publisher.publish(&msg(7, 0.7))?;
+    let mut bad = msg(8, 0.8);
+    bad.q[0] = f64::NAN;
+    publisher.publish(&bad)?;
+    // Waiting for tick 10: 7 and 8 are too old; nothing of tick 10 comes.
+    let until = clock.now() + 200_000;
+    let got = checked.wait_exact(&Expect::new(2, 10).with_dof(2), until, &clock)?;
+    assert_eq!(got, None);
+    assert_eq!(
+        checked.last_good().map(|m| m.tick),
+        Some(7),
+        "the valid late message is held"
+    );
+    assert_eq!(
+        checked.counts().non_finite,
+        1,
+        "the invalid late message is counted"
+    );
+    assert_eq!(checked.counts().missing, 1);
+    // Held values never go back in time.
+    publisher.publish(&msg(6, 0.6))?;
+    publisher.publish(&msg(11, 1.1))?;
+    let until = clock.now() + 200_000;
+    let got = checked.wait_exact(&Expect::new(2, 11).with_dof(2), until, &clock)?;
+    assert_eq!(got.map(|m| m.tick), Some(11));
+    assert_eq!(checked.last_good().map(|m| m.tick), Some(11));
+    Ok(())
+}
+
 #[test]
 fn take_newest_drains_the_buffer() -> Result<(), BusError> {
     let bus = IpcBus::new(&run_id("newest"))?;

@@ -332,9 +332,14 @@ pub fn run<const N: usize>(
     let t0 = link.ready().ok_or("no START from the supervisor")?;
     let mut f = Follower::new(t0, period, offset, link, ticks);
     let budget = INPUT_BUDGET.as_nanos() as u64;
+    let mut seen = None;
     while let Some(m) = f.next(&mut meas, me, dof).map_err(e)? {
         let k = m.tick;
-        if let Some(d) = plan.stall_starting(me, k) {
+        // A stall due at a sample this agent skipped (the host stalled it)
+        // starts at the next sample it takes.
+        let from = seen.map_or(k, |t: u64| t + 1);
+        seen = Some(k);
+        if let Some(d) = (from..=k).find_map(|t| plan.stall_starting(me, t)) {
             // The agent really does not run: its samples pile up and pass.
             out.stalled_ticks += d.as_millis() as u64;
             std::thread::sleep(d);

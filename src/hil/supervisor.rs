@@ -29,6 +29,10 @@ use crate::scenario::Scenario;
 use crate::summary::Summary;
 use crate::system::{DofVisitor, with_dof};
 
+/// An edge counts as alive for graph health while the message its receiver
+/// used is at most this many ticks older than the one it needed.
+pub const FRESH_AGE: u32 = 10;
+
 /// A HIL run's settings.
 #[derive(Debug, Clone)]
 pub struct HilConfig {
@@ -494,7 +498,7 @@ fn merge(
                 .or_default()
                 .entry(key)
                 .or_default() += 1;
-            if e.age == 0 {
+            if e.age <= FRESH_AGE {
                 fresh.entry(e.tick).or_default().push((e.from, e.to));
             }
         }
@@ -636,6 +640,7 @@ fn merge(
             "ticks": ticks,
             "all_reachable_ticks": healthy_ticks,
             "min_reachable": min_reachable,
+            "fresh_age_ticks": FRESH_AGE,
         },
         "restarts": restarts,
         "rt": rt_notes,

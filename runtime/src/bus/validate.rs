@@ -269,19 +269,41 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
                 return Ok(Some(a));
             }
         }
-        let m = self.inner.wait_for(|m| m.tick() >= tick, until, clock)?;
-        if m.is_none() {
-            self.counts.missing += 1;
-        }
-        match self.judge(m, expect) {
-            Some(r) if r.fresh && r.value.tick() == tick => Ok(Some(r.value)),
-            Some(r) if r.fresh && r.value.tick() > tick => {
-                self.ahead = Some(r.value);
+        loop {
+            let Some(m) = self.inner.wait_for(|_| true, until, clock)? else {
                 self.counts.missing += 1;
-                Ok(None)
+                return Ok(None);
+            };
+            if m.tick() < tick {
+                // Too old for this tick, but if valid and newer than what is
+                // held it becomes the held value (a late message is still
+                // the freshest news of its sender).
+                self.hold_if_newer(m, expect);
+                continue;
             }
-            _ => Ok(None),
+            return match self.judge(Some(m), expect) {
+                Some(r) if r.fresh && r.value.tick() == tick => Ok(Some(r.value)),
+                Some(r) if r.fresh && r.value.tick() > tick => {
+                    self.ahead = Some(r.value);
+                    self.counts.missing += 1;
+                    Ok(None)
+                }
+                _ => Ok(None),
+            };
         }
+    }
+
+    /// Validates an older message and holds it if it is newer than the
+    /// held one; invalid ones are counted.
+    fn hold_if_newer(&mut self, m: T, expect: &Expect) {
+        if self.last_good.is_some_and(|l| l.tick() >= m.tick()) {
+            return;
+        }
+        let old = Expect {
+            min_tick: 0,
+            ..*expect
+        };
+        let _ = self.judge(Some(m), &old);
     }
 
     /// Non-blocking [`Checked::wait_exact`]: the message of exactly tick
@@ -299,6 +321,7 @@ impl<T: Message + Validate, S: Subscribe<T>> Checked<T, S> {
         }
         while let Some(m) = self.inner.try_recv()? {
             if m.tick() < tick {
+                self.hold_if_newer(m, expect);
                 continue;
             }
             match self.judge(Some(m), expect) {
