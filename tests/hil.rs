@@ -392,8 +392,7 @@ fn command_loss_puts_the_plants_into_safe_stop_within_the_watchdog() {
         let last = events
             .iter()
             .filter(|e| e["detail"]["plant"].as_u64() == Some(plant))
-            .filter(|e| e["tick"].as_u64().is_some_and(|k| k <= 2020))
-            .last()
+            .rfind(|e| e["tick"].as_u64().is_some_and(|k| k <= 2020))
             .unwrap_or_else(|| panic!("plant {plant}: no watchdog event by tick 2020"));
         println!("[hil-watchdog] plant {plant}: last watchdog event by tick 2020: {last}");
         assert!(

@@ -9,7 +9,10 @@
 //! compensated hold after `watchdog_ms` without a fresh command.
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::ops::ControlFlow;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use armada_plant::math::{MAX_DOF, Vector};
@@ -144,7 +147,30 @@ pub fn run<const N: usize>(
         ..Default::default()
     };
     let mut failure = None;
+    // Live counters for the supervisor's status line, printed once per
+    // second by a non-real-time thread: late, missing, safe-stop ticks,
+    // worst wake-up (ns).
+    let live: Arc<[AtomicU64; 4]> = Arc::new(Default::default());
+    let status_stop = Arc::new(AtomicBool::new(false));
+    {
+        let (live, stop) = (Arc::clone(&live), Arc::clone(&status_stop));
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_secs(1));
+                let v: Vec<String> = live
+                    .iter()
+                    .map(|x| x.load(Ordering::Relaxed).to_string())
+                    .collect();
+                println!("HILSTATUS {}", v.join(" "));
+                let _ = std::io::stdout().flush();
+            }
+        });
+    }
     let summary = ex.run(RunLimit::Ticks(ticks), |ctx| {
+        live[3].fetch_max(
+            ctx.woke_at().saturating_sub(ctx.frame_start()),
+            Ordering::Relaxed,
+        );
         let j = ctx.tick();
         if link.stopped(j) {
             return ControlFlow::Break(());
@@ -185,12 +211,16 @@ pub fn run<const N: usize>(
                         a.stats.on_time += 1;
                     } else {
                         a.stats.late += 1;
+                        live[0].fetch_add(1, Ordering::Relaxed);
                         a.late_ages[(age as usize).min(LATE_AGES) - 1] += 1;
                     }
                     a.held = c;
                     a.last_cmd_tick = Some(c.tick);
                 }
-                None => a.stats.missing += 1,
+                None => {
+                    a.stats.missing += 1;
+                    live[1].fetch_add(1, Ordering::Relaxed);
+                }
             }
             if let Some(ev) = a.watchdog.observe(j, fresh.is_some())
                 && out.events.len() < MAX_EVENTS
@@ -207,6 +237,7 @@ pub fn run<const N: usize>(
             }
             let wanted = if a.watchdog.safe_stop() {
                 a.stats.safe_stop_ticks += 1;
+                live[2].fetch_add(1, Ordering::Relaxed);
                 safe_stop_torque(a.task.arm().model(), &state.q, &state.dq, &a.damping)
             } else {
                 unpack::<N>(&a.held.tau)
@@ -239,6 +270,7 @@ pub fn run<const N: usize>(
         return Err(e);
     }
     out.ticks = summary.ticks;
+    status_stop.store(true, Ordering::Relaxed);
     out.late_frames = summary.late_frames;
     out.commands = arms
         .iter()

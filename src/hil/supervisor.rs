@@ -305,11 +305,14 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     let mut restarts = Vec::new();
     let mut failure = None;
     let mut last_status = Instant::now();
+    let mut plant_status = String::new();
     loop {
         std::thread::sleep(Duration::from_millis(2));
         while let Ok((name, l)) = line_rx.try_recv() {
             if let Some(n) = l.strip_prefix("RT ") {
                 rt_notes.push(format!("{name}: {n}"));
+            } else if let Some(v) = l.strip_prefix("HILSTATUS ") {
+                plant_status = v.to_owned();
             }
         }
         let now_tick = current_tick(t0, period);
@@ -383,10 +386,23 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
         }
         if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
             last_status = Instant::now();
-            println!(
-                "[armada hil] tick {now_tick} ({:.1} s)",
-                now_tick as f64 * s.period
-            );
+            let v: Vec<u64> = plant_status
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            let restarted = restarts.len();
+            match v[..] {
+                [late, missing, safe, worst] => println!(
+                    "[armada hil] tick {now_tick} ({:.1} s): commands late {late}, missing {missing}; \
+                     safe-stop ticks {safe}; plant host worst wake-up {:.1} µs; restarts {restarted}",
+                    now_tick as f64 * s.period,
+                    worst as f64 / 1e3
+                ),
+                _ => println!(
+                    "[armada hil] tick {now_tick} ({:.1} s)",
+                    now_tick as f64 * s.period
+                ),
+            }
         }
     }
     for p in procs.iter_mut() {

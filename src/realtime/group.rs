@@ -314,6 +314,7 @@ pub fn run_group<const N: usize>(
     stop_at: &AtomicU64,
     records: &TelemetrySender<Record>,
     ready: &mut dyn FnMut() -> u64,
+    live: &super::LiveStats,
 ) -> Result<GroupOutcome, GroupError> {
     let clock = MonotonicClock::with_epoch(timing.t0_abs, timing.spin_margin);
     let dof = N as u32;
@@ -590,7 +591,9 @@ pub fn run_group<const N: usize>(
                     p.apply_and_record(k, records)?;
                 }
                 if !plants.is_empty() {
-                    frame.saturating_record(last.saturating_sub(ctx.frame_start()));
+                    let latency = last.saturating_sub(ctx.frame_start());
+                    frame.saturating_record(latency);
+                    live.worst_frame_ns.fetch_max(latency, Ordering::Relaxed);
                 }
                 Ok(())
             })();
@@ -609,6 +612,7 @@ pub fn run_group<const N: usize>(
             if let Some(&task) = task_names.get(i) {
                 records.try_send(Record::Miss { task, miss: *miss });
             }
+            live.count_miss(miss.class);
         },
     );
     if let Some(e) = failure {

@@ -107,6 +107,62 @@ pub fn new_run_id() -> String {
     )
 }
 
+/// Counters the executors update as they run (atomics: no lock, no
+/// allocation) and the non-real-time side prints once per second.
+#[derive(Debug, Default)]
+pub struct LiveStats {
+    pub ticks: AtomicU64,
+    /// Task-ticks that missed, as each executor classified them (the final
+    /// summary also attributes misses across executors and to host stalls).
+    pub missed: AtomicU64,
+    pub preempted: AtomicU64,
+    pub overruns: AtomicU64,
+    /// Worst frame latency so far, ns.
+    pub worst_frame_ns: AtomicU64,
+}
+
+impl LiveStats {
+    /// Adds one executor's classified miss.
+    pub fn count_miss(&self, class: armada_runtime::deadline::MissClass) {
+        self.missed.fetch_add(1, Ordering::Relaxed);
+        match class {
+            armada_runtime::deadline::MissClass::Preempted => &self.preempted,
+            armada_runtime::deadline::MissClass::Overrun => &self.overruns,
+        }
+        .fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// `STATUS <missed> <preempted> <overruns> <worst ns>`: what a task
+    /// process tells its supervisor.
+    pub fn status_line(&self) -> String {
+        format!(
+            "STATUS {} {} {} {}",
+            self.missed.load(Ordering::Relaxed),
+            self.preempted.load(Ordering::Relaxed),
+            self.overruns.load(Ordering::Relaxed),
+            self.worst_frame_ns.load(Ordering::Relaxed)
+        )
+    }
+
+    /// Takes one task process's `STATUS` line (its counters replace the old ones).
+    pub fn parse_status(line: &str) -> Option<[u64; 4]> {
+        let mut it = line.strip_prefix("STATUS ")?.split_whitespace();
+        let mut v = [0u64; 4];
+        for x in v.iter_mut() {
+            *x = it.next()?.parse().ok()?;
+        }
+        Some(v)
+    }
+
+    /// The human status text after the tick.
+    pub fn describe(missed: u64, preempted: u64, overruns: u64, worst_ns: u64) -> String {
+        format!(
+            "task misses {missed} (preempted {preempted}, overrun {overruns} before attribution), worst frame {:.1} µs",
+            worst_ns as f64 / 1e3
+        )
+    }
+}
+
 /// The frame a run that started at `t0_abs` is in now.
 pub fn current_tick(t0_abs: u64, period: Duration) -> u64 {
     monotonic_now_abs().saturating_sub(t0_abs) / period.as_nanos().max(1) as u64
@@ -145,6 +201,8 @@ impl DofVisitor for Threads<'_> {
         let barrier = Arc::new(Barrier::new(n + 1));
         let t0 = Arc::new(AtomicU64::new(0));
         let stop_at = Arc::new(AtomicU64::new(u64::MAX));
+        let live = LiveStats::default();
+        let live = &live;
         let timing = Timing {
             t0_abs: 0,
             period: cfg.period(),
@@ -196,12 +254,14 @@ impl DofVisitor for Threads<'_> {
                                 });
                             }
                         };
-                        run_group(system, spec, &bus, timing, ticks, &stop_at, &tx, &mut ready)
-                            .map(|o| (o, granted))
-                            .map_err(|e| RunError::Executor {
-                                executor: spec.name.clone(),
-                                reason: e.to_string(),
-                            })
+                        run_group(
+                            system, spec, &bus, timing, ticks, &stop_at, &tx, &mut ready, live,
+                        )
+                        .map(|o| (o, granted))
+                        .map_err(|e| RunError::Executor {
+                            executor: spec.name.clone(),
+                            reason: e.to_string(),
+                        })
                     });
                 handles.push(h);
             }
@@ -210,7 +270,7 @@ impl DofVisitor for Threads<'_> {
             t0.store(start, Ordering::SeqCst);
             barrier.wait();
             let baseline = spawn_baseline(cfg, start);
-            supervise(cfg, start, ticks, self.stop, &stop_at, None);
+            supervise(cfg, start, ticks, self.stop, &stop_at, None, live);
             let outcomes: Vec<_> = handles
                 .into_iter()
                 .map(|h| match h {
@@ -271,6 +331,7 @@ pub(crate) fn supervise(
     stop: &AtomicBool,
     stop_at: &AtomicU64,
     mut on_stop: Option<&mut dyn FnMut(u64)>,
+    live: &LiveStats,
 ) {
     let period = cfg.period();
     let mut last_status = monotonic_now_abs();
@@ -292,8 +353,14 @@ pub(crate) fn supervise(
         if cfg.status && monotonic_now_abs() - last_status >= 1_000_000_000 {
             last_status = monotonic_now_abs();
             println!(
-                "[armada] tick {now_tick} ({:.1} s)",
-                now_tick as f64 * cfg.scenario.period
+                "[armada] tick {now_tick} ({:.1} s): {}",
+                now_tick as f64 * cfg.scenario.period,
+                LiveStats::describe(
+                    live.missed.load(Ordering::Relaxed),
+                    live.preempted.load(Ordering::Relaxed),
+                    live.overruns.load(Ordering::Relaxed),
+                    live.worst_frame_ns.load(Ordering::Relaxed),
+                )
             );
         }
     }

@@ -174,6 +174,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             writeln!(stdin, "START {t0}").and_then(|_| stdin.flush())?;
         }
         // Supervise: stop on signal or when a task process dies.
+        let mut status = vec![[0u64; 4]; children.len()];
         let period = cfg.period();
         let mut last_status = Instant::now();
         loop {
@@ -181,6 +182,8 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             while let Ok((i, l)) = line_rx.try_recv() {
                 if let Some(note) = l.strip_prefix("RT ") {
                     rt_notes.push(format!("{}: {note}", children[i].0));
+                } else if let Some(v) = super::LiveStats::parse_status(&l) {
+                    status[i] = v;
                 }
             }
             let now_tick = current_tick(t0, period);
@@ -210,10 +213,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             }
             if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
                 last_status = Instant::now();
+                let sum = |j: usize| status.iter().map(|v| v[j]).sum::<u64>();
+                let worst = status.iter().map(|v| v[3]).max().unwrap_or(0);
                 println!(
-                    "[armada] tick {now_tick} ({:.1} s, {} task processes)",
+                    "[armada] tick {now_tick} ({:.1} s, {} task processes): {}",
                     now_tick as f64 * cfg.scenario.period,
-                    children.len()
+                    children.len(),
+                    super::LiveStats::describe(sum(0), sum(1), sum(2), worst)
                 );
             }
         }
@@ -349,6 +355,19 @@ impl DofVisitor for Task<'_> {
             spin_margin: a.spin_margin,
             inject,
         };
+        let live = std::sync::Arc::new(super::LiveStats::default());
+        let status_stop = std::sync::Arc::new(AtomicBool::new(false));
+        {
+            // Off the real-time thread: the counters, once per second.
+            let (live, stop) = (live.clone(), status_stop.clone());
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_secs(1));
+                    println!("{}", live.status_line());
+                    let _ = std::io::stdout().flush();
+                }
+            });
+        }
         let mut ready = || link.ready().unwrap_or(0);
         let outcome = run_group(
             &system,
@@ -359,7 +378,9 @@ impl DofVisitor for Task<'_> {
             &link.stop_at,
             &tx,
             &mut ready,
+            &live,
         );
+        status_stop.store(true, Ordering::Relaxed);
         drop(tx);
         let outcome = match outcome {
             Ok(o) => o,
