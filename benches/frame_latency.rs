@@ -1,0 +1,148 @@
+//! Frame latency at the real 1 kHz cadence against team size, and the
+//! largest team that runs 10 s with zero overruns — threads and processes,
+//! generated chains and trees (`scenarios/chain8.toml`'s arm, gains and
+//! estimator with `agents = N`). Every row carries the host baseline
+//! measured in the same run, so a reader can tell the runtime from the host.
+//!
+//! `cargo bench --bench frame_latency [-- SECONDS]` prints markdown tables
+//! (default: 5 s per latency run; the scale runs are always 10 s).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+
+use armada::realtime::processes::run_processes;
+use armada::realtime::{RunConfig, run_threads};
+use armada::scenario::Scenario;
+use serde_json::Value;
+
+/// The chain8 scenario with `kind` and `agents` replaced.
+fn scenario(kind: &str, agents: u32, seconds: f64) -> (Scenario, String) {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("scenarios/chain8.toml")).expect("chain8.toml");
+    let text = text
+        .replace("kind = \"chain\"", &format!("kind = \"{kind}\""))
+        .replace("agents = 8", &format!("agents = {agents}"))
+        .replace("duration_s = 6.0", &format!("duration_s = {seconds}"));
+    let s = Scenario::from_toml(&text).expect("generated scenario");
+    (s, text)
+}
+
+/// The `armada` binary for task processes, built next to this bench.
+fn armada_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let profile = exe
+        .parent()
+        .and_then(|p| p.parent())
+        .expect("target/<profile>")
+        .to_path_buf();
+    let status = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "build",
+            "--release",
+            "-p",
+            "armada-tools",
+            "--bin",
+            "armada",
+            "--target-dir",
+        ])
+        .arg(profile.parent().expect("target"))
+        .status()
+        .expect("cargo build");
+    assert!(status.success(), "building armada failed");
+    profile.join("armada")
+}
+
+struct Outcome {
+    frame: Value,
+    baseline: Value,
+    overruns: u64,
+    missed: u64,
+}
+
+fn run(kind: &str, agents: u32, seconds: f64, processes: bool, exe: &Path) -> Outcome {
+    let (s, text) = scenario(kind, agents, seconds);
+    let out = std::env::temp_dir().join(format!(
+        "armada-bench-{kind}{agents}-{}-{}",
+        if processes { "p" } else { "t" },
+        std::process::id()
+    ));
+    let mut cfg = RunConfig::new(s, text, out.clone());
+    cfg.task_exe = Some(exe.to_path_buf());
+    let stop = AtomicBool::new(false);
+    let summary = if processes {
+        run_processes(&cfg, &stop)
+    } else {
+        run_threads(&cfg, &stop)
+    }
+    .unwrap_or_else(|e| panic!("{kind} {agents}: {e}"));
+    let _ = std::fs::remove_dir_all(&out);
+    let d = summary.deadline.expect("deadline section");
+    Outcome {
+        frame: d["frame_latency"]["plants"].clone(),
+        baseline: d["host_baseline"].clone(),
+        overruns: d["overruns"].as_u64().unwrap_or(u64::MAX),
+        missed: d["missed"].as_u64().unwrap_or(0),
+    }
+}
+
+fn us(v: &Value, key: &str) -> String {
+    v[key].as_f64().map_or("-".into(), |x| format!("{x:.1}"))
+}
+
+fn main() {
+    let seconds: f64 = std::env::args()
+        .filter_map(|a| a.parse().ok())
+        .next()
+        .unwrap_or(5.0);
+    let exe = armada_bin();
+    println!("## Frame latency against team size (chains, {seconds} s each)\n");
+    println!(
+        "| mode | N | frame p50 µs | p99 | p99.9 | max | missed ticks | overrun ticks | host baseline p50 / p99 µs |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let cases: [(bool, &[u32]); 2] = [(false, &[2, 8, 32, 64]), (true, &[2, 8, 16])];
+    for (processes, ns) in cases {
+        for &n in ns {
+            let o = run("chain", n, seconds, processes, &exe);
+            println!(
+                "| {} | {n} | {} | {} | {} | {} | {} | {} | {} / {} |",
+                if processes { "processes" } else { "threads" },
+                us(&o.frame, "p50_us"),
+                us(&o.frame, "p99_us"),
+                us(&o.frame, "p999_us"),
+                us(&o.frame, "max_us"),
+                o.missed,
+                o.overruns,
+                us(&o.baseline, "p50_us"),
+                us(&o.baseline, "p99_us"),
+            );
+        }
+    }
+    println!("\n## Scale: largest N with zero overruns in 10 s\n");
+    println!("| mode | network | N tried (overrun ticks) | largest N with 0 |");
+    println!("|---|---|---|---|");
+    let ladders: [(bool, &[u32]); 2] = [(false, &[16, 32, 48, 64]), (true, &[8, 16, 24, 32])];
+    for (processes, ns) in ladders {
+        for kind in ["chain", "tree"] {
+            let mut tried = Vec::new();
+            let mut best = None;
+            for &n in ns {
+                let o = run(kind, n, 10.0, processes, &exe);
+                tried.push(format!("{n} ({})", o.overruns));
+                if o.overruns == 0 {
+                    best = Some(n);
+                } else {
+                    break;
+                }
+            }
+            println!(
+                "| {} | {kind} | {} | {} |",
+                if processes { "processes" } else { "threads" },
+                tried.join(", "),
+                best.map_or("none".into(), |n| n.to_string())
+            );
+        }
+    }
+}
