@@ -123,7 +123,7 @@ fn main() {
     println!("\n## Scale: largest N with zero overruns in 10 s\n");
     println!("| mode | network | N tried (overrun ticks) | largest N with 0 |");
     println!("|---|---|---|---|");
-    let ladders: [(bool, &[u32]); 2] = [(false, &[16, 32, 48, 64]), (true, &[8, 16, 24, 32])];
+    let ladders: [(bool, &[u32]); 2] = [(false, &[8, 16, 32, 48, 64]), (true, &[8, 16, 24, 32])];
     for (processes, ns) in ladders {
         for kind in ["chain", "tree"] {
             let mut tried = Vec::new();

@@ -341,6 +341,22 @@ fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
         .read_info()
         .expect("staleness.png decodes");
     assert_eq!((info.info().width, info.info().height), (1200, 800));
+    // The run is replayable from its directory: same seed, same faults.
+    let again = common::temp_dir("hil-replay");
+    let out = Command::new(common::armada_bin())
+        .args(["hil", "--duration", "1", "--json", "--replay"])
+        .arg(&dir)
+        .arg("--out")
+        .arg(&again)
+        .output()
+        .expect("spawn armada hil --replay");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let plan = |d: &Path| std::fs::read_to_string(d.join("faults.toml")).expect("faults.toml");
+    assert_eq!(plan(&again), plan(&dir), "the replay's fault plan differs");
 }
 
 #[test]

@@ -3,13 +3,16 @@
 # target on this machine and writes its tables, with the machine facts, the
 # date and the command, between the markers. Text outside the markers (the
 # analysis) is kept.
-#   tools/bench.sh            # from the repository root
+#   tools/bench.sh              # run the benches, then rewrite the block
+#   tools/bench.sh --from-log   # rewrite the block from target/bench.log
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=target/bench.log
 mkdir -p target
-echo "running cargo bench --workspace (about 10 minutes on 2 cores) -> $log"
-cargo bench --workspace 2>&1 | tee "$log" >/dev/null
+if [ "${1:-}" != "--from-log" ]; then
+  echo "running cargo bench --workspace (about 5-10 minutes on 2 cores) -> $log"
+  cargo bench --workspace 2>&1 | tee "$log" >/dev/null
+fi
 python3 - "$log" <<'PY'
 import datetime, os, platform, re, subprocess, sys
 log = open(sys.argv[1], encoding="utf-8").read().splitlines()
@@ -34,14 +37,22 @@ for line in log:
         prev = line.strip()
 out.append("")
 # Markdown the cadence benches printed themselves.
-keep = False
+fence = False
 for line in log:
-    if line.startswith("## "):
-        keep = True
-    if keep and (line.startswith(("|", "#", "Armada", "One-way", "Publish", "cyclictest", "```", "  ", "T:", "policy"))
-                 or line == ""):
+    if line.startswith("```"):
+        fence = not fence
         out.append(line)
-block = "\n".join(out).strip() + "\n"
+    elif fence or line.startswith(("|", "## ", "Armada /", "Armada p99", "One-way", "Publish", "cyclictest")):
+        if line.startswith("## "):
+            out.append("")
+        out.append(line)
+# Blank lines around tables and between prose lines (markdown).
+spaced = []
+for line in out:
+    if spaced and line and spaced[-1] and (line.startswith("|") != spaced[-1].startswith("|") or not line.startswith("|")):
+        spaced.append("")
+    spaced.append(line)
+block = "\n".join(spaced).strip() + "\n"
 text = open("BENCHMARKS.md", encoding="utf-8").read()
 start, end = "<!-- generated:start -->", "<!-- generated:end -->"
 if start in text and end in text:

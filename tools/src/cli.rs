@@ -144,6 +144,10 @@ pub struct HilArgs {
     /// Seed of the fault plan's random decisions.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Replay a HIL run: its faults.toml (seed and faults) and, unless a
+    /// SCENARIO is given, its scenario.toml.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["faults", "seed"])]
+    pub replay: Option<PathBuf>,
     /// Real-time setup: auto (take what the host grants), on (fail if refused), off.
     #[arg(long, value_name = "MODE", default_value = "auto")]
     pub rt: String,

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use armada::hil::fault::FaultPlan;
 use armada::hil::supervisor::{ChildArgs, HilConfig, child_main, run_hil};
 use armada_runtime::rt::RtMode;
 
@@ -11,8 +12,18 @@ use crate::cli::{HilArgs, HilChildArgs};
 
 pub fn run(args: &HilArgs) -> Result<()> {
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
-    let (scenario, text) = load_scenario_text(args.scenario.scenario.as_deref())?;
+    let (scenario, text) = match (&args.replay, args.scenario.scenario.as_deref()) {
+        (Some(dir), None) => load_scenario_text(Some(&dir.join("scenario.toml")))?,
+        (_, given) => load_scenario_text(given)?,
+    };
     let scenario = with_duration(scenario, args.duration)?;
+    let (faults, seed) = match &args.replay {
+        Some(dir) => {
+            let plan = FaultPlan::load(dir, &scenario).context("--replay")?;
+            (plan.specs().to_vec(), plan.seed())
+        }
+        None => (args.faults.clone(), args.seed),
+    };
     let out = args
         .output
         .out
@@ -23,8 +34,8 @@ pub fn run(args: &HilArgs) -> Result<()> {
         scenario,
         scenario_toml: text,
         out: out.clone(),
-        faults: args.faults.clone(),
-        seed: args.seed,
+        faults,
+        seed,
         rt,
         status: !args.output.json,
         exe: None,
