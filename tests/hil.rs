@@ -114,6 +114,14 @@ impl Traj {
             })
             .fold(0.0, f64::max)
     }
+    /// Median of agent i's tracking error over the second half of the run
+    /// (long enough that one host stall cannot fill most of it).
+    fn late_median(&self, agent: usize) -> f64 {
+        let n = self.rows.len();
+        let mut e: Vec<f64> = (n / 2..n).map(|k| self.tracking(agent, k)).collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    }
     /// max_j relative error of agent i's mass estimates at row k.
     fn mass_error(&self, agent: usize, k: usize, truth: &[f64]) -> f64 {
         (1..=2)
@@ -161,17 +169,14 @@ fn assert_paper_bounds(label: &str, s: &Value, t: &Traj) {
                 "{label}: agent {i} first within 1e-2 at tick {first}"
             );
             // Stalls of the host knock the arms out of the band now and
-            // then; in the last second they must be in it most of the time.
-            let n = t.rows.len();
-            let mut last_s: Vec<f64> = (n - 1000..n).map(|k| t.tracking(i, k)).collect();
-            last_s.sort_by(f64::total_cmp);
-            let median = last_s[last_s.len() / 2];
+            // then; over the second half of the run they must be in it most of the time.
+            let median = t.late_median(i);
             println!(
-                "[{label}] agent {i}: median tracking error over the last second {median:.2e} rad"
+                "[{label}] agent {i}: median tracking error over the second half {median:.2e} rad"
             );
             assert!(
                 median < 1e-2,
-                "{label}: agent {i} median error {median} in the last second"
+                "{label}: agent {i} median error {median} over the second half"
             );
         }
     }
@@ -179,7 +184,7 @@ fn assert_paper_bounds(label: &str, s: &Value, t: &Traj) {
 
 /// Under faults the paper's bounds are not claimed; every agent must still
 /// converge: masses within 2 % (and staying there from some time on), and
-/// tracking under 1e-2 rad for most of the last second.
+/// tracking under 1e-2 rad for most of the second half of the run.
 fn assert_converges(label: &str, s: &Value, t: &Traj, tracking: f64) {
     for a in s["agents"].as_array().expect("agents") {
         let i = a["id"].as_u64().expect("agent id") as usize;
@@ -189,12 +194,9 @@ fn assert_converges(label: &str, s: &Value, t: &Traj, tracking: f64) {
             mass.is_some_and(|m| m < 4.0),
             "{label}: agent {i} masses {mass:?}"
         );
-        let n = t.rows.len();
-        let mut last_s: Vec<f64> = (n - 1000..n).map(|k| t.tracking(i, k)).collect();
-        last_s.sort_by(f64::total_cmp);
-        let median = last_s[last_s.len() / 2];
+        let median = t.late_median(i);
         println!(
-            "[{label}] agent {i}: median tracking error over the last second {median:.2e} rad"
+            "[{label}] agent {i}: median tracking error over the second half {median:.2e} rad"
         );
         assert!(
             median < tracking,
@@ -480,7 +482,7 @@ fn delay_drift_and_leader_loss_show_in_staleness_and_graph_health() {
     // The masses still converge (the estimator needs no neighbour data).
     // Tracking does not reach 1e-2 rad reliably: agent 1 combines agent 2's
     // τ_c of tick k−3 with its own of tick k, and the switching law chatters
-    // more (measured median in the last second 7.7e-3 to 2.8e-2 rad). What
+    // more (measured last-second medians 7.7e-3 to 2.8e-2 rad). What
     // is asserted is that it stays bounded, an order of magnitude below the
     // initial errors.
     assert_converges("hil-delay", &s, &Traj::read(&dir), 1e-1);

@@ -6,9 +6,9 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStdin, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
@@ -205,29 +205,8 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
         if let Some(r) = restore {
             cmd.arg("--restore").arg(r);
         }
-        let mut child = cmd
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .map_err(|e| RunError::Process(format!("cannot start {role}: {e}")))?;
-        let stdin = child
-            .stdin
-            .take()
-            .ok_or_else(|| RunError::Process("no stdin".into()))?;
-        let stdout = child
-            .stdout
-            .take()
-            .ok_or_else(|| RunError::Process("no stdout".into()))?;
-        let tx = line_tx.clone();
-        let name = stem(role, generation);
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send((name.clone(), line)).is_err() {
-                    break;
-                }
-            }
-        });
+        let (child, stdin) =
+            crate::realtime::link::spawn_child(&mut cmd, role, stem(role, generation), &line_tx)?;
         Ok(Proc {
             role: role.to_owned(),
             generation,

@@ -4,7 +4,8 @@
 //! `STOP <tick>` stops it before that tick, and a closed stdin (the
 //! supervisor died, even by `kill -9`) stops it at once.
 
-use std::io::{BufRead, Write};
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -75,4 +76,37 @@ pub fn setup_rt(rt: RtMode, cpu: Option<usize>) -> Result<(), RunError> {
     .map_err(|e| RunError::Rt(e.to_string()))?;
     println!("RT {granted} (mlockall: {locked})");
     Ok(())
+}
+
+/// The supervisor's end: starts `cmd` with piped stdin and stdout (stderr
+/// inherited) and forwards every stdout line, tagged with `key`, to `lines`.
+pub fn spawn_child<K: Clone + Send + 'static>(
+    cmd: &mut Command,
+    what: &str,
+    key: K,
+    lines: &mpsc::Sender<(K, String)>,
+) -> Result<(Child, ChildStdin), RunError> {
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|e| RunError::Process(format!("cannot start {what}: {e}")))?;
+    let stdin = child
+        .stdin
+        .take()
+        .ok_or_else(|| RunError::Process(format!("{what}: no stdin")))?;
+    let stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| RunError::Process(format!("{what}: no stdout")))?;
+    let tx = lines.clone();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send((key.clone(), line)).is_err() {
+                break;
+            }
+        }
+    });
+    Ok((child, stdin))
 }

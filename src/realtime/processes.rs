@@ -13,9 +13,9 @@
 //! resources of dead processes are removed at the next start.
 
 use std::fs::{self, File};
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStdin, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -27,7 +27,7 @@ use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
 use super::group::{GroupOutcome, Timing, run_group};
-use super::link::{Link, setup_rt};
+use super::link::{Link, setup_rt, spawn_child};
 use super::placement::{ExecutorSpec, TaskRef};
 use super::{RunConfig, RunError, current_tick, finish, new_run_id};
 use crate::output::{self, OutputError};
@@ -117,30 +117,8 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             if let Some(inj) = &cfg.inject {
                 cmd.arg("--inject").arg(inj.spec());
             }
-            let mut child = cmd
-                .stdin(Stdio::piped())
-                .stdout(Stdio::piped())
-                .stderr(Stdio::inherit())
-                .spawn()
-                .map_err(|err| {
-                    RunError::Process(format!("cannot start task process {}: {err}", e.name))
-                })?;
-            let stdin = child
-                .stdin
-                .take()
-                .ok_or_else(|| RunError::Process("no stdin".into()))?;
-            let stdout = child
-                .stdout
-                .take()
-                .ok_or_else(|| RunError::Process("no stdout".into()))?;
-            let tx = line_tx.clone();
-            std::thread::spawn(move || {
-                for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                    if tx.send((i, line)).is_err() {
-                        break;
-                    }
-                }
-            });
+            let what = format!("task process {}", e.name);
+            let (child, stdin) = spawn_child(&mut cmd, &what, i, &line_tx)?;
             children.push((e.name.clone(), child, stdin));
         }
         // Wait for every task's READY.
