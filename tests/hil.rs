@@ -447,16 +447,45 @@ fn delay_drift_and_leader_loss_show_in_staleness_and_graph_health() {
     println!("[hil-delay] 2->1: {age3} of {total} uses 3 ticks old, {age0} fresh");
     assert_eq!(age0, 0, "a delayed edge delivered a same-tick message");
     assert!(age3 * 10 >= total * 8, "{age3} of {total}");
-    // The leader's 100 ms silence: agent 2 used leader data up to ~100 ticks old,
-    // and the graph was unhealthy then and recovered after.
-    let lead = h["staleness_ticks"]["0->2"].as_object().expect("0->2");
-    let oldest = lead
-        .keys()
-        .filter_map(|k| k.parse::<u64>().ok())
-        .max()
-        .expect("ages");
-    println!("[hil-delay] 0->2 oldest leader data used: {oldest} ticks");
-    assert!(oldest >= 90, "leader loss not seen: oldest {oldest}");
+    // The leader's 100 ms silence (ticks 2500..2600): the leader withheld
+    // its state for at most those 100 ticks, and agent 2 mostly used leader
+    // data from before the window. Not always: after a host stall agent 2
+    // may compute an old sample of the window late, when the leader has
+    // already published again after it; that newer state is used (age 0).
+    // The graph was unhealthy then and recovered after.
+    let leader = h["controllers"]
+        .as_array()
+        .expect("controllers")
+        .iter()
+        .find(|c| c["role"] == "leader")
+        .expect("leader outcome");
+    let withheld = leader["leader_withheld"].as_u64().expect("withheld");
+    println!("[hil-delay] leader withheld its state in {withheld} ticks");
+    assert!((1..=100).contains(&withheld), "withheld {withheld}");
+    let edges = std::fs::read(dir.join("hil/agent-2.0.edges")).expect("agent 2 edge ages");
+    let (mut in_window, mut stale) = (0u64, 0u64);
+    for r in edges.chunks_exact(20) {
+        let word = |i: usize, n: usize| {
+            let mut b = [0u8; 8];
+            b[..n].copy_from_slice(&r[i..i + n]);
+            u64::from_le_bytes(b)
+        };
+        let (tick, from, age) = (word(0, 8), word(8, 4), word(16, 4));
+        if from == 0 && (2510..2600).contains(&tick) {
+            in_window += 1;
+            if tick.saturating_sub(age) < 2500 {
+                stale += 1;
+            }
+        }
+    }
+    println!(
+        "[hil-delay] agent 2: {stale} of {in_window} ticks in the window used pre-window leader data"
+    );
+    assert!(
+        in_window > 0,
+        "agent 2 never ran during the leader-loss window"
+    );
+    assert!(stale * 2 >= in_window, "{stale} of {in_window}");
     let tl = std::fs::read_to_string(dir.join("timeline.jsonl")).expect("timeline");
     let events: Vec<Value> = tl
         .lines()
