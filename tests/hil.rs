@@ -375,8 +375,28 @@ fn nan_burst_is_rejected_and_never_reaches_a_torque() {
         .map(|x| x["non_finite"].as_u64().expect("count"))
         .sum();
     println!("[hil-nan] agent 2 rejected {rejected} non-finite samples");
-    // A sample skipped while the agent was catching up is never looked at.
-    assert!((1..=10).contains(&rejected), "{rejected}");
+    // A sample the agent skipped while catching up after a host stall is
+    // never looked at (its buffer keeps the newest 4). So: at most the 10,
+    // and if none was rejected, agent 2 computed no tick of the burst.
+    assert!(rejected <= 10, "{rejected}");
+    if rejected == 0 {
+        let edges = std::fs::read(dir.join("hil/agent-2.0.edges")).expect("agent 2 edge ages");
+        let computed_in_burst = edges
+            .chunks_exact(20)
+            .filter(|r| {
+                let mut b = [0u8; 8];
+                b.copy_from_slice(&r[..8]);
+                (2000..2010).contains(&u64::from_le_bytes(b))
+            })
+            .count();
+        println!(
+            "[hil-nan] no sample of the burst reached agent 2 (host stall): {computed_in_burst} ticks computed in it"
+        );
+        assert_eq!(
+            computed_in_burst, 0,
+            "agent 2 computed burst ticks without rejecting any"
+        );
+    }
     let t = Traj::read(&dir);
     let taus: Vec<usize> = (0..t.header.len())
         .filter(|&i| t.header[i].starts_with("tau"))
