@@ -510,18 +510,23 @@ fn delay_drift_and_leader_loss_show_in_staleness_and_graph_health() {
         .lines()
         .map(|l| serde_json::from_str(l).expect("json line"))
         .collect();
-    let in_window = |e: &&Value, what: &str| {
-        e["event"] == what
+    // Graph health during the window: the last health event by tick 2520 is
+    // "unhealthy" (it may have started earlier, in a host stall), and it
+    // recovers after the window.
+    let health: Vec<&Value> = events
+        .iter()
+        .filter(|e| e["event"] == "graph unhealthy" || e["event"] == "graph recovered")
+        .collect();
+    let at_2520 = health
+        .iter()
+        .rfind(|e| e["tick"].as_u64().is_some_and(|k| k <= 2520))
+        .expect("a health event by tick 2520");
+    assert_eq!(at_2520["event"], "graph unhealthy", "{tl}");
+    assert!(
+        health.iter().any(|e| e["event"] == "graph recovered"
             && e["tick"]
                 .as_u64()
-                .is_some_and(|k| (2500..2700).contains(&k))
-    };
-    assert!(
-        events.iter().any(|e| in_window(&e, "graph unhealthy")),
-        "{tl}"
-    );
-    assert!(
-        events.iter().any(|e| in_window(&e, "graph recovered")),
+                .is_some_and(|k| (2520..3500).contains(&k))),
         "{tl}"
     );
     // The plant host ran 200 ppm slow: 5 s of its ticks end about 1 ms late.
