@@ -1,6 +1,7 @@
 //! Frame latency at the real 1 kHz cadence against team size, and the
-//! largest team that runs 10 s with zero overruns — threads and processes,
-//! generated chains and trees (`scenarios/chain8.toml`'s arm, gains and
+//! largest team that runs 10 s with zero overruns — threads, processes (the
+//! default placement: a plants process and a control process) and one
+//! process per agent (`--placement per-agent`), generated chains and trees (`scenarios/chain8.toml`'s arm, gains and
 //! estimator with `agents = N`). Every row carries the host baseline
 //! measured in the same run, so a reader can tell the runtime from the host.
 //!
@@ -11,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
+use armada::realtime::placement::Placement;
 use armada::realtime::processes::run_processes;
 use armada::realtime::{RunConfig, run_threads};
 use armada::scenario::Scenario;
@@ -54,6 +56,35 @@ fn armada_bin() -> PathBuf {
     profile.join("armada")
 }
 
+/// How a run is laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Executor threads of one process, default placement.
+    Threads,
+    /// One process per executor, default placement (plants, control).
+    Processes,
+    /// Plants, leader and every agent a process of its own.
+    PerAgent,
+}
+
+impl Mode {
+    fn label(self) -> &'static str {
+        match self {
+            Mode::Threads => "threads",
+            Mode::Processes => "processes",
+            Mode::PerAgent => "process per agent",
+        }
+    }
+
+    fn tag(self) -> &'static str {
+        match self {
+            Mode::Threads => "t",
+            Mode::Processes => "p",
+            Mode::PerAgent => "a",
+        }
+    }
+}
+
 struct Outcome {
     frame: Value,
     baseline: Value,
@@ -61,20 +92,23 @@ struct Outcome {
     missed: u64,
 }
 
-fn run(kind: &str, agents: u32, seconds: f64, processes: bool, exe: &Path) -> Outcome {
+fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Outcome {
     let (s, text) = scenario(kind, agents, seconds);
     let out = std::env::temp_dir().join(format!(
         "armada-bench-{kind}{agents}-{}-{}",
-        if processes { "p" } else { "t" },
+        mode.tag(),
         std::process::id()
     ));
     let mut cfg = RunConfig::new(s, text, out.clone());
     cfg.task_exe = Some(exe.to_path_buf());
+    if mode == Mode::PerAgent {
+        cfg.placement = Placement::per_agent(&cfg.scenario);
+    }
     let stop = AtomicBool::new(false);
-    let summary = if processes {
-        run_processes(&cfg, &stop)
-    } else {
+    let summary = if mode == Mode::Threads {
         run_threads(&cfg, &stop)
+    } else {
+        run_processes(&cfg, &stop)
     }
     .unwrap_or_else(|e| panic!("{kind} {agents}: {e}"));
     let _ = std::fs::remove_dir_all(&out);
@@ -102,13 +136,17 @@ fn main() {
         "| mode | N | frame p50 µs | p99 | p99.9 | max | missed ticks | overrun ticks | host baseline p50 / p99 µs |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let cases: [(bool, &[u32]); 2] = [(false, &[2, 8, 32, 64]), (true, &[2, 8, 16])];
-    for (processes, ns) in cases {
+    let cases: [(Mode, &[u32]); 3] = [
+        (Mode::Threads, &[2, 8, 32, 64]),
+        (Mode::Processes, &[2, 8, 16]),
+        (Mode::PerAgent, &[2, 8, 16]),
+    ];
+    for (mode, ns) in cases {
         for &n in ns {
-            let o = run("chain", n, seconds, processes, &exe);
+            let o = run("chain", n, seconds, mode, &exe);
             println!(
                 "| {} | {n} | {} | {} | {} | {} | {} | {} | {} / {} |",
-                if processes { "processes" } else { "threads" },
+                mode.label(),
                 us(&o.frame, "p50_us"),
                 us(&o.frame, "p99_us"),
                 us(&o.frame, "p999_us"),
@@ -123,13 +161,17 @@ fn main() {
     println!("\n## Scale: largest N with zero overruns in 10 s\n");
     println!("| mode | network | N tried (overrun ticks) | largest N with 0 |");
     println!("|---|---|---|---|");
-    let ladders: [(bool, &[u32]); 2] = [(false, &[8, 16, 32, 48, 64]), (true, &[8, 16, 24, 32])];
-    for (processes, ns) in ladders {
+    let ladders: [(Mode, &[u32]); 3] = [
+        (Mode::Threads, &[8, 16, 32, 48, 64]),
+        (Mode::Processes, &[8, 16, 24, 32]),
+        (Mode::PerAgent, &[8, 16, 24, 32]),
+    ];
+    for (mode, ns) in ladders {
         for kind in ["chain", "tree"] {
             let mut tried = Vec::new();
             let mut best = None;
             for &n in ns {
-                let o = run(kind, n, 10.0, processes, &exe);
+                let o = run(kind, n, 10.0, mode, &exe);
                 tried.push(format!("{n} ({})", o.overruns));
                 if o.overruns == 0 {
                     best = Some(n);
@@ -139,7 +181,7 @@ fn main() {
             }
             println!(
                 "| {} | {kind} | {} | {} |",
-                if processes { "processes" } else { "threads" },
+                mode.label(),
                 tried.join(", "),
                 best.map_or("none".into(), |n| n.to_string())
             );

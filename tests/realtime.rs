@@ -223,6 +223,37 @@ fn run_processes_is_bit_identical_to_sim_up_to_the_first_miss() {
     assert_matches_sim("processes 3 s", &dir, &sim, &s);
 }
 
+#[test]
+fn run_processes_per_agent_is_bit_identical_to_sim_up_to_the_first_miss() {
+    let _m = machine();
+    let sim = sim_dir("3");
+    let dir = common::temp_dir("rt-per-agent");
+    let s = run(
+        &[
+            "run",
+            "--processes",
+            "--placement",
+            "per-agent",
+            "--duration",
+            "3",
+        ],
+        &dir,
+    );
+    report("per-agent processes 3 s", &s);
+    // Plants, leader and each of the two agents ran as processes of their own.
+    let executors: std::collections::BTreeSet<&str> = s["deadline"]["tasks"]
+        .as_object()
+        .expect("tasks")
+        .values()
+        .filter_map(|t| t["executor"].as_str())
+        .collect();
+    assert_eq!(
+        executors.into_iter().collect::<Vec<_>>(),
+        ["agent1", "agent2", "leader", "plants"]
+    );
+    assert_matches_sim("per-agent processes 3 s", &dir, &sim, &s);
+}
+
 /// A bounded CPU load (SCHED_OTHER busy threads, one per core) for `d`.
 fn with_load<T>(d: Duration, f: impl FnOnce() -> T) -> T {
     let stop = Arc::new(AtomicBool::new(false));
@@ -286,6 +317,23 @@ fn chain8_threads_10s_has_no_overruns() {
     no_overrun_case(
         "chain8 threads 10 s",
         &["run", &chain8(), "--duration", "10"],
+        false,
+    );
+}
+
+#[test]
+fn chain8_per_agent_processes_10s_has_no_overruns() {
+    no_overrun_case(
+        "chain8 per-agent processes 10 s",
+        &[
+            "run",
+            &chain8(),
+            "--processes",
+            "--placement",
+            "per-agent",
+            "--duration",
+            "10",
+        ],
         false,
     );
 }

@@ -101,7 +101,7 @@ impl DofVisitor for Child_<'_> {
             None => None,
         };
         let link = Link::open()?;
-        crate::realtime::link::setup_rt(a.rt, a.cpu)?;
+        crate::realtime::link::setup_rt(a.rt, a.cpu, crate::realtime::EXECUTOR_PRIORITY)?;
         let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Process(e.to_string()))?;
         let name = stem(&a.role, a.generation);
         let writer = Writer::spawn(&a.dir, &name)?;

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 
-use super::{EXECUTOR_PRIORITY, RunError};
+use super::RunError;
 
 /// The child's end of the supervisor protocol.
 #[derive(Debug)]
@@ -63,17 +63,11 @@ impl Link {
 }
 
 /// Locks memory and makes this thread the child's real-time executor on
-/// `cpu`, then tells the supervisor what the host granted (`RT …`).
-pub fn setup_rt(rt: RtMode, cpu: Option<usize>) -> Result<(), RunError> {
+/// `cpu` at `priority`, then tells the supervisor what the host granted (`RT …`).
+pub fn setup_rt(rt: RtMode, cpu: Option<usize>, priority: u8) -> Result<(), RunError> {
     let locked = lock_memory(rt).map_err(|e| RunError::Rt(e.to_string()))?;
-    let granted = apply_to_current_thread(
-        rt,
-        &RtRequest {
-            priority: EXECUTOR_PRIORITY,
-            cpu,
-        },
-    )
-    .map_err(|e| RunError::Rt(e.to_string()))?;
+    let granted = apply_to_current_thread(rt, &RtRequest { priority, cpu })
+        .map_err(|e| RunError::Rt(e.to_string()))?;
     println!("RT {granted} (mlockall: {locked})");
     Ok(())
 }

@@ -28,8 +28,9 @@ use crate::scenario::{Scenario, ScenarioError};
 use crate::summary::Summary;
 use crate::system::{DofVisitor, System, with_dof};
 
-/// FIFO priority of executor threads (the host baseline runs one above).
-pub const EXECUTOR_PRIORITY: u8 = 80;
+/// FIFO priority of the most upstream executor of a core (the host
+/// baseline runs one above).
+pub const EXECUTOR_PRIORITY: u8 = placement::TOP_PRIORITY;
 /// FIFO priority of the host-baseline thread.
 pub const BASELINE_PRIORITY: u8 = 81;
 
@@ -228,7 +229,7 @@ impl DofVisitor for Threads<'_> {
                         let granted = apply_to_current_thread(
                             rt,
                             &RtRequest {
-                                priority: EXECUTOR_PRIORITY,
+                                priority: spec.priority,
                                 cpu: spec.cpu,
                             },
                         );

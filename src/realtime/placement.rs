@@ -4,6 +4,14 @@
 //! Within an executor, a frame runs its plants' samples first, then its
 //! leader and agents in the listed order (which must respect the graph's
 //! topological order), then waits for its plants' commands and applies them.
+//!
+//! Executors that share a core get SCHED_FIFO priorities in dataflow order
+//! (plants, leader, agents in topological order: upstream first). An
+//! executor that is waiting for a neighbour's message of this tick then
+//! never keeps the neighbour from running on their shared core: the
+//! neighbour wakes, preempts it, computes and publishes. With one priority
+//! for all, a waiting executor spins on the core its producer needs until
+//! its spin phase ends.
 
 use serde::Deserialize;
 
@@ -48,7 +56,14 @@ pub struct ExecutorSpec {
     pub name: String,
     pub cpu: Option<usize>,
     pub tasks: Vec<TaskRef>,
+    /// SCHED_FIFO priority (when the host grants FIFO); see the module docs.
+    pub priority: u8,
 }
+
+/// Highest executor priority; the host baseline runs one above.
+pub const TOP_PRIORITY: u8 = 80;
+/// Lowest priority an executor is given.
+pub const BOTTOM_PRIORITY: u8 = 2;
 
 /// Every executor of a run.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,6 +92,10 @@ pub enum PlacementError {
         agent: u32,
         neighbour: u32,
     },
+    #[error(
+        "placement executor {executor:?}: priority {priority} is outside {BOTTOM_PRIORITY}..={TOP_PRIORITY}"
+    )]
+    Priority { executor: String, priority: u8 },
     #[error("placement executor {executor:?}: cpu {cpu} does not exist (this host has {cpus})")]
     Cpu {
         executor: String,
@@ -97,6 +116,19 @@ struct RawExecutor {
     name: String,
     cpu: Option<usize>,
     tasks: Vec<String>,
+    priority: Option<u8>,
+}
+
+impl ExecutorSpec {
+    /// An executor at [`TOP_PRIORITY`] (placements assign the real one).
+    pub fn new(name: &str, cpu: Option<usize>, tasks: Vec<TaskRef>) -> Self {
+        Self {
+            name: name.into(),
+            cpu,
+            tasks,
+            priority: TOP_PRIORITY,
+        }
+    }
 }
 
 /// Cores this process may run on.
@@ -119,38 +151,91 @@ impl Placement {
         if available_cpus() >= 2 {
             Self {
                 executors: vec![
-                    ExecutorSpec {
-                        name: "plants".into(),
-                        cpu: Some(0),
-                        tasks: plants,
-                    },
-                    ExecutorSpec {
-                        name: "control".into(),
-                        cpu: Some(1),
-                        tasks: control,
-                    },
+                    ExecutorSpec::new("plants", Some(0), plants),
+                    ExecutorSpec::new("control", Some(1), control),
                 ],
             }
+            .with_dataflow_priorities(s)
         } else {
             let mut tasks = plants;
             tasks.extend(control);
             Self {
-                executors: vec![ExecutorSpec {
-                    name: "all".into(),
-                    cpu: Some(0),
-                    tasks,
-                }],
+                executors: vec![ExecutorSpec::new("all", Some(0), tasks)],
             }
+            .with_dataflow_priorities(s)
+        }
+    }
+
+    /// One executor per controller: with two or more cores, the plants on
+    /// CPU 0 and the leader and every agent an executor of its own (one OS
+    /// process each in `--processes` mode), spread round-robin over the
+    /// other cores; with one core, everything on CPU 0. Priorities follow
+    /// the dataflow (see the module docs).
+    pub fn per_agent(s: &Scenario) -> Self {
+        let n = s.agent_count() as u32;
+        let cpus = available_cpus();
+        let control_cpu = |i: usize| if cpus >= 2 { 1 + i % (cpus - 1) } else { 0 };
+        let mut executors = vec![
+            ExecutorSpec::new("plants", Some(0), (0..=n).map(TaskRef::Plant).collect()),
+            ExecutorSpec::new("leader", Some(control_cpu(0)), vec![TaskRef::Leader]),
+        ];
+        for (pos, i) in s.graph.topological_order().enumerate() {
+            let id = i as u32 + 1;
+            executors.push(ExecutorSpec::new(
+                &format!("agent{id}"),
+                Some(control_cpu(pos + 1)),
+                vec![TaskRef::Agent(id)],
+            ));
+        }
+        Self { executors }.with_dataflow_priorities(s)
+    }
+
+    /// Gives every executor without an explicit priority one in dataflow
+    /// order among the executors of its core: an executor ranks by its
+    /// most upstream task (plants, leader, then agents in topological
+    /// order), the first gets [`TOP_PRIORITY`], the next one less, and so on.
+    fn with_dataflow_priorities(mut self, s: &Scenario) -> Self {
+        self.assign_priorities(s, &vec![None; self.executors.len()]);
+        self
+    }
+
+    fn assign_priorities(&mut self, s: &Scenario, explicit: &[Option<u8>]) {
+        let n = s.agent_count() as u32;
+        let mut topo = vec![0usize; n as usize];
+        for (pos, i) in s.graph.topological_order().enumerate() {
+            topo[i] = pos;
+        }
+        let rank = |t: &TaskRef| match t {
+            TaskRef::Plant(_) => 0,
+            TaskRef::Leader => 1,
+            TaskRef::Agent(i) => 2 + topo[*i as usize - 1],
+        };
+        let ranks: Vec<usize> = self
+            .executors
+            .iter()
+            .map(|e| e.tasks.iter().map(rank).min().unwrap_or(usize::MAX))
+            .collect();
+        for i in 0..self.executors.len() {
+            let cpu = self.executors[i].cpu;
+            let ahead = (0..self.executors.len())
+                .filter(|&j| self.executors[j].cpu == cpu && (ranks[j], j) < (ranks[i], i))
+                .count();
+            let auto = (TOP_PRIORITY as usize)
+                .saturating_sub(ahead)
+                .max(BOTTOM_PRIORITY as usize) as u8;
+            self.executors[i].priority = explicit[i].unwrap_or(auto);
         }
     }
 
     /// Reads a placement file:
-    /// `[[executor]] name = "control", cpu = 1, tasks = ["leader", "agent/2", "agent/1"]`.
+    /// `[[executor]] name = "control", cpu = 1, tasks = ["leader", "agent/2", "agent/1"]`
+    /// and optionally `priority = 70` (default: dataflow order on the core).
     pub fn from_toml(text: &str, s: &Scenario) -> Result<Self, PlacementError> {
         let raw: RawPlacement =
             toml::from_str(text).map_err(|e| PlacementError::Parse(e.to_string()))?;
         let n = s.agent_count() as u32;
         let mut executors = Vec::new();
+        let mut explicit = Vec::new();
         for e in raw.executor {
             let tasks = e
                 .tasks
@@ -162,13 +247,19 @@ impl Placement {
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            executors.push(ExecutorSpec {
-                name: e.name,
-                cpu: e.cpu,
-                tasks,
-            });
+            if let Some(priority) = e.priority
+                && !(BOTTOM_PRIORITY..=TOP_PRIORITY).contains(&priority)
+            {
+                return Err(PlacementError::Priority {
+                    executor: e.name,
+                    priority,
+                });
+            }
+            explicit.push(e.priority);
+            executors.push(ExecutorSpec::new(&e.name, e.cpu, tasks));
         }
-        let p = Self { executors };
+        let mut p = Self { executors };
+        p.assign_priorities(s, &explicit);
         p.validate(s)?;
         Ok(p)
     }
@@ -214,5 +305,85 @@ impl Placement {
             return Err(PlacementError::Missing(t.name()));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chain8() -> Scenario {
+        let text = include_str!("../../scenarios/chain8.toml");
+        Scenario::from_toml(text).expect("chain8.toml")
+    }
+
+    fn priority_of(p: &Placement, name: &str) -> u8 {
+        p.executors
+            .iter()
+            .find(|e| e.name == name)
+            .map(|e| e.priority)
+            .unwrap_or_else(|| panic!("no executor {name}"))
+    }
+
+    #[test]
+    fn per_agent_gives_every_controller_its_own_executor_in_dataflow_priority() {
+        let s = chain8();
+        let p = Placement::per_agent(&s);
+        p.validate(&s).expect("valid");
+        assert_eq!(p.executors.len(), 8 + 2, "plants, leader, 8 agents");
+        for e in &p.executors[1..] {
+            assert_eq!(e.tasks.len(), 1, "{e:?}");
+        }
+        if available_cpus() == 2 {
+            assert!(p.executors[1..].iter().all(|e| e.cpu == Some(1)));
+            // Topological order of chain8: 8 -> 7 -> ... -> 1, after the leader.
+            let mut last = priority_of(&p, "leader");
+            assert_eq!(last, TOP_PRIORITY);
+            for id in (1..=8).rev() {
+                let pr = priority_of(&p, &format!("agent{id}"));
+                assert_eq!(pr, last - 1, "agent {id} one below its upstream");
+                last = pr;
+            }
+        }
+        // Plants are the only executor of CPU 0 (two or more cores) or the first of CPU 0.
+        assert_eq!(priority_of(&p, "plants"), TOP_PRIORITY);
+    }
+
+    #[test]
+    fn default_placement_puts_both_executors_at_the_top() {
+        let s = chain8();
+        let p = Placement::default_for(&s);
+        let first = p.executors[0].priority;
+        assert_eq!(first, TOP_PRIORITY);
+        if available_cpus() >= 2 {
+            assert!(p.executors.iter().all(|e| e.priority == TOP_PRIORITY));
+        }
+    }
+
+    #[test]
+    fn a_file_orders_priorities_by_dataflow_on_a_shared_core_unless_given() {
+        let s = chain8();
+        let text = r#"
+            [[executor]]
+            name = "tail"
+            cpu = 0
+            tasks = ["agent/2", "agent/1"]
+            [[executor]]
+            name = "head"
+            cpu = 0
+            tasks = ["plant/0", "plant/1", "plant/2", "plant/3", "plant/4", "plant/5", "plant/6", "plant/7", "plant/8", "leader", "agent/8", "agent/7", "agent/6", "agent/5", "agent/4", "agent/3"]
+        "#;
+        let p = Placement::from_toml(text, &s).expect("valid");
+        assert_eq!(priority_of(&p, "head"), TOP_PRIORITY);
+        assert_eq!(priority_of(&p, "tail"), TOP_PRIORITY - 1);
+        let pinned = text.replace("name = \"tail\"", "name = \"tail\"\npriority = 50");
+        let p = Placement::from_toml(&pinned, &s).expect("valid");
+        assert_eq!(priority_of(&p, "tail"), 50);
+        let bad = text.replace("name = \"tail\"", "name = \"tail\"\npriority = 90");
+        let err = Placement::from_toml(&bad, &s).expect_err("priority 90");
+        assert_eq!(
+            err.to_string(),
+            "placement executor \"tail\": priority 90 is outside 2..=80"
+        );
     }
 }

@@ -43,6 +43,8 @@ pub struct TaskArgs {
     pub run_id: String,
     pub executor: String,
     pub cpu: Option<usize>,
+    /// SCHED_FIFO priority of the executor thread.
+    pub priority: u8,
     pub tasks: Vec<String>,
     pub ticks: u64,
     pub rt: RtMode,
@@ -114,6 +116,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             if let Some(c) = e.cpu {
                 cmd.arg("--cpu").arg(c.to_string());
             }
+            cmd.arg("--priority").arg(e.priority.to_string());
             if let Some(inj) = &cfg.inject {
                 cmd.arg("--inject").arg(inj.spec());
             }
@@ -298,10 +301,11 @@ impl DofVisitor for Task<'_> {
             name: a.executor.clone(),
             cpu: a.cpu,
             tasks,
+            priority: a.priority,
         };
         let system = System::<N>::new(s)?;
         let link = Link::open()?;
-        setup_rt(a.rt, a.cpu)?;
+        setup_rt(a.rt, a.cpu, a.priority)?;
         let gdir = groups_dir(&a.dir);
         let rec_path = gdir.join(format!("{}.records", a.executor));
         let file = File::create(&rec_path).map_err(io_err(&rec_path))?;

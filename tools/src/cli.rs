@@ -93,8 +93,10 @@ pub struct RunArgs {
     /// Real-time setup: auto (take what the host grants), on (fail if refused), off.
     #[arg(long, value_name = "MODE", default_value = "auto")]
     pub rt: String,
-    /// Placement file (TOML: [[executor]] name, cpu, tasks).
-    #[arg(long, value_name = "FILE")]
+    /// `per-agent` (plants on CPU 0, the leader and every agent an executor
+    /// of its own), or a placement file (TOML: [[executor]] name, cpu,
+    /// tasks, optional priority).
+    #[arg(long, value_name = "per-agent|FILE")]
     pub placement: Option<PathBuf>,
     /// Test hook: make an agent compute for extra µs in one tick, a real
     /// overrun: `agent/<i>@<tick>:<µs>`.
@@ -115,6 +117,8 @@ pub struct TaskCliArgs {
     pub tasks: String,
     #[arg(long)]
     pub cpu: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub priority: u8,
     #[arg(long)]
     pub ticks: u64,
     #[arg(long, default_value = "auto")]

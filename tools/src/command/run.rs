@@ -33,7 +33,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
             })?,
         );
     }
-    if let Some(p) = &args.placement {
+    if let Some(p) = &args.placement
+        && p.as_os_str() == "per-agent"
+    {
+        cfg.placement = Placement::per_agent(&cfg.scenario);
+    } else if let Some(p) = &args.placement {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read placement {}", p.display()))?;
         cfg.placement = Placement::from_toml(&text, &cfg.scenario)?;
@@ -56,7 +60,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     );
     for e in &cfg.placement.executors {
         let tasks: Vec<String> = e.tasks.iter().map(|t| t.name()).collect();
-        tracing::debug!(executor = %e.name, cpu = ?e.cpu, tasks = %tasks.join(","), "placement");
+        tracing::debug!(executor = %e.name, cpu = ?e.cpu, priority = e.priority, tasks = %tasks.join(","), "placement");
     }
     let summary = if args.processes {
         armada::realtime::processes::run_processes(&cfg, stop)?

@@ -13,6 +13,7 @@ pub fn run(a: &TaskCliArgs) -> Result<()> {
         run_id: a.run_id.clone(),
         executor: a.executor.clone(),
         cpu: a.cpu,
+        priority: a.priority,
         tasks: a.tasks.split(',').map(str::to_owned).collect(),
         ticks: a.ticks,
         rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
