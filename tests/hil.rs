@@ -297,6 +297,23 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
     );
 }
 
+/// One counter of one input stream, summed over the controllers of a HIL
+/// summary (`hil.controllers[].streams[]`).
+fn stream_count(h: &Value, stream: &str, field: &str) -> u64 {
+    h["controllers"]
+        .as_array()
+        .expect("controllers")
+        .iter()
+        .flat_map(|c| c["streams"].as_array().into_iter().flatten())
+        .filter(|x| x["stream"] == stream)
+        .map(|x| {
+            x[field]
+                .as_u64()
+                .unwrap_or_else(|| panic!("{stream}: no {field}"))
+        })
+        .sum()
+}
+
 #[test]
 fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
     let _m = machine();
@@ -307,14 +324,7 @@ fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
         .expect("edge 2->1 staleness");
     let total: u64 = st.values().map(|v| v.as_u64().expect("count")).sum();
     let fresh = st.get("0").and_then(Value::as_u64).unwrap_or(0);
-    let dropped: u64 = h["controllers"]
-        .as_array()
-        .expect("controllers")
-        .iter()
-        .flat_map(|c| c["streams"].as_array().into_iter().flatten())
-        .filter(|x| x["stream"] == "agent/1 <- agent/2")
-        .map(|x| x["dropped"].as_u64().expect("dropped"))
-        .sum();
+    let dropped = stream_count(h, "agent/1 <- agent/2", "dropped");
     let stale = total - fresh;
     println!("[hil-drop] 2->1: {dropped} dropped, {stale} of {total} ticks used a stale message");
     assert!(
@@ -366,14 +376,7 @@ fn nan_burst_is_rejected_and_never_reaches_a_torque() {
     let (dir, s) = hil("hil-nan", &["nan:plant=2,at=2.0,ticks=10"]);
     let h = &s["hil"];
     assert_eq!(h["plant_host"]["nan_published"].as_u64(), Some(10));
-    let rejected: u64 = h["controllers"]
-        .as_array()
-        .expect("controllers")
-        .iter()
-        .flat_map(|c| c["streams"].as_array().into_iter().flatten())
-        .filter(|x| x["stream"] == "agent/2 <- plant/2")
-        .map(|x| x["non_finite"].as_u64().expect("count"))
-        .sum();
+    let rejected = stream_count(h, "agent/2 <- plant/2", "non_finite");
     println!("[hil-nan] agent 2 rejected {rejected} non-finite samples");
     // A sample the agent skipped while catching up after a host stall is
     // never looked at (its buffer keeps the newest 4). So: at most the 10,

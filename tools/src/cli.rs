@@ -133,13 +133,9 @@ pub struct TaskCliArgs {
 
 #[derive(Debug, Args)]
 pub struct HilArgs {
+    /// Scenario, duration and output, as for `sim`.
     #[command(flatten)]
-    pub scenario: ScenarioArg,
-    /// Run length in seconds (default: the scenario's duration_s).
-    #[arg(long, value_name = "S")]
-    pub duration: Option<f64>,
-    #[command(flatten)]
-    pub output: OutputArgs,
+    pub run: SimArgs,
     /// A fault, repeatable: drop:edge=2->1,p=0.05 | delay:edge=2->1,by=3 |
     /// stall:agent=1,at=2.0,ms=50 | kill:agent=1,at=2.0 |
     /// leader-loss:at=1.0,ms=200 | nan:plant=2,at=1.0,ticks=20 | drift:ppm=200

@@ -12,11 +12,11 @@ use crate::cli::{HilArgs, HilChildArgs};
 
 pub fn run(args: &HilArgs) -> Result<()> {
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
-    let (scenario, text) = match (&args.replay, args.scenario.scenario.as_deref()) {
+    let (scenario, text) = match (&args.replay, args.run.scenario.scenario.as_deref()) {
         (Some(dir), None) => load_scenario_text(Some(&dir.join("scenario.toml")))?,
         (_, given) => load_scenario_text(given)?,
     };
-    let scenario = with_duration(scenario, args.duration)?;
+    let scenario = with_duration(scenario, args.run.duration)?;
     let (faults, seed) = match &args.replay {
         Some(dir) => {
             let plan = FaultPlan::load(dir, &scenario).context("--replay")?;
@@ -25,6 +25,7 @@ pub fn run(args: &HilArgs) -> Result<()> {
         None => (args.faults.clone(), args.seed),
     };
     let out = args
+        .run
         .output
         .out
         .clone()
@@ -37,17 +38,17 @@ pub fn run(args: &HilArgs) -> Result<()> {
         faults,
         seed,
         rt,
-        status: !args.output.json,
+        status: !args.run.output.json,
         exe: None,
     };
     let stop =
         armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     let summary = run_hil(&cfg, stop)?;
-    if args.output.report {
+    if args.run.output.report {
         crate::report::write_report(&out)?;
     }
-    super::sim::print_summary(&summary, args.output.json, &out.display().to_string())?;
-    if !args.output.json
+    super::sim::print_summary(&summary, args.run.output.json, &out.display().to_string())?;
+    if !args.run.output.json
         && let Some(h) = &summary.hil
     {
         let ph = &h["plant_host"];
