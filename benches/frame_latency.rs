@@ -92,7 +92,10 @@ struct Outcome {
     missed: u64,
 }
 
-fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Outcome {
+/// One run. A run that fails (e.g. a plant diverged) is a result, not a
+/// crash of the bench: its error is returned and its run directory kept
+/// under `target/bench-failures/` for inspection.
+fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Result<Outcome, String> {
     let (s, text) = scenario(kind, agents, seconds);
     let out = std::env::temp_dir().join(format!(
         "armada-bench-{kind}{agents}-{}-{}",
@@ -110,15 +113,23 @@ fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Outcome
     } else {
         run_processes(&cfg, &stop)
     }
-    .unwrap_or_else(|e| panic!("{kind} {agents}: {e}"));
+    .map_err(|e| {
+        let kept = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("target/bench-failures")
+            .join(out.file_name().unwrap_or_default());
+        let _ = std::fs::create_dir_all(kept.parent().unwrap_or(&kept));
+        let _ = std::fs::remove_dir_all(&kept);
+        let _ = std::fs::rename(&out, &kept);
+        format!("{e} (run kept in {})", kept.display())
+    })?;
     let _ = std::fs::remove_dir_all(&out);
     let d = summary.deadline.expect("deadline section");
-    Outcome {
+    Ok(Outcome {
         frame: d["frame_latency"]["plants"].clone(),
         baseline: d["host_baseline"].clone(),
         overruns: d["overruns"].as_u64().unwrap_or(u64::MAX),
         missed: d["missed"].as_u64().unwrap_or(0),
-    }
+    })
 }
 
 fn us(v: &Value, key: &str) -> String {
@@ -143,7 +154,13 @@ fn main() {
     ];
     for (mode, ns) in cases {
         for &n in ns {
-            let o = run("chain", n, seconds, mode, &exe);
+            let o = match run("chain", n, seconds, mode, &exe) {
+                Ok(o) => o,
+                Err(e) => {
+                    println!("| {} | {n} | failed: {e} | | | | | | |", mode.label());
+                    continue;
+                }
+            };
             println!(
                 "| {} | {n} | {} | {} | {} | {} | {} | {} | {} / {} |",
                 mode.label(),
@@ -171,7 +188,13 @@ fn main() {
             let mut tried = Vec::new();
             let mut best = None;
             for &n in ns {
-                let o = run(kind, n, 10.0, mode, &exe);
+                let o = match run(kind, n, 10.0, mode, &exe) {
+                    Ok(o) => o,
+                    Err(e) => {
+                        tried.push(format!("{n} (failed: {e})"));
+                        break;
+                    }
+                };
                 tried.push(format!("{n} ({})", o.overruns));
                 if o.overruns == 0 {
                     best = Some(n);

@@ -1,6 +1,13 @@
 //! Wake-up latency at 1 kHz: Armada's clock (sleep then spin) next to a
 //! bare absolute `clock_nanosleep` loop, measured in the same run.
 //! `cargo bench -p armada-runtime --bench wakeup [-- TICKS]`
+//!
+//! Both are counted the way cyclictest counts: one sample per wake-up, and
+//! after a wake-up that came more than a period late, the periods that
+//! already passed are skipped. Armada's executor does not skip (it computes
+//! every tick, late ones back to back), so a 40 ms stall gives it about 40
+//! late ticks against the baseline's one. That view is printed as well,
+//! but the goal's ratio compares like with like.
 
 use std::time::Duration;
 
@@ -40,14 +47,27 @@ fn main() {
     // The margin `armada run` uses: sleep to 150 µs before, then spin.
     let mut clock = MonotonicClock::new(Duration::from_micros(150));
     let mut h = new_histogram();
+    let mut every = new_histogram();
+    let period_ns = period.as_nanos() as u64;
     let t0 = clock.now() + 10_000_000;
-    for k in 0..ticks {
-        let planned = t0 + k * 1_000_000;
-        let w = clock.sleep_until(planned);
-        h.saturating_record(w.woke_at - planned);
+    let mut k = 0;
+    let mut woken = 0;
+    while k < ticks {
+        let planned = t0 + k * period_ns;
+        let woke = clock.sleep_until(planned).woke_at;
+        let late = woke - planned;
+        h.saturating_record(late);
+        woken += 1;
+        // The ticks a non-skipping executor would have run late, back to back.
+        let next = (late / period_ns + 1).min(ticks - k);
+        for j in 0..next {
+            every.saturating_record(late.saturating_sub(j * period_ns));
+        }
+        k += next;
     }
     let b = baseline.stop().expect("baseline");
     let p = percentiles(&h);
+    let e = percentiles(&every);
     let q = percentiles(&b.wakeup);
     println!(
         "## Wake-up at 1 kHz, same run ({ticks} ticks; baseline: {})\n",
@@ -55,7 +75,7 @@ fn main() {
     );
     println!("| | p50 µs | p99 | p99.9 | max |\n|---|---|---|---|---|");
     println!(
-        "| Armada clock (150 µs spin margin, FIFO 80, CPU 1) | {:.1} | {:.1} | {:.1} | {:.1} |",
+        "| Armada clock (150 µs spin margin, FIFO 80, CPU 1), {woken} wake-ups | {:.1} | {:.1} | {:.1} | {:.1} |",
         p.p50_us, p.p99_us, p.p999_us, p.max_us
     );
     println!(
@@ -63,7 +83,11 @@ fn main() {
         q.p50_us, q.p99_us, q.p999_us, q.max_us
     );
     println!(
-        "\nArmada p99 / bare p99: {:.2} (goal ≤ 0.2)",
+        "| Armada clock, every tick as the executor runs them (late ticks back to back) | {:.1} | {:.1} | {:.1} | {:.1} |",
+        e.p50_us, e.p99_us, e.p999_us, e.max_us
+    );
+    println!(
+        "\nArmada p99 / bare p99: {:.2} (goal ≤ 0.2; both counted per wake-up, missed periods skipped)",
         p.p99_us / q.p99_us.max(1e-9)
     );
     // cyclictest, when installed, after the run (not concurrently).
