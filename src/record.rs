@@ -125,6 +125,7 @@ impl Record {
                 miss.cpu_ns,
                 miss.involuntary_switches,
                 miss.stalled_ns,
+                miss.core_busy_ns,
             ];
             for (i, v) in fields.iter().enumerate() {
                 b[14 + 8 * i..22 + 8 * i].copy_from_slice(&v.to_le_bytes());
@@ -212,6 +213,7 @@ impl Record {
                         cpu_ns: f(5),
                         involuntary_switches: f(6),
                         stalled_ns: f(7),
+                        core_busy_ns: f(8),
                     },
                 })
             }

@@ -78,6 +78,7 @@ pub fn cause_code(c: MissCause) -> u64 {
         MissCause::Stalled => 4,
         MissCause::UpstreamPreempted => 5,
         MissCause::HostStall => 6,
+        MissCause::CoreBusy => 7,
     }
 }
 
@@ -95,6 +96,7 @@ fn cause_from(code: u64) -> Result<MissCause, MonitorCodecError> {
         4 => MissCause::Stalled,
         5 => MissCause::UpstreamPreempted,
         6 => MissCause::HostStall,
+        7 => MissCause::CoreBusy,
         _ => return Err(MonitorCodecError::Invalid("miss cause")),
     })
 }
@@ -132,6 +134,7 @@ impl TaskMonitor {
                 m.cpu_ns,
                 m.involuntary_switches,
                 m.stalled_ns,
+                m.core_busy_ns,
             ] {
                 put_u64(out, v);
             }
@@ -166,6 +169,7 @@ impl TaskMonitor {
                 cpu_ns: r.u64()?,
                 involuntary_switches: r.u64()?,
                 stalled_ns: r.u64()?,
+                core_busy_ns: r.u64()?,
             });
         }
         m.restore_counters(ticks, missed, preempted, overruns, &misses);
@@ -194,6 +198,8 @@ mod tests {
                 cpu_time: 7_000,
                 involuntary_switches: 0,
                 stalled_ns: 0,
+                core_busy_ns: 0,
+                core_busy_after_wake_ns: 0,
             });
         }
         let mut bytes = Vec::new();

@@ -56,6 +56,13 @@ pub struct TickTiming {
     /// loop beyond its naps), ns. In a virtual machine a stalled vCPU shows
     /// up only this way.
     pub stalled_ns: Nanos,
+    /// Of the wake-up latency, the part during which higher-priority
+    /// executors of the same run still held this task's core (see
+    /// [`crate::ledger`]), ns. 0 for an executor alone on its core.
+    pub core_busy_ns: Nanos,
+    /// CPU time those executors used on the core after this task woke and
+    /// before it finished (they preempted it), ns.
+    pub core_busy_after_wake_ns: Nanos,
 }
 
 /// Broad class of a missed deadline.
@@ -85,6 +92,12 @@ pub enum MissCause {
     /// itself stalled within the tick's window (assigned when a run's misses
     /// are joined). ⇒ `Preempted`.
     HostStall,
+    /// The wake-up was late because higher-priority executors of the same
+    /// run held the core, and without that the task would have made it:
+    /// the run does not fit its core's frame. ⇒ `Overrun` (reclassified
+    /// `UpstreamPreempted` when a run's misses are joined if one of those
+    /// executors was itself preempted in the tick).
+    CoreBusy,
     /// Waiting for inputs alone is at least the lateness. ⇒ `Overrun`.
     LateInputs,
     /// Anything else: execution was too long. ⇒ `Overrun`.
@@ -100,7 +113,7 @@ impl MissCause {
             | Self::Stalled
             | Self::UpstreamPreempted
             | Self::HostStall => MissClass::Preempted,
-            Self::LateInputs | Self::SlowExecution => MissClass::Overrun,
+            Self::CoreBusy | Self::LateInputs | Self::SlowExecution => MissClass::Overrun,
         }
     }
 }
@@ -128,16 +141,22 @@ pub struct Miss {
     pub involuntary_switches: u64,
     /// Observed stalled time of the running thread in the tick, ns.
     pub stalled_ns: u64,
+    /// Time spent behind the run's own higher-priority executors on the
+    /// same core (before the wake-up and while the task ran), ns.
+    pub core_busy_ns: u64,
 }
 
 /// Classifies one tick. `None` when it finished by its deadline.
 ///
-/// `preempted` when the wake-up latency is at least the lateness (had the OS
-/// woken the task on time it would have made it), when the thread was
-/// switched out involuntarily and ran less than half of the wall time, or
-/// when wake-up latency plus observed stalls cover the lateness; otherwise
-/// `overrun`: late inputs if those plus the input wait cover it (the run's
-/// report then asks whether the producer was preempted), else slow execution.
+/// `preempted` when the host's part of the wake-up latency (the latency
+/// minus the time the run's own higher-priority executors held the core) is
+/// at least the lateness (had the OS woken the task on time it would have
+/// made it), when the thread was switched out involuntarily and ran less
+/// than half of the wall time, or when the host's wake-up latency plus
+/// observed stalls cover the lateness; otherwise `overrun`: the core busy
+/// with the run if the full wake-up latency plus stalls cover it, late
+/// inputs if those plus the input wait cover it (the run's report then asks
+/// whether the producer was preempted), else slow execution.
 pub fn classify(t: &TickTiming) -> Option<Miss> {
     if t.finished_at <= t.deadline {
         return None;
@@ -146,12 +165,20 @@ pub fn classify(t: &TickTiming) -> Option<Miss> {
     let wakeup = t.woke_at.saturating_sub(t.planned_start);
     let input_wait = t.inputs_ready_at.saturating_sub(t.woke_at);
     let wall = t.finished_at.saturating_sub(t.woke_at);
-    let cause = if wakeup >= lateness {
+    // The run's own executors ahead on this core: before the wake-up, and
+    // while this task ran (they preempted it; that shows as switches and
+    // as stalls, but it is not the host's).
+    let host_wakeup = wakeup.saturating_sub(t.core_busy_ns);
+    let own_after = t.core_busy_after_wake_ns.min(wall);
+    let host_stalled = t.stalled_ns.saturating_sub(own_after);
+    let cause = if host_wakeup >= lateness {
         MissCause::LateWakeup
-    } else if t.involuntary_switches > 0 && t.cpu_time < wall / 2 {
+    } else if t.involuntary_switches > 0 && t.cpu_time.saturating_add(own_after) < wall / 2 {
         MissCause::Descheduled
-    } else if wakeup.saturating_add(t.stalled_ns) >= lateness {
+    } else if host_wakeup.saturating_add(host_stalled) >= lateness {
         MissCause::Stalled
+    } else if wakeup.saturating_add(t.stalled_ns.max(own_after)) >= lateness {
+        MissCause::CoreBusy
     } else if wakeup
         .saturating_add(t.stalled_ns)
         .saturating_add(input_wait)
@@ -172,6 +199,7 @@ pub fn classify(t: &TickTiming) -> Option<Miss> {
         cpu_ns: t.cpu_time,
         involuntary_switches: t.involuntary_switches,
         stalled_ns: t.stalled_ns,
+        core_busy_ns: t.core_busy_ns.min(wakeup) + own_after,
     })
 }
 
@@ -349,6 +377,8 @@ mod tests {
             cpu_time: finished - woke,
             involuntary_switches: 0,
             stalled_ns: 0,
+            core_busy_ns: 0,
+            core_busy_after_wake_ns: 0,
         }
     }
 
@@ -365,6 +395,49 @@ mod tests {
         // A stall shorter than the lateness does not excuse it.
         t.stalled_ns = 150_000;
         assert_eq!(classify(&t).unwrap().class, MissClass::Overrun);
+    }
+
+    #[test]
+    fn a_late_wakeup_behind_the_runs_own_executors_is_an_overrun() {
+        // Woke 1.2 ms late, 200 µs late at the end; of the wake-up, 1.1 ms
+        // were higher-priority executors of the run on the same core.
+        let mut t = timing(1_200_000, 1_205_000, MS + 200_000);
+        t.core_busy_ns = 1_100_000;
+        let m = classify(&t).expect("a miss");
+        assert_eq!(
+            (m.class, m.cause),
+            (MissClass::Overrun, MissCause::CoreBusy)
+        );
+        assert_eq!(m.core_busy_ns, 1_100_000);
+        // Only 500 µs of it the run's: the host's 700 µs cover the lateness.
+        t.core_busy_ns = 500_000;
+        let m = classify(&t).expect("a miss");
+        assert_eq!(
+            (m.class, m.cause),
+            (MissClass::Preempted, MissCause::LateWakeup)
+        );
+    }
+
+    #[test]
+    fn preemption_by_the_runs_own_executors_mid_tick_is_not_the_hosts() {
+        // On time at wake-up, 200 µs late; switched out and stalled 300 µs,
+        // all of it CPU time of a higher-priority executor of the run.
+        let mut t = timing(10_000, 20_000, MS + 200_000);
+        t.involuntary_switches = 1;
+        t.cpu_time = 890_000;
+        t.stalled_ns = 300_000;
+        let host = classify(&t).expect("a miss");
+        assert_eq!(
+            host.class,
+            MissClass::Preempted,
+            "without the ledger: {host:?}"
+        );
+        t.core_busy_after_wake_ns = 300_000;
+        let m = classify(&t).expect("a miss");
+        assert_eq!(
+            (m.class, m.cause),
+            (MissClass::Overrun, MissCause::CoreBusy)
+        );
     }
 
     #[test]

@@ -23,6 +23,7 @@ use std::time::Duration;
 
 use crate::clock::{Clock, Nanos, involuntary_context_switches, thread_cpu_time};
 use crate::deadline::{TaskMonitor, TickTiming};
+use crate::ledger::{CoreLedger, LedgerSeat};
 
 /// Start of frame k: `t_0 + k·T`, ns.
 pub fn frame_start(epoch: Nanos, period: Nanos, k: u64) -> Nanos {
@@ -105,7 +106,7 @@ impl<C: Clock> FrameCtx<'_, C> {
     pub fn woke_at(&self) -> Nanos {
         self.woke_at
     }
-    /// Absolute deadline of `task` in this frame, ns (use it as the bound of input waits).
+    /// Absolute deadline of `task` in this frame, ns: output after it is a miss.
     pub fn deadline(&self, task: TaskId) -> Nanos {
         self.frame_start.saturating_add(self.deadlines[task])
     }
@@ -173,7 +174,7 @@ impl<C: Clock> FrameCtx<'_, C> {
 
 /// Runs frames at a fixed period on one thread and monitors its tasks.
 #[derive(Debug)]
-pub struct Executor<C> {
+pub struct Executor<'l, C> {
     clock: C,
     t0: Nanos,
     period: Nanos,
@@ -182,9 +183,10 @@ pub struct Executor<C> {
     deadlines: Vec<Nanos>,
     stamps: Vec<Stamp>,
     evidence: bool,
+    ledger: Option<(&'l CoreLedger, LedgerSeat)>,
 }
 
-impl<C: Clock> Executor<C> {
+impl<'l, C: Clock> Executor<'l, C> {
     /// An executor whose tick 0 starts at `t0` (clock ns) with `period`.
     /// CPU-time evidence for miss classification is on (two syscalls per task-tick).
     pub fn new(clock: C, t0: Nanos, period: Duration) -> Self {
@@ -197,7 +199,16 @@ impl<C: Clock> Executor<C> {
             deadlines: Vec::new(),
             stamps: Vec::new(),
             evidence: true,
+            ledger: None,
         }
+    }
+
+    /// Shares a core with other executors of the run: releases the core in
+    /// `ledger` before each sleep, and counts the part of each wake-up spent
+    /// behind the executors `seat.ahead` as [`TickTiming::core_busy_ns`].
+    pub fn with_core_ledger(mut self, ledger: &'l CoreLedger, seat: LedgerSeat) -> Self {
+        self.ledger = Some((ledger, seat));
+        self
     }
 
     /// Turns CPU-time / context-switch evidence on or off (off for simulated clocks).
@@ -263,13 +274,38 @@ impl<C: Clock> Executor<C> {
         M: FnMut(TaskId, &crate::deadline::Miss),
     {
         let mut summary = RunSummary::default();
+        let mut frame_cpu0 = 0;
         while !limit.done(summary.ticks) {
             let tick = self.next_tick;
             let start = frame_start(self.t0, self.period, tick);
             if self.clock.now() > start && self.clock.advances_while_polling() {
                 summary.late_frames += 1;
             }
+            if let Some((ledger, seat)) = &self.ledger
+                && summary.ticks > 0
+            {
+                let cpu = thread_cpu_time().saturating_sub(frame_cpu0);
+                let at = self.clock.now() + self.clock.epoch_offset();
+                ledger.release(seat.slot, tick - 1, cpu, at);
+            }
             let woke_at = self.clock.sleep_until(start).woke_at;
+            // The part of a late wake-up spent behind this core's
+            // higher-priority executors of the run: the CPU time they used
+            // in this tick, up to their last release.
+            let (core_busy, ahead_cpu_at_wake) = match &self.ledger {
+                Some((ledger, seat)) if !seat.ahead.is_empty() => {
+                    let (released, cpu) = ledger.ran(&seat.ahead, tick);
+                    let held = released
+                        .saturating_sub(self.clock.epoch_offset())
+                        .min(woke_at)
+                        .saturating_sub(start);
+                    (held.min(cpu), cpu)
+                }
+                _ => (0, 0),
+            };
+            if self.ledger.is_some() {
+                frame_cpu0 = thread_cpu_time();
+            }
             let (cpu0, sw0) = if self.evidence {
                 (thread_cpu_time(), involuntary_context_switches())
             } else {
@@ -292,6 +328,14 @@ impl<C: Clock> Executor<C> {
                 };
                 body(&mut ctx)
             };
+            // Executors ahead that ran (more) of this tick while this one ran.
+            let ahead_cpu_after_wake = match &self.ledger {
+                Some((ledger, seat)) if !seat.ahead.is_empty() => ledger
+                    .ran(&seat.ahead, tick)
+                    .1
+                    .saturating_sub(ahead_cpu_at_wake),
+                _ => 0,
+            };
             for (i, s) in self.stamps.iter_mut().enumerate() {
                 if !s.ended {
                     continue;
@@ -312,6 +356,8 @@ impl<C: Clock> Executor<C> {
                     },
                     involuntary_switches: s.switches_at_end.saturating_sub(sw0),
                     stalled_ns: s.stalled,
+                    core_busy_ns: core_busy,
+                    core_busy_after_wake_ns: ahead_cpu_after_wake,
                 };
                 let miss = self.monitors[i].record(&timing);
                 s.missed_previous = miss.is_some();

@@ -18,6 +18,7 @@ pub mod codec;
 pub mod deadline;
 pub mod executor;
 pub mod histogram;
+pub mod ledger;
 pub mod rt;
 pub mod signal;
 pub mod telemetry;

@@ -25,6 +25,7 @@ use armada_runtime::codec::{MonitorCodecError, Reader, put_bytes, put_u64};
 use armada_runtime::histogram::{
     HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
 };
+use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{
     Executor, GapClock, MonotonicClock, RunLimit, RunSummary, TaskId, TaskMonitor,
@@ -304,12 +305,14 @@ enum Control<const N: usize> {
 
 /// Runs one executor's tasks until `stop_at` (a tick; `u64::MAX` = never)
 /// or `ticks` frames. Ports are created here, in the calling thread.
+/// `core`: the run's core ledger and this executor's seat in it.
 #[allow(clippy::too_many_arguments)]
 pub fn run_group<const N: usize>(
     system: &System<N>,
     spec: &ExecutorSpec,
     bus: &IpcBus,
     timing: Timing,
+    core: Option<(&CoreLedger, LedgerSeat)>,
     ticks: u64,
     stop_at: &AtomicU64,
     records: &TelemetrySender<Record>,
@@ -398,6 +401,9 @@ pub fn run_group<const N: usize>(
         clock
     };
     let mut ex = Executor::new(clock, 0, timing.period);
+    if let Some((ledger, seat)) = core {
+        ex = ex.with_core_ledger(ledger, seat);
+    }
     for n in &names {
         let budget = if n.starts_with("sample/") {
             SAMPLE_BUDGET

@@ -16,6 +16,7 @@ use std::time::Duration;
 use armada_runtime::baseline::HostBaseline;
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
 use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::ledger::CoreLedger;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
@@ -97,6 +98,12 @@ pub enum RunError {
     Io(#[from] std::io::Error),
     #[error("task process: {0}")]
     Process(String),
+}
+
+/// The run's core ledger (see [`armada_runtime::ledger`]): a small shared
+/// file in the run directory while the run lasts.
+pub(crate) fn core_ledger_path(out: &std::path::Path) -> PathBuf {
+    out.join(".core-ledger")
 }
 
 /// A unique run id: `<pid>-<ns>`.
@@ -199,6 +206,10 @@ impl DofVisitor for Threads<'_> {
         let recorder = Recorder::new(s, Some(csv))?;
         let writer = spawn_recorder(rx, recorder)?;
         let n = cfg.placement.executors.len();
+        let ledger_path = core_ledger_path(&cfg.out);
+        let ledger = CoreLedger::create(&ledger_path, n).map_err(OutputError::at(&ledger_path))?;
+        let ledger = &ledger;
+        let seats = cfg.placement.ledger_seats();
         let barrier = Arc::new(Barrier::new(n + 1));
         let t0 = Arc::new(AtomicU64::new(0));
         let stop_at = Arc::new(AtomicU64::new(u64::MAX));
@@ -213,7 +224,7 @@ impl DofVisitor for Threads<'_> {
         };
         let outcomes = std::thread::scope(|scope| {
             let mut handles = Vec::new();
-            for spec in &cfg.placement.executors {
+            for (spec, seat) in cfg.placement.executors.iter().zip(seats) {
                 let (system, barrier, t0, stop_at, tx, run_id) = (
                     &system,
                     barrier.clone(),
@@ -256,7 +267,16 @@ impl DofVisitor for Threads<'_> {
                             }
                         };
                         run_group(
-                            system, spec, &bus, timing, ticks, &stop_at, &tx, &mut ready, live,
+                            system,
+                            spec,
+                            &bus,
+                            timing,
+                            Some((ledger, seat)),
+                            ticks,
+                            &stop_at,
+                            &tx,
+                            &mut ready,
+                            live,
                         )
                         .map(|o| (o, granted))
                         .map_err(|e| RunError::Executor {
@@ -284,6 +304,7 @@ impl DofVisitor for Threads<'_> {
             (outcomes, baseline)
         });
         let (outcomes, baseline) = outcomes;
+        let _ = std::fs::remove_file(&ledger_path);
         drop(tx);
         let baseline = baseline?.stop().map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("host baseline: {}", baseline.granted));
@@ -399,7 +420,14 @@ pub(crate) fn finish(
         period_ns: cfg.period().as_nanos() as u64,
         deadline_ns: cfg.deadline.as_nanos() as u64,
     };
-    summary.deadline = Some(report::deadline_json(s, groups, &misses, &host, rt));
+    summary.deadline = Some(report::deadline_json(
+        s,
+        groups,
+        &misses,
+        &host,
+        &cfg.placement.core_ahead_tasks(),
+        rt,
+    ));
     report::write_deadline_files(
         dir,
         groups,

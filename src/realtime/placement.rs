@@ -13,6 +13,9 @@
 //! for all, a waiting executor spins on the core its producer needs until
 //! its spin phase ends.
 
+use std::collections::HashMap;
+
+use armada_runtime::ledger::LedgerSeat;
 use serde::Deserialize;
 
 use crate::scenario::Scenario;
@@ -262,6 +265,47 @@ impl Placement {
         p.assign_priorities(s, &explicit);
         p.validate(s)?;
         Ok(p)
+    }
+
+    /// Each executor's seat in the run's core ledger: its own slot (its
+    /// index) and the executors that run before it on its core (pinned to
+    /// the same CPU at a higher priority).
+    pub fn ledger_seats(&self) -> Vec<LedgerSeat> {
+        self.executors
+            .iter()
+            .enumerate()
+            .map(|(i, e)| LedgerSeat {
+                slot: i,
+                ahead: match e.cpu {
+                    None => Vec::new(),
+                    Some(cpu) => self
+                        .executors
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, o)| o.cpu == Some(cpu) && o.priority > e.priority)
+                        .map(|(j, _)| j)
+                        .collect(),
+                },
+            })
+            .collect()
+    }
+
+    /// For each task, the tasks of the executors ahead of its executor on
+    /// its core (see [`Placement::ledger_seats`]), by name.
+    pub fn core_ahead_tasks(&self) -> HashMap<String, Vec<String>> {
+        let seats = self.ledger_seats();
+        let mut out = HashMap::new();
+        for (e, seat) in self.executors.iter().zip(&seats) {
+            let ahead: Vec<String> = seat
+                .ahead
+                .iter()
+                .flat_map(|&j| self.executors[j].tasks.iter().map(TaskRef::name))
+                .collect();
+            for t in &e.tasks {
+                out.insert(t.name(), ahead.clone());
+            }
+        }
+        out
     }
 
     /// Every task exactly once; agents after the in-neighbours they share an

@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use armada_runtime::baseline::HostBaseline;
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
 use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
@@ -45,6 +46,11 @@ pub struct TaskArgs {
     pub cpu: Option<usize>,
     /// SCHED_FIFO priority of the executor thread.
     pub priority: u8,
+    /// Slots in the run's core ledger, this executor's slot, and the slots
+    /// of the executors ahead of it on its core.
+    pub ledger_slots: usize,
+    pub seat: usize,
+    pub seat_ahead: Vec<usize>,
     pub tasks: Vec<String>,
     pub ticks: u64,
     pub rt: RtMode,
@@ -90,6 +96,10 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
     let mut baseline: Option<HostBaseline> = None;
     let mut t0_abs = 0;
 
+    let ledger_path = super::core_ledger_path(&cfg.out);
+    let _ledger = CoreLedger::create(&ledger_path, cfg.placement.executors.len())
+        .map_err(io_err(&ledger_path))?;
+    let seats = cfg.placement.ledger_seats();
     let mut children: Vec<(String, Child, ChildStdin)> = Vec::new();
     let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
     let result = (|| -> Result<Vec<GroupOutcome>, RunError> {
@@ -117,6 +127,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 cmd.arg("--cpu").arg(c.to_string());
             }
             cmd.arg("--priority").arg(e.priority.to_string());
+            let ahead: Vec<String> = seats[i].ahead.iter().map(usize::to_string).collect();
+            cmd.arg("--ledger-slots")
+                .arg(seats.len().to_string())
+                .arg("--seat")
+                .arg(seats[i].slot.to_string())
+                .arg("--seat-ahead")
+                .arg(ahead.join(","));
             if let Some(inj) = &cfg.inject {
                 cmd.arg("--inject").arg(inj.spec());
             }
@@ -243,6 +260,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             }
         }
     }
+    let _ = fs::remove_file(&ledger_path);
     // An executor that failed (e.g. a diverged plant) fails the run, after
     // its records up to the failure are in trajectory.csv.
     for e in &cfg.placement.executors {
@@ -350,12 +368,20 @@ impl DofVisitor for Task<'_> {
                 }
             });
         }
+        let ledger_path = super::core_ledger_path(&a.dir);
+        let ledger =
+            CoreLedger::open(&ledger_path, a.ledger_slots).map_err(io_err(&ledger_path))?;
+        let seat = LedgerSeat {
+            slot: a.seat,
+            ahead: a.seat_ahead.clone(),
+        };
         let mut ready = || link.ready().unwrap_or(0);
         let outcome = run_group(
             &system,
             &spec,
             &bus,
             timing,
+            Some((&ledger, seat)),
             a.ticks,
             &link.stop_at,
             &tx,

@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::Path;
 
 use armada_runtime::histogram::write_hgrm;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 use armada_runtime::baseline::BaselineReport;
 use armada_runtime::{Miss, MissCause, MissClass, TaskMonitor, percentiles};
@@ -99,12 +99,15 @@ pub struct HostEvidence<'a> {
 
 /// Every recorded miss of the run, with late-input misses whose upstream
 /// producer was preempted in the same or the previous tick reclassified
-/// `preempted` (cause `UpstreamPreempted`), and the run totals.
+/// `preempted` (cause `UpstreamPreempted`), likewise core-busy misses whose
+/// core was held by a task (in `core_ahead`: task → the tasks that run
+/// before it on its core) that was preempted, and the run totals.
 pub fn joined_misses(
     s: &Scenario,
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
     host: &HostEvidence<'_>,
+    core_ahead: &HashMap<String, Vec<String>>,
 ) -> (Vec<(String, Miss)>, DeadlineTotals) {
     let mut t = DeadlineTotals::default();
     for g in groups {
@@ -122,8 +125,14 @@ pub fn joined_misses(
         .map(|(n, m)| (n.clone(), m.tick))
         .collect();
     for (name, m) in all.iter_mut() {
-        if m.cause == MissCause::LateInputs {
-            let up = upstream(s, name);
+        let up = match m.cause {
+            MissCause::LateInputs => Some(upstream(s, name)),
+            MissCause::CoreBusy => core_ahead
+                .get(name.as_str())
+                .map(|v| v.iter().cloned().collect::<HashSet<_>>()),
+            _ => None,
+        };
+        if let Some(up) = up {
             let explained = up.iter().any(|u| {
                 preempted.contains(&(u.clone(), m.tick))
                     || m.tick > 0 && preempted.contains(&(u.clone(), m.tick - 1))
@@ -180,10 +189,11 @@ pub fn deadline_json(
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
     host: &HostEvidence<'_>,
+    core_ahead: &HashMap<String, Vec<String>>,
     rt: &[String],
 ) -> Value {
     let baseline = &host.baseline.wakeup;
-    let (joined, t) = joined_misses(s, groups, recorded, host);
+    let (joined, t) = joined_misses(s, groups, recorded, host, core_ahead);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
     let mut frames = serde_json::Map::new();
@@ -224,6 +234,7 @@ pub fn deadline_json(
             "wakeup_us": miss.wakeup_ns as f64 / 1e3,
             "input_wait_us": miss.input_wait_ns as f64 / 1e3,
             "stalled_us": miss.stalled_ns as f64 / 1e3,
+            "core_busy_us": miss.core_busy_ns as f64 / 1e3,
             "wall_us": miss.wall_ns as f64 / 1e3,
             "cpu_us": miss.cpu_ns as f64 / 1e3,
             "involuntary_switches": miss.involuntary_switches,

@@ -120,6 +120,13 @@ pub struct TaskCliArgs {
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
     pub priority: u8,
     #[arg(long)]
+    pub ledger_slots: usize,
+    #[arg(long)]
+    pub seat: usize,
+    /// Comma-separated ledger slots of the executors ahead on this core.
+    #[arg(long, default_value = "")]
+    pub seat_ahead: String,
+    #[arg(long)]
     pub ticks: u64,
     #[arg(long, default_value = "auto")]
     pub rt: String,

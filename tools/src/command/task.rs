@@ -14,6 +14,17 @@ pub fn run(a: &TaskCliArgs) -> Result<()> {
         executor: a.executor.clone(),
         cpu: a.cpu,
         priority: a.priority,
+        ledger_slots: a.ledger_slots,
+        seat: a.seat,
+        seat_ahead: a
+            .seat_ahead
+            .split(',')
+            .filter(|s| !s.is_empty())
+            .map(|s| {
+                s.parse()
+                    .map_err(|e| anyhow::anyhow!("--seat-ahead {s:?}: {e}"))
+            })
+            .collect::<Result<_>>()?,
         tasks: a.tasks.split(',').map(str::to_owned).collect(),
         ticks: a.ticks,
         rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
