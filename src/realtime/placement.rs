@@ -291,18 +291,26 @@ impl Placement {
     }
 
     /// For each task, the tasks of the executors ahead of its executor on
-    /// its core (see [`Placement::ledger_seats`]), by name.
+    /// its core (see [`Placement::ledger_seats`]), by the names their
+    /// deadline monitors carry (a plant also has its `sample/<i>` task).
     pub fn core_ahead_tasks(&self) -> HashMap<String, Vec<String>> {
+        let monitored = |t: &TaskRef| {
+            let mut names = vec![t.name()];
+            if let TaskRef::Plant(i) = t {
+                names.push(format!("sample/{i}"));
+            }
+            names
+        };
         let seats = self.ledger_seats();
         let mut out = HashMap::new();
         for (e, seat) in self.executors.iter().zip(&seats) {
             let ahead: Vec<String> = seat
                 .ahead
                 .iter()
-                .flat_map(|&j| self.executors[j].tasks.iter().map(TaskRef::name))
+                .flat_map(|&j| self.executors[j].tasks.iter().flat_map(monitored))
                 .collect();
-            for t in &e.tasks {
-                out.insert(t.name(), ahead.clone());
+            for name in e.tasks.iter().flat_map(monitored) {
+                out.insert(name, ahead.clone());
             }
         }
         out
@@ -391,6 +399,25 @@ mod tests {
         }
         // Plants are the only executor of CPU 0 (two or more cores) or the first of CPU 0.
         assert_eq!(priority_of(&p, "plants"), TOP_PRIORITY);
+    }
+
+    #[test]
+    fn the_ledger_knows_who_runs_ahead_on_a_core() {
+        let s = chain8();
+        let p = Placement::per_agent(&s);
+        let seats = p.ledger_seats();
+        let ahead = p.core_ahead_tasks();
+        if available_cpus() == 2 {
+            // Index 0 plants, 1 leader, then agents 8, 7, …, 1 on CPU 1.
+            assert!(seats[0].ahead.is_empty(), "plants are alone on CPU 0");
+            assert_eq!(seats[2].ahead, [1], "agent 8 runs after the leader");
+            assert_eq!(seats[9].ahead, (1..9).collect::<Vec<_>>());
+            assert_eq!(ahead["agent/7"], ["leader/0", "agent/8"]);
+            assert!(ahead["sample/3"].is_empty());
+        }
+        // One executor per core: nobody is ahead of anybody.
+        let d = Placement::default_for(&s);
+        assert!(d.ledger_seats().iter().all(|seat| seat.ahead.is_empty()));
     }
 
     #[test]
