@@ -23,6 +23,7 @@ use super::child::{EDGE_BYTES, EdgeAge, Link, MISSING_AGE, Writer, hil_dir};
 use super::fault::{Fault, FaultPlan};
 use crate::messages::EstimatorSnapshot;
 use crate::output;
+use crate::realtime::placement::{Placement, TaskRef};
 use crate::realtime::{RunError, current_tick, new_run_id};
 use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
@@ -101,7 +102,18 @@ impl DofVisitor for Child_<'_> {
             None => None,
         };
         let link = Link::open()?;
-        crate::realtime::link::setup_rt(a.rt, a.cpu, crate::realtime::EXECUTOR_PRIORITY)?;
+        // Controllers share their core: dataflow priorities, as `run
+        // --placement per-agent` gives them (leader first, then agents in
+        // topological order), so a waiting agent never keeps its producer
+        // off the core.
+        let task = match a.role.as_str() {
+            "plant-host" => Some(TaskRef::Plant(0)),
+            r => TaskRef::parse(r, s.agent_count() as u32),
+        };
+        let priority = task
+            .and_then(|t| Placement::per_agent_on(s, |_| a.cpu.unwrap_or(1)).priority_of(t))
+            .unwrap_or(crate::realtime::EXECUTOR_PRIORITY);
+        crate::realtime::link::setup_rt(a.rt, a.cpu, priority)?;
         let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Process(e.to_string()))?;
         let name = stem(&a.role, a.generation);
         let writer = Writer::spawn(&a.dir, &name)?;

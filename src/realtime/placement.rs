@@ -175,9 +175,15 @@ impl Placement {
     /// other cores; with one core, everything on CPU 0. Priorities follow
     /// the dataflow (see the module docs).
     pub fn per_agent(s: &Scenario) -> Self {
-        let n = s.agent_count() as u32;
         let cpus = available_cpus();
-        let control_cpu = |i: usize| if cpus >= 2 { 1 + i % (cpus - 1) } else { 0 };
+        Self::per_agent_on(s, |i| if cpus >= 2 { 1 + i % (cpus - 1) } else { 0 })
+    }
+
+    /// [`Placement::per_agent`] with the leader (`0`) and the agents (`1…`,
+    /// in topological order) on the cores `control_cpu` names; the plants
+    /// stay on CPU 0.
+    pub fn per_agent_on(s: &Scenario, control_cpu: impl Fn(usize) -> usize) -> Self {
+        let n = s.agent_count() as u32;
         let mut executors = vec![
             ExecutorSpec::new("plants", Some(0), (0..=n).map(TaskRef::Plant).collect()),
             ExecutorSpec::new("leader", Some(control_cpu(0)), vec![TaskRef::Leader]),
@@ -191,6 +197,14 @@ impl Placement {
             ));
         }
         Self { executors }.with_dataflow_priorities(s)
+    }
+
+    /// The priority of the executor that runs `task`.
+    pub fn priority_of(&self, task: TaskRef) -> Option<u8> {
+        self.executors
+            .iter()
+            .find(|e| e.tasks.contains(&task))
+            .map(|e| e.priority)
     }
 
     /// Gives every executor without an explicit priority one in dataflow
