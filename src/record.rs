@@ -388,6 +388,8 @@ impl Recorder {
 
 #[cfg(test)]
 mod tests {
+    use armada_runtime::MissCause;
+
     use super::*;
 
     #[test]
@@ -422,5 +424,29 @@ mod tests {
         let mut bad = a.encode();
         bad[0] = 9;
         assert!(Record::decode(&bad).is_none());
+    }
+
+    #[test]
+    fn a_miss_record_keeps_its_cause_and_evidence() {
+        let miss = Miss {
+            tick: 77,
+            class: MissCause::CoreBusy.class(),
+            cause: MissCause::CoreBusy,
+            lateness_ns: 1,
+            wakeup_ns: 2,
+            input_wait_ns: 3,
+            wall_ns: 4,
+            cpu_ns: 5,
+            involuntary_switches: 6,
+            stalled_ns: 7,
+            core_busy_ns: 8,
+        };
+        let task = TaskName::parse("agent/3").expect("task name");
+        let r = Record::Miss { task, miss };
+        let Some(Record::Miss { task: t, miss: m }) = Record::decode(&r.encode()) else {
+            panic!("not a miss record");
+        };
+        assert_eq!(t.to_string(), "agent/3");
+        assert_eq!(m, miss);
     }
 }

@@ -303,13 +303,16 @@ impl<'l, C: Clock> Executor<'l, C> {
                 }
                 _ => (0, 0),
             };
-            if self.ledger.is_some() {
-                frame_cpu0 = thread_cpu_time();
-            }
-            let (cpu0, sw0) = if self.evidence {
-                (thread_cpu_time(), involuntary_context_switches())
+            let cpu0 = if self.evidence || self.ledger.is_some() {
+                thread_cpu_time()
             } else {
-                (0, 0)
+                0
+            };
+            frame_cpu0 = cpu0;
+            let sw0 = if self.evidence {
+                involuntary_context_switches()
+            } else {
+                0
             };
             for s in &mut self.stamps {
                 s.begun = false;

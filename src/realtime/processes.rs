@@ -46,11 +46,9 @@ pub struct TaskArgs {
     pub cpu: Option<usize>,
     /// SCHED_FIFO priority of the executor thread.
     pub priority: u8,
-    /// Slots in the run's core ledger, this executor's slot, and the slots
-    /// of the executors ahead of it on its core.
+    /// Slots in the run's core ledger, and this executor's seat in it.
     pub ledger_slots: usize,
-    pub seat: usize,
-    pub seat_ahead: Vec<usize>,
+    pub seat: LedgerSeat,
     pub tasks: Vec<String>,
     pub ticks: u64,
     pub rt: RtMode,
@@ -371,17 +369,13 @@ impl DofVisitor for Task<'_> {
         let ledger_path = super::core_ledger_path(&a.dir);
         let ledger =
             CoreLedger::open(&ledger_path, a.ledger_slots).map_err(io_err(&ledger_path))?;
-        let seat = LedgerSeat {
-            slot: a.seat,
-            ahead: a.seat_ahead.clone(),
-        };
         let mut ready = || link.ready().unwrap_or(0);
         let outcome = run_group(
             &system,
             &spec,
             &bus,
             timing,
-            Some((&ledger, seat)),
+            Some((&ledger, a.seat.clone())),
             a.ticks,
             &link.stop_at,
             &tx,

@@ -4,6 +4,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use armada::realtime::processes::{TaskArgs, task_main};
+use armada_runtime::ledger::LedgerSeat;
 
 use crate::cli::TaskCliArgs;
 
@@ -15,16 +16,18 @@ pub fn run(a: &TaskCliArgs) -> Result<()> {
         cpu: a.cpu,
         priority: a.priority,
         ledger_slots: a.ledger_slots,
-        seat: a.seat,
-        seat_ahead: a
-            .seat_ahead
-            .split(',')
-            .filter(|s| !s.is_empty())
-            .map(|s| {
-                s.parse()
-                    .map_err(|e| anyhow::anyhow!("--seat-ahead {s:?}: {e}"))
-            })
-            .collect::<Result<_>>()?,
+        seat: LedgerSeat {
+            slot: a.seat,
+            ahead: a
+                .seat_ahead
+                .split(',')
+                .filter(|s| !s.is_empty())
+                .map(|s| {
+                    s.parse()
+                        .map_err(|e| anyhow::anyhow!("--seat-ahead {s:?}: {e}"))
+                })
+                .collect::<Result<_>>()?,
+        },
         tasks: a.tasks.split(',').map(str::to_owned).collect(),
         ticks: a.ticks,
         rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
