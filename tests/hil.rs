@@ -2,21 +2,40 @@
 //! processes, faults from the seeded plan. One global lock; CI runs these
 //! with `--test-threads=1` like the other real-time tests.
 //!
-//! The paper's bounds are asserted as written when the host is in spec
-//! (the plant host's own wake-up p99 below 700 µs). On a host that stalls
-//! the plant host for tens of milliseconds the arms really do run on with
-//! held commands (that is what hardware does), so the test then prints
-//! `HOST OUT OF SPEC`, reports the first entry into the 1e-2 rad band, and
-//! asserts what must hold anyway: masses within 2 % before 1.5 s, and
-//! a median tracking error under 1e-2 rad over the second half of the run.
+//! What a run is held to follows from the data flow it recorded: each agent
+//! writes, for every tick it computed and every input of that tick, how many
+//! ticks older than needed the message it used was (`hil/agent-<i>.<gen>.edges`).
+//!
+//! The paper's bound (tracking within 1e-2 rad before 1.0 s) is asserted as
+//! written when every agent computed every tick 0..=1000 and used every input
+//! of those ticks fresh (age 0). Otherwise the controllers did not run the
+//! paper's loop: after a stall of the host a controller takes the newest
+//! plant sample and skips the ticks in between, or uses a held input, and the
+//! arms run on with held commands (that is what hardware does). The test then
+//! prints `DATA FLOW NOT NOMINAL` with what departed from it (agent, input,
+//! first tick, worst age, count), reports the first entry into the 1e-2 rad
+//! band, and asserts what must hold anyway: a median tracking error under
+//! 1e-2 rad over the second half of the run. Masses within 2 % before 1.5 s
+//! are asserted in both cases.
+//!
+//! Faults are checked per tick against the run's recorded plan: a message
+//! the plan dropped on an edge is not used on any tick the receiver computed
+//! (its age there is at least 1, or 0 only because the sender ran ahead and
+//! a newer message of it was used), and every message used is one the
+//! sender computed and the plan delivered.
 
 mod common;
 
+use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use armada::hil::child::{EDGE_BYTES, EdgeAge, MISSING_AGE};
+use armada::hil::fault::FaultPlan;
+use armada::scenario::Scenario;
+use armada_agents::ExchangePolicy;
 use serde_json::Value;
 
 static MACHINE: Mutex<()> = Mutex::new(());
@@ -67,14 +86,128 @@ fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf
     (dir, s)
 }
 
-fn in_spec(s: &Value) -> bool {
-    let p99 = s["hil"]["plant_host"]["wakeup_p99_us"]
-        .as_f64()
-        .expect("p99");
-    if p99 >= 700.0 {
-        println!("HOST OUT OF SPEC: plant host wake-up p99 {p99:.0} µs");
+/// The scenario a run directory was run with: the `scenario.toml` that
+/// `armada hil` records there, or else the embedded paper scenario (the one
+/// `armada hil` runs without `--scenario`).
+fn run_scenario(dir: &Path) -> Scenario {
+    let recorded = dir.join("scenario.toml");
+    let path = if recorded.exists() {
+        recorded
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml")
+    };
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    Scenario::from_toml(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The edge ages agent `agent` (generation 0) recorded: one per input per
+/// tick it computed.
+fn edge_ages(dir: &Path, agent: u32) -> Vec<EdgeAge> {
+    let path = dir.join(format!("hil/agent-{agent}.0.edges"));
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(
+        bytes.len() % EDGE_BYTES,
+        0,
+        "{}: {} bytes, not whole records",
+        path.display(),
+        bytes.len()
+    );
+    bytes
+        .chunks_exact(EDGE_BYTES)
+        .map(|r| EdgeAge::decode(r.try_into().expect("one record")))
+        .collect()
+}
+
+/// An input's name: `leader` (0) or `agent <j>`.
+fn input_name(from: u32) -> String {
+    if from == 0 {
+        "leader".into()
+    } else {
+        format!("agent {from}")
     }
-    p99 < 700.0
+}
+
+/// An edge age as printed (`never received` for [`MISSING_AGE`]: nothing valid was
+/// ever received on the edge).
+fn age_text(age: u32) -> String {
+    if age == MISSING_AGE {
+        "never received".into()
+    } else {
+        count(u64::from(age), "tick")
+    }
+}
+
+/// `1 <what>`, `n <what>s`.
+fn count(n: u64, what: &str) -> String {
+    if n == 1 {
+        format!("1 {what}")
+    } else {
+        format!("{n} {what}s")
+    }
+}
+
+/// Where the recorded data flow of ticks `0..=last` departed from nominal
+/// (every agent computed every tick and used every input of it fresh): one
+/// line per agent that did not, naming the ticks it did not compute and, per
+/// input, the stale uses (first tick, worst age, count). Empty when nominal.
+fn data_flow_departures(dir: &Path, scenario: &Scenario, last: u64) -> Vec<String> {
+    let mut out = Vec::new();
+    for i in 1..=scenario.agent_count() as u32 {
+        let index = i as usize - 1;
+        let mut inputs: Vec<u32> = Vec::new();
+        if scenario.graph.pinning(index) > 0.0 {
+            inputs.push(0);
+        }
+        inputs.extend(
+            scenario
+                .graph
+                .in_neighbours(index)
+                .iter()
+                .map(|&(j, _)| j as u32 + 1),
+        );
+        assert!(!inputs.is_empty(), "agent {i} has no input to record");
+        // ages[n][k]: the worst age of input n recorded for tick k.
+        let mut ages = vec![vec![None::<u32>; last as usize + 1]; inputs.len()];
+        for e in edge_ages(dir, i) {
+            let n = inputs
+                .iter()
+                .position(|&f| f == e.from)
+                .unwrap_or_else(|| panic!("agent {i} recorded an input from {}", e.from));
+            if e.tick <= last {
+                let slot = &mut ages[n][e.tick as usize];
+                *slot = Some(slot.map_or(e.age, |a: u32| a.max(e.age)));
+            }
+        }
+        let mut parts = Vec::new();
+        // A tick is computed when every input of it was recorded.
+        let not_computed: Vec<u64> = (0..=last)
+            .filter(|&k| ages.iter().any(|a| a[k as usize].is_none()))
+            .collect();
+        if let Some(first) = not_computed.first() {
+            parts.push(format!(
+                "{} of ticks 0..={last} not computed (first tick {first})",
+                not_computed.len()
+            ));
+        }
+        for (n, &from) in inputs.iter().enumerate() {
+            let stale: Vec<(u64, u32)> = (0..=last)
+                .filter_map(|k| ages[n][k as usize].filter(|&a| a > 0).map(|a| (k, a)))
+                .collect();
+            if let Some(&(first, _)) = stale.first() {
+                let worst = stale.iter().map(|&(_, a)| a).max().unwrap_or(0);
+                parts.push(format!(
+                    "{} input stale in {} (first tick {first}, worst age {})",
+                    input_name(from),
+                    count(stale.len() as u64, "computed tick"),
+                    age_text(worst)
+                ));
+            }
+        }
+        if !parts.is_empty() {
+            out.push(format!("agent {i}: {}", parts.join("; ")));
+        }
+    }
+    out
 }
 
 /// Trajectory columns by name.
@@ -142,8 +275,20 @@ fn truth(s: &Value, agent: usize) -> Vec<f64> {
         .collect()
 }
 
-fn assert_paper_bounds(label: &str, s: &Value, t: &Traj) {
-    let strict = in_spec(s);
+/// The paper's bounds, judged by the data flow the run recorded: the 1 s
+/// tracking bound strictly when ticks 0..=1000 ran nominally (see the top of
+/// the file), convergence otherwise; masses within 2 % before 1.5 s always.
+fn assert_paper_bounds(label: &str, dir: &Path, s: &Value, t: &Traj) {
+    let departures = data_flow_departures(dir, &run_scenario(dir), 1000);
+    for d in &departures {
+        println!("[{label}] DATA FLOW NOT NOMINAL: {d}");
+    }
+    let nominal = departures.is_empty();
+    if nominal {
+        println!(
+            "[{label}] data flow nominal: every agent computed ticks 0..=1000 with fresh inputs"
+        );
+    }
     for a in s["agents"].as_array().expect("agents") {
         let i = a["id"].as_u64().expect("agent id") as usize;
         let mass = a["mass_settle_s_2pct"].as_f64();
@@ -155,14 +300,14 @@ fn assert_paper_bounds(label: &str, s: &Value, t: &Traj) {
             mass.is_some_and(|m| m < 1.5),
             "{label}: agent {i} masses within 2 % at {mass:?}"
         );
-        if strict {
+        if nominal {
             assert!(
                 settle.is_some_and(|x| x < 1.0),
-                "{label}: agent {i} tracking settled at {settle:?}"
+                "{label}: agent {i} tracking settled at {settle:?} with a nominal data flow"
             );
         } else {
-            // The 1 s bound cannot be judged when the host stalls the
-            // plant host for tens of ms during the convergence: reported.
+            // The controllers did not run the paper's loop over the first
+            // second: the 1 s bound is not claimed, and is reported.
             let first = (0..t.rows.len())
                 .find(|&k| t.tracking(i, k) < 1e-2)
                 .expect("ever in band");
@@ -243,7 +388,7 @@ fn nominal_hil_meets_the_paper_bounds_and_shares_no_world_writable_memory() {
     println!("[hil-nominal] /dev/shm iceoryx2 entries seen: {seen}; world-writable: {open:?}");
     assert!(seen > 0, "the run created no shared memory under /dev/shm");
     assert!(open.is_empty(), "world-writable shared memory: {open:?}");
-    assert_paper_bounds("hil-nominal", &s, &Traj::read(&dir));
+    assert_paper_bounds("hil-nominal", &dir, &s, &Traj::read(&dir));
 }
 
 #[test]
@@ -327,25 +472,128 @@ fn drops_on_an_edge_show_in_staleness_and_every_agent_converges() {
     let dropped = stream_count(h, "agent/1 <- agent/2", "dropped");
     let stale = total - fresh;
     println!("[hil-drop] 2->1: {dropped} dropped, {stale} of {total} ticks used a stale message");
+    // Per tick, against the run's plan. Agent 1 records, for every tick k it
+    // computed, the age of agent 2's message it used: k − u for a message of
+    // tick u < k, 0 for one of tick k or newer, MISSING_AGE when it held
+    // none. A message it used passed the plan (was not dropped) and was
+    // published, so agent 2 computed its tick. A newer one (u > k) is used
+    // when agent 2 ran ahead: its message of tick u arrived while agent 1
+    // still waited for tick k (a host stall or preemption hit agent 1 late
+    // in its wait); agent 2 then held plant sample u, which the plant host
+    // publishes after arm 1's of the same tick, so agent 1's next computed
+    // tick, the newest sample it found, is at least u. Ticks agent 1
+    // skipped after a host stall are not in its edge file, though their
+    // dropped messages count in `dropped` when drained.
+    let scenario = run_scenario(&dir);
+    assert_eq!(
+        scenario.exchange,
+        ExchangePolicy::SameTick,
+        "the tick a record needs is its own tick only under same-tick exchange"
+    );
+    let plan = FaultPlan::load(&dir, &scenario).expect("the run's fault plan");
+    let from_2: Vec<EdgeAge> = edge_ages(&dir, 1)
+        .into_iter()
+        .filter(|e| e.from == 2)
+        .collect();
     assert!(
-        dropped > 150 && dropped < 350,
-        "5 % of ~5000 ticks, got {dropped}"
+        from_2.windows(2).all(|w| w[0].tick < w[1].tick),
+        "agent 1's edge records of agent 2 are not one per tick in tick order"
+    );
+    // Agent 2's computed ticks: one record per tick for its input, the leader.
+    let computed_2: BTreeSet<u64> = edge_ages(&dir, 2).iter().map(|e| e.tick).collect();
+    let delivered = |u: u64| computed_2.contains(&u) && !plan.drops(2, 1, u);
+    // Per record: the message used must be one agent 2 sent and the plan
+    // delivered (`unaccounted`: records where it is not); `ran_ahead`: the
+    // ticks on which it was a newer one.
+    let mut unaccounted = Vec::new();
+    let mut ran_ahead = Vec::new();
+    for (n, e) in from_2.iter().enumerate() {
+        let next = from_2.get(n + 1).map_or(u64::MAX, |x| x.tick);
+        match e.age {
+            MISSING_AGE => {}
+            0 if delivered(e.tick) => {}
+            0 => {
+                if computed_2
+                    .range(e.tick + 1..=next)
+                    .any(|&u| !plan.drops(2, 1, u))
+                {
+                    ran_ahead.push(e.tick);
+                } else {
+                    unaccounted.push((e.tick, e.age));
+                }
+            }
+            age => {
+                if !e.tick.checked_sub(u64::from(age)).is_some_and(delivered) {
+                    unaccounted.push((e.tick, age));
+                }
+            }
+        }
+    }
+    let lost: Vec<&EdgeAge> = from_2.iter().filter(|e| plan.drops(2, 1, e.tick)).collect();
+    let lost_age1 = lost.iter().filter(|e| e.age == 1).count() as u64;
+    let lost_never = lost.iter().filter(|e| e.age == MISSING_AGE).count();
+    let lost_ahead = lost.iter().filter(|e| ran_ahead.contains(&e.tick)).count();
+    println!(
+        "[hil-drop] 2->1: agent 1 computed {} ticks, {} of them with their message dropped \
+         ({lost_age1} used the previous tick's, {lost_never} had none yet, {lost_ahead} a newer \
+         one); agent 2 ran ahead on {}: {ran_ahead:?}",
+        from_2.len(),
+        lost.len(),
+        count(ran_ahead.len() as u64, "tick")
+    );
+    // The dropped message of a computed tick was not used: the age is at
+    // least 1, or 0 from a newer message agent 2 ran ahead with.
+    let used_dropped: Vec<u64> = lost
+        .iter()
+        .filter(|e| e.age == 0 && !ran_ahead.contains(&e.tick))
+        .map(|e| e.tick)
+        .collect();
+    assert!(
+        used_dropped.is_empty(),
+        "agent 1 recorded agent 2's message of tick {} as used though the plan dropped it \
+         and agent 2 did not run ahead ({} such ticks)",
+        used_dropped[0],
+        used_dropped.len()
     );
     assert!(
-        stale >= dropped,
-        "every drop makes a tick stale: {stale} < {dropped}"
+        unaccounted.is_empty(),
+        "agent 1 used a message of agent 2 that the plan dropped or agent 2 never sent: \
+         first at tick {} (age {}), {} such ticks",
+        unaccounted[0].0,
+        age_text(unaccounted[0].1),
+        unaccounted.len()
+    );
+    assert!(
+        lost.len() > 150 && lost.len() < 350,
+        "5 % of ~5000 computed ticks, got {}",
+        lost.len()
+    );
+    let lost = lost.len() as u64;
+    // The summary's staleness of 2->1 is agent 1's edge file.
+    assert_eq!(total, from_2.len() as u64, "2->1 uses in summary.json");
+    assert_eq!(
+        stale,
+        from_2.iter().filter(|e| e.age != 0).count() as u64,
+        "stale 2->1 uses in summary.json"
     );
     assert_converges("hil-drop", &s, &Traj::read(&dir), 1e-2);
-    // The drops show in the report's staleness figure and its data.
+    // The drops show in the report's staleness figure and its data: the
+    // age-1 uses are those of agent 1's edge file, and most dropped computed
+    // ticks are among them (the previous tick's message came).
     let csv = std::fs::read_to_string(dir.join("staleness.csv")).expect("staleness.csv");
     let age1: u64 = csv
         .lines()
         .filter_map(|l| l.strip_prefix("2->1,1,"))
         .map(|c| c.parse::<u64>().expect("count"))
         .sum();
+    let recorded_age1 = from_2.iter().filter(|e| e.age == 1).count() as u64;
+    assert_eq!(
+        age1, recorded_age1,
+        "staleness.csv age-1 uses of 2->1 against agent 1's edge file"
+    );
     assert!(
-        age1 >= dropped / 2,
-        "age-1 uses of 2->1: {age1} for {dropped} drops"
+        age1 >= lost / 2,
+        "age-1 uses of 2->1: {age1} for {lost} dropped computed ticks"
     );
     let png = std::fs::File::open(dir.join("staleness.png")).expect("staleness.png");
     let info = png::Decoder::new(std::io::BufReader::new(png))
