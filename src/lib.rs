@@ -8,6 +8,7 @@
 //! recording and summaries.
 
 pub mod check;
+pub mod engine;
 pub mod hil;
 pub mod messages;
 pub mod output;
@@ -17,3 +18,4 @@ pub mod scenario;
 pub mod sim;
 pub mod summary;
 pub mod system;
+pub mod topology;

@@ -303,6 +303,147 @@ validate!(Command, tau);
 validate!(NeighbourState, q, dq, tau_c);
 validate!(LeaderState, q, dq);
 
+/// One task's output of one tick inside an executor frame: a plant's
+/// sample (q, q̇ and the torque applied over the previous tick in `x`), or
+/// a controller's state and command (q, q̇ of its arm, τ_c in `x`, the
+/// command τ in `tau`; the leader's `x` is zero). An executor publishes
+/// one frame of slots per tick; see [`crate::topology`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("armada::Slot")]
+pub struct Slot {
+    pub tick: u64,
+    /// The writing task ([`crate::realtime::TaskRef::code`]).
+    pub task: u32,
+    pub dof: u32,
+    /// When its frame was sent (CLOCK_MONOTONIC ns; 0 in lockstep `sim`).
+    pub sent_ns: u64,
+    /// The tick of the frame that carries it; `tick` is older when the
+    /// task computed nothing in that frame.
+    pub frame: u64,
+    pub q: Joints,
+    pub dq: Joints,
+    pub x: Joints,
+    pub tau: Joints,
+}
+
+impl Slot {
+    /// A plant's sample.
+    pub fn sample(task: u32, m: &Measurement) -> Self {
+        Self {
+            tick: m.tick,
+            task,
+            dof: m.dof,
+            sent_ns: 0,
+            frame: m.tick,
+            q: m.q,
+            dq: m.dq,
+            x: m.tau_applied,
+            tau: [0.0; MAX_DOF],
+        }
+    }
+
+    /// A controller's state (`q`, `dq`, τ_c) and command.
+    pub fn control(
+        task: u32,
+        tick: u64,
+        dof: u32,
+        q: &Joints,
+        dq: &Joints,
+        tau_c: &Joints,
+        tau: &Joints,
+    ) -> Self {
+        Self {
+            tick,
+            task,
+            dof,
+            sent_ns: 0,
+            frame: tick,
+            q: *q,
+            dq: *dq,
+            x: *tau_c,
+            tau: *tau,
+        }
+    }
+
+    /// The sample as plant `arm`'s measurement.
+    pub fn measurement(&self, arm: u32) -> Measurement {
+        Measurement {
+            tick: self.tick,
+            sender: arm,
+            dof: self.dof,
+            sent_ns: self.sent_ns,
+            q: self.q,
+            dq: self.dq,
+            tau_applied: self.x,
+        }
+    }
+
+    /// The state as agent `agent`'s neighbour message.
+    pub fn neighbour_state(&self, agent: u32) -> NeighbourState {
+        NeighbourState {
+            tick: self.tick,
+            sender: agent,
+            dof: self.dof,
+            sent_ns: self.sent_ns,
+            q: self.q,
+            dq: self.dq,
+            tau_c: self.x,
+        }
+    }
+
+    /// The state as the leader's message.
+    pub fn leader_state(&self) -> LeaderState {
+        LeaderState {
+            tick: self.tick,
+            sender: 0,
+            dof: self.dof,
+            sent_ns: self.sent_ns,
+            q: self.q,
+            dq: self.dq,
+        }
+    }
+
+    /// The command for the controller's plant.
+    pub fn command(&self, sender: u32) -> Command {
+        Command {
+            tick: self.tick,
+            sender,
+            dof: self.dof,
+            sent_ns: self.sent_ns,
+            tau: self.tau,
+        }
+    }
+
+    /// Content checks: dof as expected, every used entry finite.
+    pub fn check(&self, expect_task: u32, dof: u32) -> Result<(), Violation> {
+        if self.task != expect_task {
+            return Err(Violation::WrongSender {
+                expected: expect_task,
+                got: self.task,
+            });
+        }
+        if self.dof != dof || self.dof == 0 || self.dof as usize > MAX_DOF {
+            return Err(Violation::WrongDof {
+                expected: dof,
+                got: self.dof,
+            });
+        }
+        let n = self.dof as usize;
+        for (field, v) in [
+            ("q", &self.q),
+            ("dq", &self.dq),
+            ("x", &self.x),
+            ("tau", &self.tau),
+        ] {
+            if v[..n].iter().any(|x| !x.is_finite()) {
+                return Err(Violation::NonFinite { field });
+            }
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -57,6 +57,33 @@ pub enum Role {
 }
 
 impl TaskName {
+    /// The monitor name of a placed task (a plant's is its command's arrival).
+    pub fn of(t: crate::realtime::placement::TaskRef) -> Self {
+        use crate::realtime::placement::TaskRef;
+        match t {
+            TaskRef::Plant(id) => Self {
+                role: Role::Plant,
+                id,
+            },
+            TaskRef::Leader => Self {
+                role: Role::Leader,
+                id: 0,
+            },
+            TaskRef::Agent(id) => Self {
+                role: Role::Agent,
+                id,
+            },
+        }
+    }
+
+    /// The sample monitor of plant `id`.
+    pub fn sample(id: u32) -> Self {
+        Self {
+            role: Role::Sample,
+            id,
+        }
+    }
+
     /// Parses `plant/<i>`, `sample/<i>`, `leader/<i>`, `agent/<i>`.
     pub fn parse(s: &str) -> Option<Self> {
         let (role, id) = s.split_once('/')?;

@@ -81,6 +81,69 @@ struct Stamp {
     missed_previous: bool,
 }
 
+/// What a task's code stamps into its frame: the start of its work, its
+/// inputs' arrival, the moment its output took effect, stall evidence.
+/// [`FrameCtx`] records them for the deadline monitor; lockstep runs that
+/// monitor nothing use [`NoStamps`]. The same task code serves both.
+pub trait Stamps {
+    /// Absolute deadline of `task` in this frame, ns.
+    fn deadline(&self, task: TaskId) -> Nanos;
+    /// Current time, ns.
+    fn now(&self) -> Nanos;
+    /// `task` starts its work in this frame.
+    fn begin(&mut self, task: TaskId);
+    /// All inputs of `task` for this tick are available.
+    fn inputs_ready(&mut self, task: TaskId);
+    /// Evidence that this thread did not run for `ns` during `task`'s work.
+    fn note_stall(&mut self, task: TaskId, ns: Nanos);
+    /// `task` has published its output.
+    fn end(&mut self, task: TaskId);
+    /// `task`'s output took effect at `at`.
+    fn end_at(&mut self, task: TaskId, at: Nanos);
+}
+
+/// [`Stamps`] that record nothing (lockstep simulation): no deadline.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoStamps;
+
+impl Stamps for NoStamps {
+    fn deadline(&self, _: TaskId) -> Nanos {
+        Nanos::MAX
+    }
+    fn now(&self) -> Nanos {
+        0
+    }
+    fn begin(&mut self, _: TaskId) {}
+    fn inputs_ready(&mut self, _: TaskId) {}
+    fn note_stall(&mut self, _: TaskId, _: Nanos) {}
+    fn end(&mut self, _: TaskId) {}
+    fn end_at(&mut self, _: TaskId, _: Nanos) {}
+}
+
+impl<C: Clock> Stamps for FrameCtx<'_, C> {
+    fn deadline(&self, task: TaskId) -> Nanos {
+        FrameCtx::deadline(self, task)
+    }
+    fn now(&self) -> Nanos {
+        FrameCtx::now(self)
+    }
+    fn begin(&mut self, task: TaskId) {
+        FrameCtx::begin(self, task)
+    }
+    fn inputs_ready(&mut self, task: TaskId) {
+        FrameCtx::inputs_ready(self, task)
+    }
+    fn note_stall(&mut self, task: TaskId, ns: Nanos) {
+        FrameCtx::note_stall(self, task, ns)
+    }
+    fn end(&mut self, task: TaskId) {
+        FrameCtx::end(self, task)
+    }
+    fn end_at(&mut self, task: TaskId, at: Nanos) {
+        FrameCtx::end_at(self, task, at)
+    }
+}
+
 /// What the body sees of the current frame.
 #[derive(Debug)]
 pub struct FrameCtx<'a, C> {

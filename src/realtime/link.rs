@@ -1,6 +1,7 @@
 //! The child's end of the supervisor protocol, shared by `run --processes`
 //! task processes and `hil` children: the child prints `READY` once its
-//! ports exist and waits for `START <t0>` (CLOCK_MONOTONIC ns of tick 0);
+//! ports exist (or `FAILED <why>` if they could not be made) and waits for
+//! `START <t0>` (CLOCK_MONOTONIC ns of tick 0);
 //! `STOP <tick>` stops it before that tick, and a closed stdin (the
 //! supervisor died, even by `kill -9`) stops it at once.
 
@@ -54,6 +55,19 @@ impl Link {
         println!("READY");
         let _ = std::io::stdout().flush();
         self.start.recv_timeout(Duration::from_secs(60)).ok()
+    }
+
+    /// Reports the set-up: `READY` and the start time, or `FAILED <why>`
+    /// (the supervisor then calls the run off) and `None`.
+    pub fn report(&self, setup: Result<(), String>) -> Option<u64> {
+        match setup {
+            Ok(()) => self.ready(),
+            Err(why) => {
+                println!("FAILED {}", why.replace('\n', " "));
+                let _ = std::io::stdout().flush();
+                None
+            }
+        }
     }
 
     /// Whether to stop before tick `k`.

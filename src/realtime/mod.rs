@@ -9,8 +9,8 @@ pub mod processes;
 pub mod report;
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Barrier};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use armada_runtime::baseline::HostBaseline;
@@ -28,6 +28,7 @@ use crate::record::{Record, Recorder};
 use crate::scenario::{Scenario, ScenarioError};
 use crate::summary::Summary;
 use crate::system::{DofVisitor, System, with_dof};
+use crate::topology::{ExecutorId, Topology};
 
 /// FIFO priority of the most upstream executor of a core (the host
 /// baseline runs one above).
@@ -98,6 +99,10 @@ pub enum RunError {
     Io(#[from] std::io::Error),
     #[error("task process: {0}")]
     Process(String),
+    #[error(transparent)]
+    Topology(#[from] crate::topology::TopologyError),
+    #[error("stopped by a signal during start-up")]
+    Stopped,
 }
 
 /// The run's core ledger (see [`armada_runtime::ledger`]): a small shared
@@ -193,6 +198,8 @@ impl DofVisitor for Threads<'_> {
     fn visit<const N: usize>(self, s: &Scenario) -> Result<Summary, RunError> {
         let cfg = self.cfg;
         cfg.placement.validate(s)?;
+        let topo = Topology::new(s, &cfg.placement)?;
+        let topo = &topo;
         let system = System::<N>::new(s)?;
         let _ = cleanup_dead_nodes();
         let mut rt_notes = Vec::new();
@@ -210,8 +217,8 @@ impl DofVisitor for Threads<'_> {
         let ledger = CoreLedger::create(&ledger_path, n).map_err(OutputError::at(&ledger_path))?;
         let ledger = &ledger;
         let seats = cfg.placement.ledger_seats();
-        let barrier = Arc::new(Barrier::new(n + 1));
-        let t0 = Arc::new(AtomicU64::new(0));
+        let gate = StartGate::new(n);
+        let gate = &gate;
         let stop_at = Arc::new(AtomicU64::new(u64::MAX));
         let live = LiveStats::default();
         let live = &live;
@@ -224,51 +231,40 @@ impl DofVisitor for Threads<'_> {
         };
         let outcomes = std::thread::scope(|scope| {
             let mut handles = Vec::new();
-            for (spec, seat) in cfg.placement.executors.iter().zip(seats) {
-                let (system, barrier, t0, stop_at, tx, run_id) = (
-                    &system,
-                    barrier.clone(),
-                    t0.clone(),
-                    stop_at.clone(),
-                    tx.clone(),
-                    &run_id,
-                );
+            for (i, (spec, seat)) in cfg.placement.executors.iter().zip(seats).enumerate() {
+                let (system, stop_at, tx, run_id) = (&system, stop_at.clone(), tx.clone(), &run_id);
                 let rt = cfg.rt;
                 let h = std::thread::Builder::new()
                     .name(format!("armada-{}", spec.name))
                     .spawn_scoped(scope, move || {
+                        let failed = |reason: String| RunError::Executor {
+                            executor: spec.name.clone(),
+                            reason,
+                        };
                         let granted = apply_to_current_thread(
                             rt,
                             &RtRequest {
                                 priority: spec.priority,
                                 cpu: spec.cpu,
                             },
-                        );
-                        let mut ready = || {
-                            barrier.wait();
-                            barrier.wait();
-                            t0.load(Ordering::SeqCst)
-                        };
-                        let granted = match granted {
-                            Ok(g) => g.to_string(),
-                            Err(e) => {
-                                ready();
-                                return Err(RunError::Rt(e.to_string()));
+                        )
+                        .map(|g| g.to_string())
+                        .map_err(|e| format!("real-time setup: {e}"));
+                        let bus = granted
+                            .clone()
+                            .and_then(|_| IpcBus::new(run_id).map_err(|e| e.to_string()));
+                        let (granted, bus) = match (granted, bus) {
+                            (Ok(g), Ok(b)) => (g, b),
+                            (Err(e), _) | (_, Err(e)) => {
+                                gate.arrive(Err(e.clone()));
+                                return Err(failed(e));
                             }
                         };
-                        let bus = match IpcBus::new(run_id) {
-                            Ok(b) => b,
-                            Err(e) => {
-                                ready();
-                                return Err(RunError::Executor {
-                                    executor: spec.name.clone(),
-                                    reason: e.to_string(),
-                                });
-                            }
-                        };
+                        let mut ready = |r: Result<(), String>| gate.arrive(r);
                         run_group(
                             system,
-                            spec,
+                            topo,
+                            ExecutorId(i),
                             &bus,
                             timing,
                             Some((ledger, seat)),
@@ -279,19 +275,16 @@ impl DofVisitor for Threads<'_> {
                             live,
                         )
                         .map(|o| (o, granted))
-                        .map_err(|e| RunError::Executor {
-                            executor: spec.name.clone(),
-                            reason: e.to_string(),
-                        })
+                        .map_err(|e| failed(e.to_string()))
                     });
                 handles.push(h);
             }
-            barrier.wait();
-            let start = monotonic_now_abs() + 100_000_000;
-            t0.store(start, Ordering::SeqCst);
-            barrier.wait();
-            let baseline = spawn_baseline(cfg, start);
-            supervise(cfg, start, ticks, self.stop, &stop_at, None, live);
+            let start = gate.open(self.stop);
+            let baseline = start.map(|t0| {
+                let b = spawn_baseline(cfg, t0);
+                supervise(cfg, t0, ticks, self.stop, &stop_at, None, live);
+                b
+            });
             let outcomes: Vec<_> = handles
                 .into_iter()
                 .map(|h| match h {
@@ -306,6 +299,18 @@ impl DofVisitor for Threads<'_> {
         let (outcomes, baseline) = outcomes;
         let _ = std::fs::remove_file(&ledger_path);
         drop(tx);
+        let baseline = match baseline {
+            Ok(b) => b,
+            Err(why) => {
+                let _ = writer.join();
+                // The first executor's own failure, not the others' aborts.
+                let own = outcomes
+                    .into_iter()
+                    .filter_map(Result::err)
+                    .find(|e| !matches!(e, RunError::Executor { reason, .. } if reason == ABORTED));
+                return Err(own.unwrap_or(why));
+            }
+        };
         let baseline = baseline?.stop().map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("host baseline: {}", baseline.granted));
         let mut groups = Vec::new();
@@ -319,12 +324,96 @@ impl DofVisitor for Threads<'_> {
             .map_err(|_| RunError::Process("writer thread panicked".into()))??;
         finish(
             cfg,
+            topo,
             recorder,
             &groups,
             &baseline,
-            t0.load(Ordering::SeqCst),
+            gate.t0(),
             &rt_notes,
         )
+    }
+}
+
+/// What an executor that was called off at start-up reports.
+const ABORTED: &str = "another executor failed to start";
+
+/// Transactional start of a threads run: every executor reports its
+/// set-up; the run starts only if all succeeded and no stop was asked for.
+#[derive(Debug)]
+struct StartGate {
+    executors: usize,
+    arrived: AtomicUsize,
+    failure: std::sync::Mutex<Option<String>>,
+    /// 0 waiting, 1 go, 2 called off.
+    state: AtomicU8,
+    t0: AtomicU64,
+}
+
+impl StartGate {
+    fn new(executors: usize) -> Self {
+        Self {
+            executors,
+            arrived: AtomicUsize::new(0),
+            failure: std::sync::Mutex::new(None),
+            state: AtomicU8::new(0),
+            t0: AtomicU64::new(0),
+        }
+    }
+
+    /// An executor's set-up result; waits for the verdict: the start time,
+    /// or `None` when the run is called off.
+    fn arrive(&self, r: Result<(), String>) -> Option<u64> {
+        if let Err(e) = r
+            && let Ok(mut f) = self.failure.lock()
+        {
+            f.get_or_insert(e);
+        }
+        self.arrived.fetch_add(1, Ordering::SeqCst);
+        loop {
+            match self.state.load(Ordering::SeqCst) {
+                0 => std::thread::sleep(Duration::from_millis(1)),
+                1 => return Some(self.t0.load(Ordering::SeqCst)),
+                _ => return None,
+            }
+        }
+    }
+
+    /// Waits until every executor arrived (or a failure, or `stop`), then
+    /// gives the verdict. `Ok(t0)`: the run starts at t0.
+    fn open(&self, stop: &AtomicBool) -> Result<u64, RunError> {
+        let call_off = |e: RunError| {
+            self.state.store(2, Ordering::SeqCst);
+            Err(e)
+        };
+        let limit = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(f) = self.failure.lock().ok().and_then(|f| f.clone()) {
+                return call_off(RunError::Executor {
+                    executor: "?".into(),
+                    reason: f,
+                });
+            }
+            if stop.load(Ordering::Relaxed) {
+                return call_off(RunError::Stopped);
+            }
+            if self.arrived.load(Ordering::SeqCst) == self.executors {
+                break;
+            }
+            if std::time::Instant::now() >= limit {
+                return call_off(RunError::Process(
+                    "executors did not finish their set-up within 60 s".into(),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let t0 = monotonic_now_abs() + 100_000_000;
+        self.t0.store(t0, Ordering::SeqCst);
+        self.state.store(1, Ordering::SeqCst);
+        Ok(t0)
+    }
+
+    fn t0(&self) -> u64 {
+        self.t0.load(Ordering::SeqCst)
     }
 }
 
@@ -405,6 +494,7 @@ fn spawn_recorder(
 /// Summary with the deadline section, `summary.json` and `deadline/` files.
 pub(crate) fn finish(
     cfg: &RunConfig,
+    topo: &Topology,
     recorder: Recorder,
     groups: &[GroupOutcome],
     baseline: &armada_runtime::baseline::BaselineReport,
@@ -420,14 +510,7 @@ pub(crate) fn finish(
         period_ns: cfg.period().as_nanos() as u64,
         deadline_ns: cfg.deadline.as_nanos() as u64,
     };
-    summary.deadline = Some(report::deadline_json(
-        s,
-        groups,
-        &misses,
-        &host,
-        &cfg.placement.core_ahead_tasks(),
-        rt,
-    ));
+    summary.deadline = Some(report::deadline_json(topo, groups, &misses, &host, rt));
     report::write_deadline_files(
         dir,
         groups,

@@ -40,6 +40,16 @@ impl TaskRef {
         }
     }
 
+    /// The task as one number (a frame slot's writer): role in the top
+    /// byte (1 plant, 2 leader, 3 agent), index below.
+    pub fn code(&self) -> u32 {
+        match *self {
+            TaskRef::Plant(i) => (1 << 24) | i,
+            TaskRef::Leader => 2 << 24,
+            TaskRef::Agent(i) => (3 << 24) | i,
+        }
+    }
+
     /// Parses `plant/<i>`, `leader` (or `leader/0`), `agent/<i>`.
     pub fn parse(s: &str, agents: u32) -> Option<Self> {
         let (role, id) = s.split_once('/').unwrap_or((s, "0"));
@@ -107,16 +117,17 @@ pub enum PlacementError {
     },
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 struct RawPlacement {
     executor: Vec<RawExecutor>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 struct RawExecutor {
     name: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
     cpu: Option<usize>,
     tasks: Vec<String>,
     priority: Option<u8>,
@@ -166,6 +177,17 @@ impl Placement {
                 executors: vec![ExecutorSpec::new("all", Some(0), tasks)],
             }
             .with_dataflow_priorities(s)
+        }
+    }
+
+    /// Every task in one executor, unpinned (lockstep simulation): the
+    /// plants, the leader and the agents `order` lists (a topological order).
+    pub fn single(agents: u32, order: impl IntoIterator<Item = u32>) -> Self {
+        let mut tasks: Vec<TaskRef> = (0..=agents).map(TaskRef::Plant).collect();
+        tasks.push(TaskRef::Leader);
+        tasks.extend(order.into_iter().map(TaskRef::Agent));
+        Self {
+            executors: vec![ExecutorSpec::new("sim", None, tasks)],
         }
     }
 
@@ -279,6 +301,24 @@ impl Placement {
         p.assign_priorities(s, &explicit);
         p.validate(s)?;
         Ok(p)
+    }
+
+    /// The placement as a file [`Placement::from_toml`] reads back to the
+    /// same placement (priorities written out).
+    pub fn to_toml(&self) -> String {
+        let raw = RawPlacement {
+            executor: self
+                .executors
+                .iter()
+                .map(|e| RawExecutor {
+                    name: e.name.clone(),
+                    cpu: e.cpu,
+                    tasks: e.tasks.iter().map(TaskRef::name).collect(),
+                    priority: Some(e.priority),
+                })
+                .collect(),
+        };
+        toml::to_string(&raw).unwrap_or_default()
     }
 
     /// Each executor's seat in the run's core ledger: its own slot (its

@@ -29,13 +29,17 @@ use armada_runtime::telemetry::telemetry;
 
 use super::group::{GroupOutcome, Timing, run_group};
 use super::link::{Link, setup_rt, spawn_child};
-use super::placement::{ExecutorSpec, TaskRef};
+use super::placement::{Placement, TaskRef};
 use super::{RunConfig, RunError, current_tick, finish, new_run_id};
 use crate::output::{self, OutputError};
 use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
 use crate::summary::Summary;
 use crate::system::{DofVisitor, System, with_dof};
+use crate::topology::{ExecutorId, Topology};
+
+/// The run's placement, written for the task processes.
+const PLACEMENT_FILE: &str = "placement.toml";
 
 /// Arguments of one task process (`armada task`).
 #[derive(Debug, Clone)]
@@ -79,8 +83,11 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
     output::create_dir(&cfg.out)?;
     let gdir = groups_dir(&cfg.out);
     output::create_dir(&gdir)?;
+    let topo = Topology::new(s, &cfg.placement)?;
     let scenario_path = cfg.out.join("scenario.toml");
     fs::write(&scenario_path, &cfg.scenario_toml).map_err(io_err(&scenario_path))?;
+    let placement_path = cfg.out.join(PLACEMENT_FILE);
+    fs::write(&placement_path, cfg.placement.to_toml()).map_err(io_err(&placement_path))?;
     let run_id = new_run_id();
     let ticks = cfg.ticks.unwrap_or(u64::MAX);
     let exe = match &cfg.task_exe {
@@ -139,28 +146,56 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             let (child, stdin) = spawn_child(&mut cmd, &what, i, &line_tx)?;
             children.push((e.name.clone(), child, stdin));
         }
-        // Wait for every task's READY.
+        // Every task reports its set-up: READY, or FAILED (the run is called off).
         let mut ready = vec![false; children.len()];
-        let deadline = Instant::now() + Duration::from_secs(30);
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let call_off = |children: &mut Vec<(String, Child, ChildStdin)>| {
+            for (_, _, stdin) in children.iter_mut() {
+                let _ = writeln!(stdin, "STOP 0").and_then(|_| stdin.flush());
+            }
+        };
         while !ready.iter().all(|&r| r) {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match line_rx.recv_timeout(left) {
+            if stop.load(Ordering::Relaxed) {
+                call_off(&mut children);
+                return Err(RunError::Stopped);
+            }
+            for (name, child, _) in children.iter_mut() {
+                if let Some(st) = child.try_wait()? {
+                    let e = RunError::Executor {
+                        executor: name.clone(),
+                        reason: format!("task process exited during set-up ({st})"),
+                    };
+                    call_off(&mut children);
+                    return Err(e);
+                }
+            }
+            if Instant::now() >= deadline {
+                let missing: Vec<&str> = children
+                    .iter()
+                    .zip(&ready)
+                    .filter(|(_, r)| !**r)
+                    .map(|(c, _)| c.0.as_str())
+                    .collect();
+                let e = RunError::Process(format!(
+                    "task processes {missing:?} did not become ready within 60 s"
+                ));
+                call_off(&mut children);
+                return Err(e);
+            }
+            match line_rx.recv_timeout(Duration::from_millis(20)) {
                 Ok((i, l)) if l.trim() == "READY" => ready[i] = true,
+                Ok((i, l)) if l.starts_with("FAILED ") => {
+                    let e = RunError::Executor {
+                        executor: children[i].0.clone(),
+                        reason: l[7..].to_owned(),
+                    };
+                    call_off(&mut children);
+                    return Err(e);
+                }
                 Ok((i, l)) if l.starts_with("RT ") => {
                     rt_notes.push(format!("{}: {}", children[i].0, &l[3..]))
                 }
-                Ok(_) => {}
-                Err(_) => {
-                    let missing: Vec<&str> = children
-                        .iter()
-                        .zip(&ready)
-                        .filter(|(_, r)| !**r)
-                        .map(|(c, _)| c.0.as_str())
-                        .collect();
-                    return Err(RunError::Process(format!(
-                        "task processes {missing:?} did not become ready"
-                    )));
-                }
+                Ok(_) | Err(_) => {}
             }
         }
         let t0 = monotonic_now_abs() + 100_000_000;
@@ -269,7 +304,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             });
         }
     }
-    finish(cfg, recorder, &groups, &baseline, t0_abs, &rt_notes)
+    finish(cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes)
 }
 
 fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<String, RunError> {
@@ -305,23 +340,29 @@ impl DofVisitor for Task<'_> {
 
     fn visit<const N: usize>(self, s: &Scenario) -> Result<(), RunError> {
         let a = self.args;
-        let n = s.agent_count() as u32;
-        let tasks = a
-            .tasks
-            .iter()
-            .map(|t| {
-                TaskRef::parse(t, n).ok_or_else(|| RunError::Process(format!("unknown task {t:?}")))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        let spec = ExecutorSpec {
-            name: a.executor.clone(),
-            cpu: a.cpu,
-            tasks,
-            priority: a.priority,
-        };
-        let system = System::<N>::new(s)?;
         let link = Link::open()?;
-        setup_rt(a.rt, a.cpu, a.priority)?;
+        let path = a.dir.join(PLACEMENT_FILE);
+        let placement = fs::read_to_string(&path)
+            .map_err(io_err(&path))
+            .and_then(|t| Placement::from_toml(&t, s).map_err(RunError::from))?;
+        let topo = Topology::new(s, &placement)?;
+        let me = placement
+            .executors
+            .iter()
+            .position(|e| e.name == a.executor)
+            .map(ExecutorId)
+            .ok_or_else(|| {
+                RunError::Process(format!(
+                    "no executor {:?} in {}",
+                    a.executor,
+                    path.display()
+                ))
+            })?;
+        let system = System::<N>::new(s)?;
+        if let Err(e) = setup_rt(a.rt, a.cpu, a.priority) {
+            link.report(Err(e.to_string()));
+            return Err(e);
+        }
         let gdir = groups_dir(&a.dir);
         let rec_path = gdir.join(format!("{}.records", a.executor));
         let file = File::create(&rec_path).map_err(io_err(&rec_path))?;
@@ -335,13 +376,19 @@ impl DofVisitor for Task<'_> {
                 }
                 w.flush()
             })?;
-        let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Executor {
-            executor: a.executor.clone(),
-            reason: e.to_string(),
-        })?;
+        let bus = match IpcBus::new(&a.run_id) {
+            Ok(b) => b,
+            Err(e) => {
+                link.report(Err(e.to_string()));
+                return Err(RunError::Executor {
+                    executor: a.executor.clone(),
+                    reason: e.to_string(),
+                });
+            }
+        };
         let inject = match &a.inject {
             Some(t) => Some(
-                super::Injection::parse(t, n)
+                super::Injection::parse(t, s.agent_count() as u32)
                     .ok_or_else(|| RunError::Process(format!("--inject: cannot parse {t:?}")))?,
             ),
             None => None,
@@ -369,10 +416,11 @@ impl DofVisitor for Task<'_> {
         let ledger_path = super::core_ledger_path(&a.dir);
         let ledger =
             CoreLedger::open(&ledger_path, a.ledger_slots).map_err(io_err(&ledger_path))?;
-        let mut ready = || link.ready().unwrap_or(0);
+        let mut ready = |r: Result<(), String>| link.report(r);
         let outcome = run_group(
             &system,
-            &spec,
+            &topo,
+            me,
             &bus,
             timing,
             Some((&ledger, a.seat.clone())),

@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::Path;
 
 use armada_runtime::histogram::write_hgrm;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 
 use armada_runtime::baseline::BaselineReport;
 use armada_runtime::{Miss, MissCause, MissClass, TaskMonitor, percentiles};
@@ -15,9 +15,10 @@ use hdrhistogram::Histogram;
 use serde_json::{Value, json};
 
 use super::group::GroupOutcome;
+use super::placement::TaskRef;
 use crate::output::OutputError;
-use crate::record::TaskName;
-use crate::scenario::Scenario;
+use crate::record::{Role, TaskName};
+use crate::topology::Topology;
 
 fn pct(h: &Histogram<u64>) -> Value {
     let p = percentiles(h);
@@ -48,43 +49,22 @@ pub struct DeadlineTotals {
     pub truncated: bool,
 }
 
-/// The tasks whose tick-k output `task` needs in tick k (transitively).
-fn upstream(s: &Scenario, task: &str) -> HashSet<String> {
-    let direct = |t: &str| -> Vec<String> {
-        let (role, id) = t.split_once('/').unwrap_or((t, "0"));
-        let id: usize = id.parse().unwrap_or(0);
-        // A plant's sample (`sample/<i>`) feeds its agent; the agent's
-        // command feeds the plant (`plant/<i>`, the command's arrival).
-        match role {
-            "plant" if id == 0 => vec!["leader/0".into()],
-            "plant" => vec![format!("agent/{id}")],
-            "leader" => vec!["sample/0".into()],
-            "agent" if (1..=s.agent_count()).contains(&id) => {
-                let mut v = vec![format!("sample/{id}")];
-                if s.graph.pinning(id - 1) > 0.0 {
-                    v.push("leader/0".into());
-                }
-                if s.exchange == armada_agents::ExchangePolicy::SameTick {
-                    v.extend(
-                        s.graph
-                            .in_neighbours(id - 1)
-                            .iter()
-                            .map(|&(j, _)| format!("agent/{}", j + 1)),
-                    );
-                }
-                v
-            }
-            _ => vec![],
-        }
+/// The monitored tasks of the executors ahead of `task`'s executor on its core.
+fn core_ahead(topo: &Topology, task: TaskName) -> Vec<TaskName> {
+    let placed = match task.role {
+        Role::Plant | Role::Sample => TaskRef::Plant(task.id),
+        Role::Leader => TaskRef::Leader,
+        Role::Agent => TaskRef::Agent(task.id),
     };
-    let mut seen = HashSet::new();
-    let mut stack = direct(task);
-    while let Some(t) = stack.pop() {
-        if t != task && seen.insert(t.clone()) {
-            stack.extend(direct(&t));
+    let mut out = Vec::new();
+    for &e in topo.ahead(topo.executor_of(placed)) {
+        for &i in topo.plants(e) {
+            out.push(TaskName::of(TaskRef::Plant(i)));
+            out.push(TaskName::sample(i));
         }
+        out.extend(topo.controls(e).iter().map(|&t| TaskName::of(t)));
     }
-    seen
+    out
 }
 
 /// What the host baseline saw, and where the run's frames lay in time.
@@ -103,12 +83,11 @@ pub struct HostEvidence<'a> {
 /// core was held by a task (in `core_ahead`: task → the tasks that run
 /// before it on its core) that was preempted, and the run totals.
 pub fn joined_misses(
-    s: &Scenario,
+    topo: &Topology,
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
     host: &HostEvidence<'_>,
-    core_ahead: &HashMap<String, Vec<String>>,
-) -> (Vec<(String, Miss)>, DeadlineTotals) {
+) -> (Vec<(TaskName, Miss)>, DeadlineTotals) {
     let mut t = DeadlineTotals::default();
     for g in groups {
         t.ticks = t.ticks.max(g.summary.ticks);
@@ -118,24 +97,22 @@ pub fn joined_misses(
     }
     // Misses travel with the records; a full queue drops them, never blocks.
     t.truncated = (recorded.len() as u64) < t.task_misses;
-    let mut all: Vec<(String, Miss)> = recorded.iter().map(|(n, m)| (n.to_string(), *m)).collect();
-    let preempted: HashSet<(String, u64)> = all
+    let mut all: Vec<(TaskName, Miss)> = recorded.to_vec();
+    let preempted: HashSet<(TaskName, u64)> = all
         .iter()
         .filter(|(_, m)| m.class == MissClass::Preempted)
-        .map(|(n, m)| (n.clone(), m.tick))
+        .map(|(n, m)| (*n, m.tick))
         .collect();
     for (name, m) in all.iter_mut() {
         let up = match m.cause {
-            MissCause::LateInputs => Some(upstream(s, name)),
-            MissCause::CoreBusy => core_ahead
-                .get(name.as_str())
-                .map(|v| v.iter().cloned().collect::<HashSet<_>>()),
+            MissCause::LateInputs => Some(topo.upstream_monitors(*name)),
+            MissCause::CoreBusy => Some(core_ahead(topo, *name)),
             _ => None,
         };
         if let Some(up) = up {
             let explained = up.iter().any(|u| {
-                preempted.contains(&(u.clone(), m.tick))
-                    || m.tick > 0 && preempted.contains(&(u.clone(), m.tick - 1))
+                preempted.contains(&(*u, m.tick))
+                    || m.tick > 0 && preempted.contains(&(*u, m.tick - 1))
             });
             if explained {
                 m.cause = MissCause::UpstreamPreempted;
@@ -173,7 +150,7 @@ pub fn joined_misses(
         // A tick is missed when any command reached its plant late; it is an
         // overrun if any of those late arrivals is one.
         let mut ticks: std::collections::BTreeMap<u64, bool> = std::collections::BTreeMap::new();
-        for (_, m) in all.iter().filter(|(n, _)| n.starts_with("plant/")) {
+        for (_, m) in all.iter().filter(|(n, _)| n.role == Role::Plant) {
             *ticks.entry(m.tick).or_insert(false) |= m.class == MissClass::Overrun;
         }
         t.missed = ticks.len() as u64;
@@ -185,15 +162,14 @@ pub fn joined_misses(
 
 /// The `deadline` object of `summary.json`.
 pub fn deadline_json(
-    s: &Scenario,
+    topo: &Topology,
     groups: &[GroupOutcome],
     recorded: &[(TaskName, Miss)],
     host: &HostEvidence<'_>,
-    core_ahead: &HashMap<String, Vec<String>>,
     rt: &[String],
 ) -> Value {
     let baseline = &host.baseline.wakeup;
-    let (joined, t) = joined_misses(s, groups, recorded, host, core_ahead);
+    let (joined, t) = joined_misses(topo, groups, recorded, host);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
     let mut frames = serde_json::Map::new();
@@ -227,7 +203,7 @@ pub fn deadline_json(
     for (task, miss) in &joined {
         misses.push(json!({
             "tick": miss.tick,
-            "task": task,
+            "task": task.to_string(),
             "class": match miss.class { MissClass::Preempted => "preempted", MissClass::Overrun => "overrun" },
             "cause": format!("{:?}", miss.cause),
             "lateness_us": miss.lateness_ns as f64 / 1e3,

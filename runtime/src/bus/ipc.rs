@@ -190,6 +190,136 @@ impl IpcBus {
     }
 }
 
+/// The service of a frame of `T` slots.
+type FrameFactory<T> = PortFactory<ipc::Service, [T], ()>;
+
+impl IpcBus {
+    fn frame_service<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+    ) -> Result<(String, FrameFactory<T>), BusError> {
+        let full = self.service_name(name);
+        let service_name = ServiceName::new(&full).map_err(|e| BusError::InvalidName {
+            name: full.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let factory = self
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<[T]>()
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .subscriber_max_buffer_size(qos.buffer)
+            .history_size(qos.history)
+            .max_nodes(qos.max_nodes)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok((full, factory))
+    }
+
+    /// The publisher of a frame: `slots` values of `T` sent as one sample.
+    pub fn frame_publisher<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+        slots: usize,
+    ) -> Result<FramePublisher<T>, BusError> {
+        let (full, factory) = self.frame_service::<T>(name, qos)?;
+        let port = factory
+            .publisher_builder()
+            .initial_max_slice_len(slots.max(1))
+            .create()
+            .map_err(|e| BusError::Port {
+                port: "publisher",
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(FramePublisher {
+            port,
+            _service: factory,
+            name: full,
+            slots,
+        })
+    }
+
+    /// A subscriber to a frame service.
+    pub fn frame_subscriber<T: Message + ZeroCopySend>(
+        &self,
+        name: &str,
+        qos: &IpcQos,
+    ) -> Result<FrameSubscriber<T>, BusError> {
+        let (full, factory) = self.frame_service::<T>(name, qos)?;
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| BusError::Port {
+                port: "subscriber",
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(FrameSubscriber {
+            port,
+            _service: factory,
+            name: full,
+        })
+    }
+}
+
+/// Sending port of a frame service: one loaned sample of `slots` values per
+/// send, written straight into shared memory. Not `Send`.
+#[derive(Debug)]
+pub struct FramePublisher<T: Message + ZeroCopySend> {
+    port: Publisher<ipc::Service, [T], ()>,
+    _service: PortFactory<ipc::Service, [T], ()>,
+    name: String,
+    slots: usize,
+}
+
+impl<T: Message + ZeroCopySend> FramePublisher<T> {
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+
+    /// Loans a frame, fills slot i with `fill(i)` in place, and sends it.
+    pub fn send_from_fn<F: FnMut(usize) -> T>(&mut self, fill: F) -> Result<(), BusError> {
+        let sample = self
+            .port
+            .loan_slice_uninit(self.slots)
+            .map_err(BusError::Loan)?;
+        sample.write_from_fn(fill).send().map_err(BusError::Send)?;
+        Ok(())
+    }
+}
+
+/// Receiving port of a frame service. Not `Send`.
+#[derive(Debug)]
+pub struct FrameSubscriber<T: Message + ZeroCopySend> {
+    port: Subscriber<ipc::Service, [T], ()>,
+    _service: PortFactory<ipc::Service, [T], ()>,
+    name: String,
+}
+
+impl<T: Message + ZeroCopySend> FrameSubscriber<T> {
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+
+    /// Takes the oldest buffered frame and hands its slots, in shared
+    /// memory, to `read`.
+    pub fn receive_with<R>(&mut self, read: impl FnOnce(&[T]) -> R) -> Result<Option<R>, BusError> {
+        let sample = self.port.receive().map_err(BusError::Receive)?;
+        Ok(sample.map(|s| read(s.payload())))
+    }
+}
+
 /// Sending port of an iceoryx2 stream. Not `Send`.
 #[derive(Debug)]
 pub struct IpcPublisher<T: Message + ZeroCopySend> {

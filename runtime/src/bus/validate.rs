@@ -121,7 +121,8 @@ pub struct ViolationCounts {
 }
 
 impl ViolationCounts {
-    fn count(&mut self, v: &Violation) {
+    /// Counts one rejection.
+    pub fn count(&mut self, v: &Violation) {
         let c = match v {
             Violation::WrongSender { .. } => &mut self.wrong_sender,
             Violation::StaleTick { .. } => &mut self.stale_tick,

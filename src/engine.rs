@@ -1,0 +1,993 @@
+//! The frame engine: the per-tick code of one executor, the same in every
+//! mode. An executor's tasks (plants, leader, agents) write their outputs
+//! into slots of the executor's own frames and read their inputs from
+//! those slots (tasks of the same executor, no IPC) or from the held table
+//! filled from upstream executors' frames (iceoryx2 shared memory, one
+//! sample per executor, port and tick; see [`crate::topology`]).
+//!
+//! Frame k runs three phases: (1) the plants sample at t_k and the samples
+//! frame is sent; (2) the leader and agents, in order, wait (bounded by
+//! their deadline) for the upstream frames of the tick they need, compute
+//! and write their slot, and the control frame is sent; (3) each plant
+//! takes its command — the moment the frame carrying it was sent ends the
+//! plant task — or, when none came in time, holds the last one (miss
+//! policy: hold last command), and advances over [t_k, t_{k+1}).
+//!
+//! `armada run` drives these phases from the real-time [`Executor`] on the
+//! monotonic clock ([`crate::realtime`]); `armada sim` drives them on the
+//! simulated clock for a single executor holding every task
+//! ([`crate::sim`]). Nothing here allocates after [`build`].
+//!
+//! [`Executor`]: armada_runtime::Executor
+
+use std::time::Duration;
+
+use armada_agents::NeighbourSample;
+use armada_plant::math::MAX_DOF;
+use armada_runtime::bus::ipc::{FramePublisher, FrameSubscriber, IpcBus, IpcQos};
+use armada_runtime::bus::{BusError, Violation, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS};
+use armada_runtime::clock::{STALL_THRESHOLD, monotonic_now_abs};
+use armada_runtime::telemetry::TelemetrySender;
+use armada_runtime::{Clock, GapClock, Stamps, TaskId};
+
+use crate::messages::{Command, NeighbourState, Slot, pack};
+use crate::realtime::placement::TaskRef;
+use crate::record::{Record, TaskName};
+use crate::system::{AgentTask, Diverged, PlantTask, System};
+use crate::topology::{ExecutorId, FrameId, Port, Topology};
+
+/// A deliberate overrun: `task` computes for `busy` extra in tick `tick`
+/// (and every `every` ticks after it, if set).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Injection {
+    pub task: TaskRef,
+    pub tick: u64,
+    pub every: Option<u64>,
+    pub busy: Duration,
+}
+
+impl Injection {
+    /// Parses `<task>@<tick>[+<every>]:<µs>`, e.g. `agent/1@2000:900` or
+    /// `agent/1@500+500:900`.
+    pub fn parse(s: &str, agents: u32) -> Option<Self> {
+        let (task, rest) = s.split_once('@')?;
+        let (when, us) = rest.split_once(':')?;
+        let (tick, every) = match when.split_once('+') {
+            Some((t, e)) => (
+                t.parse().ok()?,
+                Some(e.parse().ok().filter(|&e: &u64| e > 0)?),
+            ),
+            None => (when.parse().ok()?, None),
+        };
+        Some(Self {
+            task: TaskRef::parse(task, agents)?,
+            tick,
+            every,
+            busy: Duration::from_micros(us.parse().ok()?),
+        })
+    }
+
+    /// The text [`Injection::parse`] reads.
+    pub fn spec(&self) -> String {
+        let every = self.every.map_or(String::new(), |e| format!("+{e}"));
+        format!(
+            "{}@{}{every}:{}",
+            self.task.name(),
+            self.tick,
+            self.busy.as_micros()
+        )
+    }
+
+    fn hits(&self, k: u64) -> bool {
+        k == self.tick
+            || self
+                .every
+                .is_some_and(|e| k > self.tick && (k - self.tick).is_multiple_of(e))
+    }
+
+    /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task.
+    fn apply<C: Clock>(&self, task: TaskRef, k: u64, clock: &C) {
+        if self.task == task && self.hits(k) {
+            let until = clock.now() + self.busy.as_nanos() as u64;
+            while clock.now() < until {
+                std::hint::spin_loop();
+            }
+        }
+    }
+}
+
+/// Budget of a plant's sample: published this long after the frame start at
+/// the latest. A later sample makes its consumers late (it is their
+/// upstream in the run's miss attribution).
+pub const SAMPLE_BUDGET: Duration = Duration::from_micros(300);
+
+/// Frames buffered per subscriber (the newest are kept when it overflows).
+const FRAME_BUFFER: usize = 4;
+
+/// How long a message sat unseen while this thread was looking for it
+/// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
+/// stall: the receiver, not the sender, was late. ns.
+fn seen_late(sent_ns: u64, looked_from: u64) -> u64 {
+    if sent_ns == 0 {
+        return 0;
+    }
+    let lag = monotonic_now_abs().saturating_sub(sent_ns.max(looked_from));
+    if lag > STALL_THRESHOLD { lag } else { 0 }
+}
+
+/// CLOCK_MONOTONIC ns on a real clock, 0 on the simulated one (lockstep
+/// runs stamp nothing with wall time).
+fn wall(gc: &GapClock<'_, impl Clock>) -> u64 {
+    if gc.advances_while_polling() {
+        monotonic_now_abs()
+    } else {
+        0
+    }
+}
+
+/// The iceoryx2 QoS of a frame service, from the topology.
+fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
+    let q = topo.qos(f);
+    IpcQos {
+        max_publishers: 1,
+        max_subscribers: q.subscribers,
+        buffer: FRAME_BUFFER,
+        history: 1,
+        max_nodes: q.nodes,
+    }
+}
+
+/// Where a task reads one input from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Src {
+    /// Slot of this executor's samples frame (always this tick's).
+    Sample(usize),
+    /// Slot of this executor's control frame (this tick's or, under
+    /// previous-tick exchange, the previous tick's).
+    Control(usize),
+    /// Entry `held` of the held table, from upstream frame `up`.
+    Remote { up: usize, held: usize },
+}
+
+/// The last good value of one slot this executor reads from another executor.
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    /// Writer of the slot (its code).
+    code: u32,
+    slot: Slot,
+    good: bool,
+}
+
+/// The held table: every slot this executor reads from other executors,
+/// and the counts of what it rejected, per consumer edge.
+#[derive(Debug)]
+pub(crate) struct Table {
+    held: Vec<Held>,
+    /// Per held entry: the consumer edges (indices into `edges`) it feeds.
+    feeds: Vec<Vec<usize>>,
+    /// Per consumer edge (`<consumer> <- <producer>`): rejected or missing.
+    pub(crate) edges: Vec<(String, ViolationCounts)>,
+    dof: u32,
+}
+
+impl Table {
+    /// Validates the wanted slots of one received frame: a good slot
+    /// becomes the held value; a bad one is counted on every edge it feeds
+    /// and the last good value stays.
+    fn apply(&mut self, wanted: &[(usize, usize)], frame_tick: u64, slots: &[Slot]) {
+        for &(at, entry) in wanted {
+            let Some(s) = slots.get(at) else {
+                continue;
+            };
+            let h = &self.held[entry];
+            let verdict = if s.frame != frame_tick || s.tick > frame_tick {
+                Err(Violation::Other("slot does not belong to its frame"))
+            } else if s.tick < frame_tick {
+                // The writer computed nothing in this frame: nothing new.
+                continue;
+            } else if h.good && s.tick == h.slot.tick {
+                Err(Violation::RepeatedTick(s.tick))
+            } else if h.good && s.tick < h.slot.tick {
+                Err(Violation::StaleTick {
+                    expected_at_least: h.slot.tick + 1,
+                    got: s.tick,
+                })
+            } else {
+                s.check(h.code, self.dof)
+            };
+            match verdict {
+                Ok(()) => {
+                    self.held[entry].slot = *s;
+                    self.held[entry].good = true;
+                }
+                Err(v) => {
+                    for &e in &self.feeds[entry] {
+                        self.edges[e].1.count(&v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One upstream frame this executor subscribes to.
+struct Upstream {
+    sub: FrameSubscriber<Slot>,
+    /// Newest frame tick applied to the held table.
+    tick: Option<u64>,
+    /// When that frame was sent, CLOCK_MONOTONIC ns.
+    sent_ns: u64,
+    /// (slot in the frame, entry in the held table) of every slot read.
+    wanted: Vec<(usize, usize)>,
+    /// A frame read ahead of the tick asked for, kept for its own tick.
+    pending: Vec<Slot>,
+    pending_tick: Option<u64>,
+    pending_sent: u64,
+}
+
+impl Upstream {
+    /// Reads frames, oldest first, until one of tick ≥ `t` has been applied
+    /// to `table` (a frame newer than `t` is kept for its own tick).
+    /// Returns whether frame `t` or a newer one is in.
+    fn poll(&mut self, table: &mut Table, t: u64) -> Result<bool, BusError> {
+        if self.tick.is_some_and(|x| x >= t) {
+            return Ok(true);
+        }
+        if let Some(pt) = self.pending_tick {
+            if pt > t {
+                return Ok(false);
+            }
+            table.apply(&self.wanted, pt, &self.pending);
+            self.tick = Some(pt.max(self.tick.unwrap_or(0)));
+            self.sent_ns = self.pending_sent;
+            self.pending_tick = None;
+        }
+        loop {
+            let Upstream {
+                sub,
+                tick,
+                sent_ns,
+                wanted,
+                pending,
+                pending_tick,
+                pending_sent,
+            } = self;
+            let got = sub.receive_with(|slots| {
+                let frame = slots.first().map_or(0, |s| s.frame);
+                let sent = slots.first().map_or(0, |s| s.sent_ns);
+                if frame > t {
+                    pending.clear();
+                    pending.extend_from_slice(slots);
+                    *pending_tick = Some(frame);
+                    *pending_sent = sent;
+                    return true;
+                }
+                table.apply(wanted, frame, slots);
+                if tick.is_none_or(|x| frame >= x) {
+                    *tick = Some(frame);
+                    *sent_ns = sent;
+                }
+                frame >= t
+            })?;
+            match got {
+                None => return Ok(false),
+                Some(true) => return Ok(self.tick.is_some_and(|x| x >= t)),
+                Some(false) => {}
+            }
+        }
+    }
+}
+
+/// A plant of this executor.
+pub(crate) struct PlantJob<const N: usize> {
+    task: PlantTask<N>,
+    monitor: TaskId,
+    /// The sample's own monitor (`sample/<i>`): wake-up → samples frame sent.
+    sample_monitor: TaskId,
+    slot: usize,
+    command: Src,
+    /// The consumer edge of its command (`plant/<i> <- <controller>`).
+    edge: usize,
+    /// Sender id of its commands (0: the leader, i: agent i).
+    sender: u32,
+    held: Command,
+    /// Whether this tick's command has been taken.
+    done: bool,
+}
+
+impl<const N: usize> PlantJob<N> {
+    /// Holds `self.held` over the tick and records the row's plant part.
+    fn apply_and_record(&mut self, k: u64, records: &impl Sink) -> Result<(), Diverged> {
+        let m = self.task.measure(k);
+        let applied = self.task.apply(k, &self.held)?;
+        records.record(Record::Plant {
+            tick: k,
+            arm: self.task.id,
+            q: m.q,
+            dq: m.dq,
+            tau: pack(&applied),
+        });
+        Ok(())
+    }
+}
+
+enum Role<const N: usize> {
+    Leader,
+    Agent(Box<AgentTask<N>>),
+}
+
+/// A controller (leader or agent) of this executor.
+struct ControlJob<const N: usize> {
+    role: Role<N>,
+    monitor: TaskId,
+    slot: usize,
+    /// Its plant's sample.
+    meas: (Src, usize),
+    /// The leader's state (pinned agents), with its edge.
+    leader: Option<(Src, usize)>,
+    /// In-neighbours' states, with their edges, in the controller's order.
+    neighbours: Vec<(Src, usize)>,
+    inputs: Vec<NeighbourState>,
+    /// The last outputs, recorded again on a tick the agent could not compute.
+    last: Record,
+}
+
+/// Why an executor stopped before its last tick.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Diverged(#[from] Diverged),
+    #[error("set-up: {0}")]
+    Setup(String),
+    #[error("another executor failed to start")]
+    Aborted,
+}
+
+/// Everything one executor runs, built before the start barrier: its
+/// tasks, its own frames, its upstream frames and the held table.
+pub struct Frames<const N: usize> {
+    pub(crate) plants: Vec<PlantJob<N>>,
+    controls: Vec<ControlJob<N>>,
+    samples: Vec<Slot>,
+    control: Vec<Slot>,
+    /// The control frame of the previous tick (previous-tick exchange).
+    control_prev: Vec<Slot>,
+    /// Controllers that computed in this frame (their output takes effect
+    /// when the control frame is sent).
+    computed: Vec<TaskId>,
+    lag: bool,
+    exchange: armada_agents::ExchangePolicy,
+    samples_out: Option<FramePublisher<Slot>>,
+    control_out: Option<FramePublisher<Slot>>,
+    upstream: Vec<Upstream>,
+    pub(crate) table: Table,
+    /// Monitor names, typed, by monitor id.
+    pub(crate) names: Vec<TaskName>,
+}
+
+impl<const N: usize> std::fmt::Debug for Frames<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Frames")
+            .field("plants", &self.plants.len())
+            .field("controls", &self.controls.len())
+            .field("upstream", &self.upstream.len())
+            .field("held", &self.table.held.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<const N: usize> Frames<N> {
+    /// Puts the tasks' state back into `system` (after a lockstep run).
+    pub fn restore_into(self, system: &mut System<N>) {
+        for p in self.plants {
+            let i = p.task.id as usize;
+            system.plants[i] = p.task;
+        }
+        for c in self.controls {
+            if let Role::Agent(a) = c.role {
+                let i = a.id as usize - 1;
+                system.agents[i] = *a;
+            }
+        }
+    }
+}
+
+/// Set-up bookkeeping: the held table and the upstream frames as they are
+/// discovered from the tasks' inputs.
+struct Wiring<'t> {
+    topo: &'t Topology,
+    me: ExecutorId,
+    frames: Vec<FrameId>,
+    wanted: Vec<Vec<(usize, usize)>>,
+    table: Table,
+}
+
+impl Wiring<'_> {
+    /// Where `consumer` reads `producer`'s output, and the new edge's index.
+    fn source(&mut self, consumer: TaskName, producer: TaskRef) -> (Src, usize) {
+        let edge = self.table.edges.len();
+        self.table.edges.push((
+            format!("{consumer} <- {}", TaskName::of(producer)),
+            ViolationCounts::default(),
+        ));
+        let loc = self.topo.location(producer);
+        if loc.executor == self.me {
+            let src = match loc.port {
+                Port::Samples => Src::Sample(loc.slot),
+                Port::Control => Src::Control(loc.slot),
+            };
+            return (src, edge);
+        }
+        let f = FrameId {
+            executor: loc.executor,
+            port: loc.port,
+        };
+        let up = match self.frames.iter().position(|x| *x == f) {
+            Some(u) => u,
+            None => {
+                self.frames.push(f);
+                self.wanted.push(Vec::new());
+                self.frames.len() - 1
+            }
+        };
+        let held = match self.wanted[up].iter().find(|(s, _)| *s == loc.slot) {
+            Some(&(_, h)) => h,
+            None => {
+                self.table.held.push(Held {
+                    code: producer.code(),
+                    slot: Slot::default(),
+                    good: false,
+                });
+                self.table.feeds.push(Vec::new());
+                let h = self.table.held.len() - 1;
+                self.wanted[up].push((loc.slot, h));
+                h
+            }
+        };
+        self.table.feeds[held].push(edge);
+        (Src::Remote { up, held }, edge)
+    }
+}
+
+/// Builds executor `me` of `topo`: its tasks from `system` and, on `bus`,
+/// a publisher for each of its frames that another executor reads and a
+/// subscriber for each frame it reads. Without a bus (a lockstep run of
+/// one executor) there must be no such frame.
+pub fn build<const N: usize>(
+    system: &System<N>,
+    topo: &Topology,
+    me: ExecutorId,
+    bus: Option<&IpcBus>,
+) -> Result<Frames<N>, FrameError> {
+    let dof = N as u32;
+    let mut w = Wiring {
+        topo,
+        me,
+        frames: Vec::new(),
+        wanted: Vec::new(),
+        table: Table {
+            held: Vec::new(),
+            feeds: Vec::new(),
+            edges: Vec::new(),
+            dof,
+        },
+    };
+    let mut names = Vec::new();
+    let mut plants = Vec::new();
+    for (slot, &i) in topo.plants(me).iter().enumerate() {
+        let controller = if i == 0 {
+            TaskRef::Leader
+        } else {
+            TaskRef::Agent(i)
+        };
+        let me_name = TaskName::of(TaskRef::Plant(i));
+        let (command, edge) = w.source(me_name, controller);
+        names.push(me_name);
+        names.push(TaskName::sample(i));
+        plants.push(PlantJob {
+            task: system.plants[i as usize].clone(),
+            monitor: names.len() - 2,
+            sample_monitor: names.len() - 1,
+            slot,
+            command,
+            edge,
+            sender: i,
+            held: Command {
+                tick: 0,
+                sender: i,
+                dof,
+                ..Default::default()
+            },
+            done: false,
+        });
+    }
+    let mut controls = Vec::new();
+    for (slot, &t) in topo.controls(me).iter().enumerate() {
+        let name = TaskName::of(t);
+        names.push(name);
+        let monitor = names.len() - 1;
+        let (role, arm) = match t {
+            TaskRef::Agent(i) => (
+                Role::Agent(Box::new(system.agents[i as usize - 1].clone())),
+                i,
+            ),
+            _ => (Role::Leader, 0),
+        };
+        let meas = w.source(name, TaskRef::Plant(arm));
+        let (leader, neighbours) = match &role {
+            Role::Agent(a) => (
+                a.pinned().then(|| w.source(name, TaskRef::Leader)),
+                a.neighbours()
+                    .iter()
+                    .map(|&j| w.source(name, TaskRef::Agent(j)))
+                    .collect::<Vec<_>>(),
+            ),
+            Role::Leader => (None, Vec::new()),
+        };
+        controls.push(ControlJob {
+            inputs: vec![NeighbourState::default(); neighbours.len()],
+            role,
+            monitor,
+            slot,
+            meas,
+            leader,
+            neighbours,
+            last: Record::Agent {
+                tick: 0,
+                agent: arm,
+                tau_c: [0.0; MAX_DOF],
+                theta: [f64::NAN; MAX_DOF],
+                e_a: [f64::NAN; MAX_DOF],
+            },
+        });
+    }
+    let no_bus = || FrameError::Setup("a frame crosses executors but there is no bus".into());
+    let publisher =
+        |port: Port, slots: usize| -> Result<Option<FramePublisher<Slot>>, FrameError> {
+            let f = FrameId { executor: me, port };
+            if slots == 0 || topo.consumers(f).is_empty() {
+                return Ok(None);
+            }
+            let bus = bus.ok_or_else(no_bus)?;
+            Ok(Some(bus.frame_publisher(
+                &f.service(),
+                &frame_qos(topo, f),
+                slots,
+            )?))
+        };
+    let samples_out = publisher(Port::Samples, plants.len())?;
+    let control_out = publisher(Port::Control, controls.len())?;
+    let mut upstream = Vec::new();
+    for (f, wanted) in w.frames.iter().zip(w.wanted) {
+        let sub = bus
+            .ok_or_else(no_bus)?
+            .frame_subscriber(&f.service(), &frame_qos(topo, *f))?;
+        upstream.push(Upstream {
+            sub,
+            tick: None,
+            sent_ns: 0,
+            wanted,
+            pending: Vec::with_capacity(topo.slots(*f)),
+            pending_tick: None,
+            pending_sent: 0,
+        });
+    }
+    let empty = Slot::default();
+    Ok(Frames {
+        samples: vec![empty; plants.len()],
+        control: vec![empty; controls.len()],
+        control_prev: vec![empty; controls.len()],
+        computed: Vec::with_capacity(controls.len()),
+        lag: topo.exchange() == armada_agents::ExchangePolicy::PreviousTick,
+        exchange: topo.exchange(),
+        plants,
+        controls,
+        samples_out,
+        control_out,
+        upstream,
+        table: w.table,
+        names,
+    })
+}
+
+/// A plant's command of a tick, as far as it is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Arrival {
+    /// Its frame has not come yet.
+    Pending,
+    /// The command and when it reached the plant (executor clock, ns).
+    In(Command, u64),
+    /// Its frame came without it (the controller computed nothing).
+    Absent,
+}
+
+/// One input as made available for a tick.
+#[derive(Debug, Clone, Copy)]
+struct Got {
+    /// Whether the value is the one of the tick asked for.
+    fresh: bool,
+    /// When it was sent (0 for a local slot).
+    sent_ns: u64,
+}
+
+/// Where an executor's records go: the telemetry queue to the writer
+/// thread in real time, the recorder itself in lockstep.
+pub trait Sink {
+    /// Hands over one record; never blocks.
+    fn record(&self, r: Record);
+}
+
+impl Sink for TelemetrySender<Record> {
+    fn record(&self, r: Record) {
+        self.try_send(r);
+    }
+}
+
+/// A frame's per-tick context shared by the phases.
+#[allow(missing_debug_implementations)]
+pub struct Tick<'a, 'c, C, S> {
+    pub k: u64,
+    /// The executor's clock, noticing if this thread stops running.
+    pub gc: &'a GapClock<'c, C>,
+    /// Test hook: a deliberate overrun.
+    pub inject: Option<Injection>,
+    pub records: &'a S,
+    /// Ticks on which an input was not fresh (held value used).
+    pub held_inputs: &'a mut u64,
+}
+
+impl<const N: usize> Frames<N> {
+    /// The value input `src` holds for tick `t` of frame `k`: the slot
+    /// written in this frame (or, under a lag, the previous one), or the
+    /// last good slot of a remote producer; `None` if there never was one.
+    fn value(&self, src: Src, k: u64, t: u64) -> Option<&Slot> {
+        match src {
+            Src::Sample(i) => Some(&self.samples[i]),
+            Src::Control(i) => {
+                let s = if self.lag && t < k {
+                    &self.control_prev[i]
+                } else {
+                    &self.control[i]
+                };
+                (s.dof != 0).then_some(s)
+            }
+            Src::Remote { held, .. } => {
+                let h = &self.table.held[held];
+                h.good.then_some(&h.slot)
+            }
+        }
+    }
+
+    /// Makes input `src` of tick `t` available, waiting (bounded by
+    /// `until`) for a remote one; counts it missing on `edge` if it is not
+    /// fresh. Read it with [`Frames::value`].
+    fn fetch(
+        &mut self,
+        src: Src,
+        edge: usize,
+        k: u64,
+        t: u64,
+        until: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<Got, BusError> {
+        let mut sent_ns = 0;
+        if let Src::Remote { up, .. } = src {
+            let start = gc.now();
+            loop {
+                if self.upstream[up].poll(&mut self.table, t)? {
+                    break;
+                }
+                let now = gc.now();
+                if now >= until || !gc.advances_while_polling() {
+                    break;
+                }
+                if now - start < WAIT_SPIN_NS {
+                    std::hint::spin_loop();
+                } else {
+                    gc.pause((until - now).min(WAIT_NAP_NS));
+                }
+            }
+            sent_ns = self.upstream[up].sent_ns;
+        }
+        let fresh = self.value(src, k, t).is_some_and(|s| s.tick == t);
+        if !fresh {
+            self.table.edges[edge].1.missing += 1;
+        }
+        Ok(Got { fresh, sent_ns })
+    }
+
+    /// Phase 1: every plant samples at t_k; the samples frame goes out.
+    pub fn sample_phase<C: Clock, S: Sink>(
+        &mut self,
+        ctx: &mut impl Stamps,
+        t: &Tick<'_, '_, C, S>,
+    ) -> Result<(), BusError> {
+        for p in &mut self.plants {
+            ctx.begin(p.monitor);
+            ctx.begin(p.sample_monitor);
+            self.samples[p.slot] =
+                Slot::sample(TaskRef::Plant(p.task.id).code(), &p.task.measure(t.k));
+        }
+        if let Some(out) = self.samples_out.as_mut() {
+            let now = wall(t.gc);
+            let samples = &self.samples;
+            out.send_from_fn(|i| Slot {
+                sent_ns: now,
+                frame: t.k,
+                ..samples[i]
+            })?;
+        }
+        for p in &self.plants {
+            ctx.note_stall(p.sample_monitor, t.gc.stalled());
+            ctx.end(p.sample_monitor);
+        }
+        Ok(())
+    }
+}
+
+impl<const N: usize> Frames<N> {
+    /// Phase 2: the leader and agents in order; the control frame goes out.
+    pub fn control_phase<C: Clock, S: Sink>(
+        &mut self,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+        system: &System<N>,
+    ) -> Result<(), BusError> {
+        let (k, dof) = (t.k, N as u32);
+        if self.lag {
+            self.control_prev.copy_from_slice(&self.control);
+        }
+        for c in 0..self.controls.len() {
+            let (monitor, meas, slot) = {
+                let j = &self.controls[c];
+                (j.monitor, j.meas, j.slot)
+            };
+            ctx.begin(monitor);
+            let looked_from = wall(t.gc);
+            let until = ctx.deadline(monitor);
+            let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
+            let arm = match self.controls[c].role {
+                Role::Leader => 0,
+                Role::Agent(ref a) => a.id,
+            };
+            let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
+            let Some(sample) = sample.filter(|_| m.fresh) else {
+                // No sample: no output this tick (the plant holds the last command).
+                *t.held_inputs += 1;
+                ctx.inputs_ready(monitor);
+                ctx.end(monitor);
+                if matches!(self.controls[c].role, Role::Agent(_)) {
+                    t.records.record(self.controls[c].last.at_tick(k));
+                }
+                continue;
+            };
+            let mut lag = seen_late(m.sent_ns, looked_from);
+            if matches!(self.controls[c].role, Role::Leader) {
+                ctx.inputs_ready(monitor);
+                let (state, command) = system.leader.step(&sample);
+                self.control[slot] = Slot::control(
+                    TaskRef::Leader.code(),
+                    k,
+                    dof,
+                    &state.q,
+                    &state.dq,
+                    &[0.0; MAX_DOF],
+                    &command.tau,
+                );
+                ctx.note_stall(monitor, t.gc.stalled() + lag);
+                self.computed.push(monitor);
+                continue;
+            }
+            let need = NeighbourSample::<N>::needed_tick(self.exchange, k);
+            let mut fresh = true;
+            let mut leader = None;
+            if let (Some((src, edge)), Some(nt)) = (self.controls[c].leader, need) {
+                let g = self.fetch(src, edge, k, nt, until, t.gc)?;
+                fresh &= g.fresh;
+                if nt == k && g.fresh {
+                    lag = lag.max(seen_late(g.sent_ns, looked_from));
+                }
+                leader = self.value(src, k, nt).map(Slot::leader_state);
+            }
+            if let Some(nt) = need {
+                for n in 0..self.controls[c].neighbours.len() {
+                    let (src, edge) = self.controls[c].neighbours[n];
+                    let g = self.fetch(src, edge, k, nt, until, t.gc)?;
+                    fresh &= g.fresh;
+                    if nt == k && g.fresh {
+                        lag = lag.max(seen_late(g.sent_ns, looked_from));
+                    }
+                    let state = self
+                        .value(src, k, nt)
+                        .map(|v| v.neighbour_state(v.task & 0x00ff_ffff));
+                    if let Some(state) = state {
+                        self.controls[c].inputs[n] = state;
+                    }
+                }
+            }
+            if !fresh {
+                *t.held_inputs += 1;
+            }
+            ctx.inputs_ready(monitor);
+            let stalled_waiting = t.gc.stalled();
+            let job = &mut self.controls[c];
+            let Role::Agent(task) = &mut job.role else {
+                continue;
+            };
+            let me = task.id;
+            let (command, state, out) = task.step(&sample, leader.as_ref(), &job.inputs);
+            if let Some(inj) = &t.inject {
+                inj.apply(TaskRef::Agent(me), k, t.gc);
+            }
+            self.control[slot] = Slot::control(
+                TaskRef::Agent(me).code(),
+                k,
+                dof,
+                &state.q,
+                &state.dq,
+                &state.tau_c,
+                &command.tau,
+            );
+            // Stalls while waiting count only if the inputs came (else the
+            // producer decides); stalls computing always count.
+            let stalled = t.gc.stalled();
+            let own = if fresh {
+                stalled + lag
+            } else {
+                stalled - stalled_waiting
+            };
+            ctx.note_stall(monitor, own);
+            self.computed.push(monitor);
+            job.last = Record::Agent {
+                tick: k,
+                agent: me,
+                tau_c: pack(&out.tau_c),
+                theta: pack(&out.theta),
+                e_a: pack(&out.e_a),
+            };
+            t.records.record(job.last);
+        }
+        let before_send = t.gc.stalled();
+        if let Some(out) = self.control_out.as_mut() {
+            let now = wall(t.gc);
+            let control = &self.control;
+            out.send_from_fn(|i| Slot {
+                sent_ns: now,
+                frame: k,
+                ..control[i]
+            })?;
+        }
+        // A controller's output takes effect when its frame is sent.
+        let sending = t.gc.stalled() - before_send;
+        for &m in &self.computed {
+            ctx.note_stall(m, sending);
+            ctx.end(m);
+        }
+        self.computed.clear();
+        Ok(())
+    }
+
+    /// Plant `p`'s command of tick `k`.
+    fn command(
+        &mut self,
+        p: usize,
+        k: u64,
+        phase_start: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<Arrival, BusError> {
+        let sender = self.plants[p].sender;
+        match self.plants[p].command {
+            Src::Control(i) => {
+                let s = self.control[i];
+                Ok(if s.dof != 0 && s.tick == k {
+                    Arrival::In(s.command(sender), gc.now().max(phase_start))
+                } else {
+                    Arrival::Absent
+                })
+            }
+            Src::Remote { up, held } => {
+                if !self.upstream[up].poll(&mut self.table, k)? {
+                    return Ok(Arrival::Pending);
+                }
+                let h = self.table.held[held];
+                Ok(if h.good && h.slot.tick == k {
+                    // The command reached the plant when its frame was sent.
+                    let arrived = self.upstream[up]
+                        .sent_ns
+                        .saturating_sub(gc.epoch_abs(0))
+                        .max(phase_start);
+                    Arrival::In(h.slot.command(sender), arrived)
+                } else {
+                    Arrival::Absent
+                })
+            }
+            Src::Sample(_) => Ok(Arrival::Absent),
+        }
+    }
+
+    /// Phase 3: each plant takes its command (in arrival order, bounded by
+    /// the deadline) or holds the last one, and advances over the tick.
+    /// Returns when the last plant got its command (executor clock, ns).
+    pub fn command_phase<C: Clock, S: Sink>(
+        &mut self,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+    ) -> Result<u64, FrameError> {
+        let k = t.k;
+        let mut last = 0;
+        let phase_start = t.gc.now();
+        let mut left = self.plants.len();
+        for p in &mut self.plants {
+            p.done = false;
+        }
+        let until = self
+            .plants
+            .first()
+            .map_or(phase_start, |p| ctx.deadline(p.monitor));
+        loop {
+            for p in 0..self.plants.len() {
+                if self.plants[p].done {
+                    continue;
+                }
+                let got = self.command(p, k, phase_start, t.gc)?;
+                if got == Arrival::Pending {
+                    continue;
+                }
+                let job = &mut self.plants[p];
+                job.done = true;
+                left -= 1;
+                match got {
+                    Arrival::In(c, arrived) => {
+                        job.held = c;
+                        ctx.inputs_ready(job.monitor);
+                        ctx.end_at(job.monitor, arrived);
+                        last = last.max(arrived);
+                    }
+                    Arrival::Pending | Arrival::Absent => {
+                        // No command this tick: hold the last one (the miss policy).
+                        *t.held_inputs += 1;
+                        self.table.edges[job.edge].1.missing += 1;
+                        ctx.inputs_ready(job.monitor);
+                        ctx.end(job.monitor);
+                        last = last.max(ctx.now());
+                    }
+                }
+                job.apply_and_record(k, t.records)?;
+            }
+            let now = t.gc.now();
+            if left == 0 || now >= until || !t.gc.advances_while_polling() {
+                break;
+            }
+            if now - phase_start < WAIT_SPIN_NS {
+                std::hint::spin_loop();
+            } else {
+                t.gc.pause((until - now).min(WAIT_NAP_NS));
+            }
+        }
+        for p in 0..self.plants.len() {
+            if self.plants[p].done {
+                continue;
+            }
+            // Sent around the deadline: taken, late if after it.
+            let got = self.command(p, k, phase_start, t.gc)?;
+            let job = &mut self.plants[p];
+            if let Arrival::In(c, arrived) = got {
+                job.held = c;
+                ctx.inputs_ready(job.monitor);
+                ctx.end_at(job.monitor, arrived);
+                last = last.max(arrived);
+            } else {
+                // Nothing in time: hold the last command (the miss policy).
+                *t.held_inputs += 1;
+                self.table.edges[job.edge].1.missing += 1;
+                ctx.inputs_ready(job.monitor);
+                ctx.end(job.monitor);
+                last = ctx.now();
+            }
+            job.apply_and_record(k, t.records)?;
+        }
+        Ok(last)
+    }
+}
