@@ -218,7 +218,10 @@ impl<C: Clock> FrameCtx<'_, C> {
     /// even if the plant's thread looked a little later.
     pub fn end_at(&mut self, task: TaskId, at: Nanos) {
         let now = at.min(self.clock.now());
-        let (cpu, switches) = if self.evidence {
+        // Evidence (two system calls) is read only for a task that is
+        // missing its deadline: only a miss is classified.
+        let late = now > self.frame_start.saturating_add(self.deadlines[task]);
+        let (cpu, switches) = if self.evidence && late {
             (thread_cpu_time(), involuntary_context_switches())
         } else {
             (0, 0)
@@ -264,6 +267,13 @@ impl<'l, C: Clock> Executor<'l, C> {
             evidence: true,
             ledger: None,
         }
+    }
+
+    /// Replaces the clock (e.g. once the start time of a run is known,
+    /// after the tasks and their monitors were set up).
+    pub fn with_clock(mut self, clock: C) -> Self {
+        self.clock = clock;
+        self
     }
 
     /// Shares a core with other executors of the run: releases the core in

@@ -161,23 +161,26 @@ pub fn run_group<const N: usize>(
     ready: &mut dyn FnMut(Result<(), String>) -> Option<u64>,
     live: &super::LiveStats,
 ) -> Result<GroupOutcome, GroupError> {
-    let built = build(system, topo, me, Some(bus));
+    // Everything is set up before the verdict: ports, tasks, monitors.
+    let built = build(system, topo, me, Some(bus)).map(|f| {
+        let mut ex = Executor::new(MonotonicClock::new(timing.spin_margin), 0, timing.period);
+        for n in &f.names {
+            let budget = if n.role == crate::record::Role::Sample {
+                SAMPLE_BUDGET
+            } else {
+                timing.deadline
+            };
+            ex.add_task(&n.to_string(), budget);
+        }
+        (f, ex)
+    });
     let report = built.as_ref().map(|_| ()).map_err(|e| e.to_string());
     let t0 = ready(report);
-    let mut f = built?;
+    let (mut f, ex) = built?;
     let t0_abs = t0.ok_or(GroupError::Aborted)?;
-    let clock = MonotonicClock::with_epoch(t0_abs, timing.spin_margin);
-    let mut ex = Executor::new(clock, 0, timing.period);
+    let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
     if let Some((ledger, seat)) = core {
         ex = ex.with_core_ledger(ledger, seat);
-    }
-    for n in &f.names {
-        let budget = if n.role == crate::record::Role::Sample {
-            SAMPLE_BUDGET
-        } else {
-            timing.deadline
-        };
-        ex.add_task(&n.to_string(), budget);
     }
     let mut frame = new_histogram();
     let mut held_inputs = 0u64;
