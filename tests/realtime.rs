@@ -57,8 +57,16 @@ fn report(label: &str, s: &Value) {
         }
     }
     if let Some(tasks) = d["tasks"].as_object() {
+        // One line per executor: its tasks share its wake-up.
+        let mut seen = std::collections::BTreeSet::new();
         for (name, t) in tasks {
-            println!("[{label}] {name:>9} wake-up:      {}", pct(&t["wakeup"]));
+            if seen.insert(t["executor"].as_str().unwrap_or(name).to_owned()) {
+                println!(
+                    "[{label}] {:>9} wake-up:      {}",
+                    t["executor"].as_str().unwrap_or(name),
+                    pct(&t["wakeup"])
+                );
+            }
         }
     }
     println!(
@@ -539,4 +547,219 @@ fn a_diverging_plant_stops_every_mode_with_an_error() {
             "{args:?} ran on for {took:?}"
         );
     }
+}
+
+/// A scenario file in `dir`: `scenarios/<base>.toml` with `edits` applied.
+fn scenario_file(dir: &Path, name: &str, base: &str, edits: &[(&str, &str)]) -> String {
+    let mut text = common::scenario_text(base);
+    for (from, to) in edits {
+        text = common::replace_once(&text, from, to);
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("write scenario");
+    path.display().to_string()
+}
+
+#[test]
+fn previous_tick_runs_are_bit_identical_to_sim_up_to_the_first_miss() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-prev");
+    let file = scenario_file(
+        &dir,
+        "paper-prev",
+        "paper",
+        &[("exchange = \"same-tick\"", "exchange = \"previous-tick\"")],
+    );
+    let sim = dir.join("sim");
+    common::armada_ok(&["sim", &file, "--duration", "3"], &sim);
+    for (label, extra) in [
+        ("previous-tick threads", &[][..]),
+        (
+            "previous-tick per-agent processes",
+            &["--processes", "--placement", "per-agent"][..],
+        ),
+    ] {
+        let out = dir.join(label.replace(' ', "-"));
+        let mut args = vec!["run", file.as_str(), "--duration", "3"];
+        args.extend_from_slice(extra);
+        let s = run(&args, &out);
+        report(label, &s);
+        assert_matches_sim(label, &out, &sim, &s);
+    }
+}
+
+/// iceoryx2 entries under /dev/shm.
+fn shm_entries() -> usize {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with("iox2_"))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_star_of_64_around_one_pinned_agent_runs_2s() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-star64");
+    let file = scenario_file(
+        &dir,
+        "star64",
+        "chain8",
+        &[
+            ("kind = \"chain\"", "kind = \"star\""),
+            ("agents = 8", "agents = 64"),
+        ],
+    );
+    // Threads: the hub's state reaches its 63 listeners in place.
+    let threads = dir.join("threads");
+    let s = run(&["run", &file, "--duration", "2"], &threads);
+    report("star64 threads 2 s", &s);
+    assert_eq!(s["ticks"], 2000);
+    assert_eq!(lines(&threads.join("trajectory.csv")).len(), 2001);
+    assert_no_overruns("star64 threads 2 s", &s);
+    // The hub's frame read over shared memory by 22 executors (21 of three
+    // leaves each, and the plants): more than any fixed per-service limit.
+    let hub = 64;
+    let mut placement = String::from("[[executor]]\nname = \"plants\"\ncpu = 0\ntasks = [");
+    placement.push_str(
+        &(0..=64)
+            .map(|i| format!("\"plant/{i}\""))
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    placement.push_str(&format!(
+        "]\n\n[[executor]]\nname = \"hub\"\ncpu = 1\ntasks = [\"leader\", \"agent/{hub}\"]\n"
+    ));
+    for (k, leaves) in (1..hub).collect::<Vec<_>>().chunks(3).enumerate() {
+        let tasks: Vec<String> = leaves.iter().map(|i| format!("\"agent/{i}\"")).collect();
+        placement.push_str(&format!(
+            "\n[[executor]]\nname = \"leaves{k}\"\ncpu = 1\ntasks = [{}]\n",
+            tasks.join(", ")
+        ));
+    }
+    let placement_file = dir.join("star64-placement.toml");
+    std::fs::write(&placement_file, placement).expect("placement");
+    let spread = dir.join("spread");
+    let s = run(
+        &[
+            "run",
+            &file,
+            "--duration",
+            "2",
+            "--placement",
+            &placement_file.display().to_string(),
+        ],
+        &spread,
+    );
+    report("star64 23 executors 2 s", &s);
+    assert_eq!(s["ticks"], 2000);
+    assert_eq!(lines(&spread.join("trajectory.csv")).len(), 2001);
+    assert_no_overruns("star64 23 executors 2 s", &s);
+}
+
+/// Runs `cmd`, returning its exit status, stderr and how long it took.
+fn timed(cmd: &mut Command) -> (std::process::ExitStatus, String, Duration) {
+    let started = Instant::now();
+    let out = cmd.output().expect("spawn");
+    (
+        out.status,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        started.elapsed(),
+    )
+}
+
+#[test]
+fn refused_real_time_ends_every_mode_with_an_error_naming_the_executor() {
+    let _m = machine();
+    if Command::new("setpriv").arg("--help").output().is_err() {
+        panic!("setpriv (util-linux) is needed to run without CAP_SYS_NICE");
+    }
+    let before = shm_entries();
+    for extra in [&[][..], &["--processes"][..]] {
+        let dir = common::temp_dir("rt-refused");
+        // Without CAP_SYS_NICE (and RLIMIT_RTPRIO 0) SCHED_FIFO is refused.
+        let (status, stderr, took) = timed(
+            Command::new("setpriv")
+                .args(["--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice"])
+                .arg(common::armada_bin())
+                .args(["run", "--rt", "on", "--duration", "5", "-q", "--out"])
+                .arg(&dir)
+                .args(extra),
+        );
+        println!("[rt refused {extra:?}] {status} in {took:?}: {stderr}");
+        assert!(
+            !status.success(),
+            "{extra:?}: --rt on without FIFO succeeded"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        let line = stderr
+            .lines()
+            .find(|l| l.starts_with("armada: error:"))
+            .unwrap_or_else(|| panic!("no error line: {stderr}"));
+        assert!(
+            line.contains("executor plants") || line.contains("executor control"),
+            "{line}"
+        );
+        assert!(line.contains("SCHED_FIFO"), "{line}");
+        // Not a timing assertion of a unit of work: a run that waited for
+        // its failed executor would hang until killed.
+        assert!(took < Duration::from_secs(5), "{took:?}");
+    }
+    // Nothing left behind that breaks the next run.
+    let dir = common::temp_dir("rt-after-refused");
+    let s = run(&["run", "--duration", "1"], &dir);
+    assert_eq!(s["ticks"], 1000);
+    let after = shm_entries();
+    println!("[rt refused] iceoryx2 entries in /dev/shm: {before} before, {after} after");
+    assert!(after <= before, "{before} -> {after}");
+}
+
+#[test]
+fn sigterm_during_start_up_ends_the_run_within_1s() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-sigterm");
+    // 34 task processes: start-up takes a good part of a second.
+    let file = scenario_file(&dir, "chain32", "chain8", &[("agents = 8", "agents = 32")]);
+    let before = shm_entries();
+    for delay_ms in [50u64, 200] {
+        let out = dir.join(format!("run-{delay_ms}"));
+        let child = Command::new(common::armada_bin())
+            .args(["run", &file, "--processes", "--placement", "per-agent"])
+            .args(["--duration", "30", "-q", "--out"])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        let sent = Instant::now();
+        let rc = unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        assert_eq!(rc, 0);
+        let done = child.wait_with_output().expect("wait");
+        let took = sent.elapsed();
+        let stderr = String::from_utf8_lossy(&done.stderr);
+        println!(
+            "[sigterm +{delay_ms} ms] {} {took:?}: {stderr}",
+            done.status
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        if done.status.success() {
+            // The run had started: it stopped cleanly at a common tick.
+            assert!(out.join("summary.json").is_file());
+        } else {
+            assert!(
+                stderr.contains("stopped by a signal during start-up"),
+                "{stderr}"
+            );
+        }
+        assert!(took < Duration::from_secs(1), "took {took:?} after SIGTERM");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let s = run(&["run", "--duration", "1"], &dir.join("after"));
+    assert_eq!(s["ticks"], 1000);
+    let after = shm_entries();
+    println!("[sigterm] iceoryx2 entries in /dev/shm: {before} before, {after} after");
+    assert!(after <= before, "{before} -> {after}");
 }

@@ -176,7 +176,8 @@ pub fn run_group<const N: usize>(
     });
     let report = built.as_ref().map(|_| ()).map_err(|e| e.to_string());
     let t0 = ready(report);
-    let (mut f, ex) = built?;
+    // A set-up error was reported through `ready`.
+    let (mut f, ex) = built.map_err(|e| GroupError::Setup(e.to_string()))?;
     let t0_abs = t0.ok_or(GroupError::Aborted)?;
     let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
     if let Some((ledger, seat)) = core {

@@ -40,12 +40,17 @@ impl Link {
                         (Some("START"), Some(t0)) => {
                             let _ = tx.send(t0);
                         }
-                        (Some("STOP"), Some(k)) => stop.store(k, Ordering::SeqCst),
+                        (Some("STOP"), Some(k)) => {
+                            stop.store(k, Ordering::SeqCst);
+                            // Before START: the run is called off.
+                            let _ = tx.send(0);
+                        }
                         _ => {}
                     }
                 }
                 // The supervisor is gone (or closed our stdin): stop now.
                 stop.store(0, Ordering::SeqCst);
+                let _ = tx.send(0);
             })?;
         Ok(Self { stop_at, start })
     }
@@ -54,7 +59,11 @@ impl Link {
     pub fn ready(&self) -> Option<u64> {
         println!("READY");
         let _ = std::io::stdout().flush();
-        self.start.recv_timeout(Duration::from_secs(60)).ok()
+        // 0: called off (STOP, or the supervisor went away) before START.
+        self.start
+            .recv_timeout(Duration::from_secs(60))
+            .ok()
+            .filter(|&t0| t0 != 0)
     }
 
     /// Reports the set-up: `READY` and the start time, or `FAILED <why>`

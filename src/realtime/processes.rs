@@ -27,7 +27,7 @@ use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
-use super::group::{GroupOutcome, Timing, run_group};
+use super::group::{GroupError, GroupOutcome, Timing, run_group};
 use super::link::{Link, setup_rt, spawn_child};
 use super::placement::{Placement, TaskRef};
 use super::{RunConfig, RunError, current_tick, finish, new_run_id};
@@ -159,6 +159,21 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 call_off(&mut children);
                 return Err(RunError::Stopped);
             }
+            // Lines first: a task that failed says why before it exits.
+            while let Ok((i, l)) = line_rx.recv_timeout(Duration::from_millis(10)) {
+                if l.trim() == "READY" {
+                    ready[i] = true;
+                } else if let Some(why) = l.strip_prefix("FAILED ") {
+                    let e = RunError::Executor {
+                        executor: children[i].0.clone(),
+                        reason: why.to_owned(),
+                    };
+                    call_off(&mut children);
+                    return Err(e);
+                } else if let Some(note) = l.strip_prefix("RT ") {
+                    rt_notes.push(format!("{}: {note}", children[i].0));
+                }
+            }
             for (name, child, _) in children.iter_mut() {
                 if let Some(st) = child.try_wait()? {
                     let e = RunError::Executor {
@@ -181,21 +196,6 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 ));
                 call_off(&mut children);
                 return Err(e);
-            }
-            match line_rx.recv_timeout(Duration::from_millis(20)) {
-                Ok((i, l)) if l.trim() == "READY" => ready[i] = true,
-                Ok((i, l)) if l.starts_with("FAILED ") => {
-                    let e = RunError::Executor {
-                        executor: children[i].0.clone(),
-                        reason: l[7..].to_owned(),
-                    };
-                    call_off(&mut children);
-                    return Err(e);
-                }
-                Ok((i, l)) if l.starts_with("RT ") => {
-                    rt_notes.push(format!("{}: {}", children[i].0, &l[3..]))
-                }
-                Ok(_) | Err(_) => {}
             }
         }
         let t0 = monotonic_now_abs() + 100_000_000;
@@ -271,7 +271,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         }
         Ok(outcomes)
     })();
+    // Task processes that were told to stop get a moment to release their
+    // shared memory; any still there then are killed.
+    let grace = Instant::now() + Duration::from_millis(500);
     for (_, mut child, _) in children {
+        while Instant::now() < grace && matches!(child.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
         let _ = child.kill();
         let _ = child.wait();
     }
@@ -360,8 +366,9 @@ impl DofVisitor for Task<'_> {
             })?;
         let system = System::<N>::new(s)?;
         if let Err(e) = setup_rt(a.rt, a.cpu, a.priority) {
+            // The supervisor says it, naming this executor.
             link.report(Err(e.to_string()));
-            return Err(e);
+            std::process::exit(1);
         }
         let gdir = groups_dir(&a.dir);
         let rec_path = gdir.join(format!("{}.records", a.executor));
@@ -380,10 +387,7 @@ impl DofVisitor for Task<'_> {
             Ok(b) => b,
             Err(e) => {
                 link.report(Err(e.to_string()));
-                return Err(RunError::Executor {
-                    executor: a.executor.clone(),
-                    reason: e.to_string(),
-                });
+                std::process::exit(1);
             }
         };
         let inject = match &a.inject {
@@ -434,6 +438,11 @@ impl DofVisitor for Task<'_> {
         drop(tx);
         let outcome = match outcome {
             Ok(o) => o,
+            Err(GroupError::Setup(_) | GroupError::Aborted) => {
+                // Reported at start-up (or called off by the supervisor).
+                let _ = writer.join();
+                std::process::exit(1);
+            }
             Err(e) => {
                 // Keep the records up to the failure, tell the supervisor
                 // why, and exit (the stdin thread never returns by itself).
