@@ -1,9 +1,11 @@
 //! Frame latency at the real 1 kHz cadence against team size, and the
 //! largest team that runs 10 s with zero overruns — threads, processes (the
 //! default placement: a plants process and a control process) and one
-//! process per agent (`--placement per-agent`), generated chains and trees (`scenarios/chain8.toml`'s arm, gains and
-//! estimator with `agents = N`). Every row carries the host baseline
-//! measured in the same run, so a reader can tell the runtime from the host.
+//! process per agent (`--placement per-agent`, same-tick and previous-tick
+//! exchange), generated chains and trees (`scenarios/chain8.toml`'s arm,
+//! gains and estimator with `agents = N`). Every row carries the host
+//! baseline measured in the same run, so a reader can tell the runtime
+//! from the host.
 //!
 //! `cargo bench --bench frame_latency [-- SECONDS]` prints markdown tables
 //! (default: 5 s per latency run; the scale runs are always 10 s).
@@ -18,14 +20,19 @@ use armada::realtime::{RunConfig, run_threads};
 use armada::scenario::Scenario;
 use serde_json::Value;
 
-/// The chain8 scenario with `kind` and `agents` replaced.
-fn scenario(kind: &str, agents: u32, seconds: f64) -> (Scenario, String) {
+/// The chain8 scenario with `kind`, `agents` and the exchange replaced.
+fn scenario(kind: &str, agents: u32, seconds: f64, previous_tick: bool) -> (Scenario, String) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let text = std::fs::read_to_string(root.join("scenarios/chain8.toml")).expect("chain8.toml");
     let text = text
         .replace("kind = \"chain\"", &format!("kind = \"{kind}\""))
         .replace("agents = 8", &format!("agents = {agents}"))
         .replace("duration_s = 6.0", &format!("duration_s = {seconds}"));
+    let text = if previous_tick {
+        text.replace("exchange = \"same-tick\"", "exchange = \"previous-tick\"")
+    } else {
+        text
+    };
     let s = Scenario::from_toml(&text).expect("generated scenario");
     (s, text)
 }
@@ -65,6 +72,9 @@ enum Mode {
     Processes,
     /// Plants, leader and every agent a process of its own.
     PerAgent,
+    /// [`Mode::PerAgent`] with previous-tick exchange: every agent computes
+    /// from its neighbours' tick k−1 at once, no wave through the graph.
+    PerAgentPrevious,
 }
 
 impl Mode {
@@ -73,6 +83,7 @@ impl Mode {
             Mode::Threads => "threads",
             Mode::Processes => "processes",
             Mode::PerAgent => "process per agent",
+            Mode::PerAgentPrevious => "process per agent, previous-tick",
         }
     }
 
@@ -81,6 +92,7 @@ impl Mode {
             Mode::Threads => "t",
             Mode::Processes => "p",
             Mode::PerAgent => "a",
+            Mode::PerAgentPrevious => "ap",
         }
     }
 }
@@ -96,7 +108,7 @@ struct Outcome {
 /// crash of the bench: its error is returned and its run directory kept
 /// under `target/bench-failures/` for inspection.
 fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Result<Outcome, String> {
-    let (s, text) = scenario(kind, agents, seconds);
+    let (s, text) = scenario(kind, agents, seconds, mode == Mode::PerAgentPrevious);
     let out = std::env::temp_dir().join(format!(
         "armada-bench-{kind}{agents}-{}-{}",
         mode.tag(),
@@ -104,7 +116,7 @@ fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Result<
     ));
     let mut cfg = RunConfig::new(s, text, out.clone());
     cfg.task_exe = Some(exe.to_path_buf());
-    if mode == Mode::PerAgent {
+    if matches!(mode, Mode::PerAgent | Mode::PerAgentPrevious) {
         cfg.placement = Placement::per_agent(&cfg.scenario);
     }
     let stop = AtomicBool::new(false);
@@ -144,25 +156,29 @@ fn main() {
     let exe = armada_bin();
     println!("## Frame latency against team size (chains, {seconds} s each)\n");
     println!(
-        "| mode | N | frame p50 µs | p99 | p99.9 | max | missed ticks | overrun ticks | host baseline p50 / p99 µs |"
+        "| mode | N | frame p50 µs | p50 / N | p99 | p99.9 | max | missed ticks | overrun ticks | host baseline p50 / p99 µs |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
-    let cases: [(Mode, &[u32]); 3] = [
-        (Mode::Threads, &[2, 8, 32, 64]),
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let cases: [(Mode, &[u32]); 4] = [
+        (Mode::Threads, &[2, 8, 32, 64, 128, 256]),
         (Mode::Processes, &[2, 8, 16]),
         (Mode::PerAgent, &[2, 8, 16]),
+        (Mode::PerAgentPrevious, &[8, 16, 24, 32]),
     ];
     for (mode, ns) in cases {
         for &n in ns {
             let o = match run("chain", n, seconds, mode, &exe) {
                 Ok(o) => o,
                 Err(e) => {
-                    println!("| {} | {n} | failed: {e} | | | | | | |", mode.label());
+                    println!("| {} | {n} | failed: {e} | | | | | | | |", mode.label());
                     continue;
                 }
             };
+            let per_agent = o.frame["p50_us"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{:.2}", x / f64::from(n)));
             println!(
-                "| {} | {n} | {} | {} | {} | {} | {} | {} | {} / {} |",
+                "| {} | {n} | {} | {per_agent} | {} | {} | {} | {} | {} | {} / {} |",
                 mode.label(),
                 us(&o.frame, "p50_us"),
                 us(&o.frame, "p99_us"),
@@ -178,10 +194,11 @@ fn main() {
     println!("\n## Scale: largest N with zero overruns in 10 s\n");
     println!("| mode | network | N tried (overrun ticks) | largest N with 0 |");
     println!("|---|---|---|---|");
-    let ladders: [(Mode, &[u32]); 3] = [
-        (Mode::Threads, &[8, 16, 32, 48, 64]),
-        (Mode::Processes, &[8, 16, 24, 32]),
-        (Mode::PerAgent, &[8, 16, 24, 32]),
+    let ladders: [(Mode, &[u32]); 4] = [
+        (Mode::Threads, &[64, 128, 256]),
+        (Mode::Processes, &[16, 32, 64]),
+        (Mode::PerAgent, &[8, 16, 24]),
+        (Mode::PerAgentPrevious, &[16, 24, 32]),
     ];
     for (mode, ns) in ladders {
         for kind in ["chain", "tree"] {
