@@ -176,6 +176,13 @@ impl LiveStats {
     }
 }
 
+/// Records the real-time side may queue for the writer: 256 ticks of the
+/// worst case (every task's row and a miss of every monitored task), so a
+/// writer that falls behind for a while loses nothing.
+pub fn record_queue_capacity(agents: usize) -> usize {
+    ((5 * agents + 4) * 256).max(1 << 16)
+}
+
 /// The frame a run that started at `t0_abs` is in now.
 pub fn current_tick(t0_abs: u64, period: Duration) -> u64 {
     monotonic_now_abs().saturating_sub(t0_abs) / period.as_nanos().max(1) as u64
@@ -208,7 +215,7 @@ impl DofVisitor for Threads<'_> {
         output::create_dir(&cfg.out)?;
         let run_id = new_run_id();
         let ticks = cfg.ticks.unwrap_or(u64::MAX);
-        let (tx, rx) = telemetry::<Record>(1 << 16);
+        let (tx, rx) = telemetry::<Record>(record_queue_capacity(s.agent_count()));
         let csv = output::trajectory_writer(&cfg.out)?;
         let recorder = Recorder::new(s, Some(csv))?;
         let writer = spawn_recorder(rx, recorder)?;

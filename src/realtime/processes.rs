@@ -373,7 +373,7 @@ impl DofVisitor for Task<'_> {
         let gdir = groups_dir(&a.dir);
         let rec_path = gdir.join(format!("{}.records", a.executor));
         let file = File::create(&rec_path).map_err(io_err(&rec_path))?;
-        let (tx, rx) = telemetry::<Record>(1 << 16);
+        let (tx, rx) = telemetry::<Record>(super::record_queue_capacity(s.agent_count()));
         let writer = std::thread::Builder::new()
             .name("armada-writer".into())
             .spawn(move || {
