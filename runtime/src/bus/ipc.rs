@@ -48,6 +48,34 @@ impl Default for IpcQos {
     }
 }
 
+/// Opens (or creates) the publish-subscribe service `$name` of `$payload`
+/// on the bus's node with `$qos` (one builder chain for messages and frames).
+macro_rules! open_service {
+    ($bus:expr, $name:expr, $qos:expr, $payload:ty) => {{
+        let full = $bus.service_name($name);
+        let service_name = ServiceName::new(&full).map_err(|e| BusError::InvalidName {
+            name: full.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let factory = $bus
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<$payload>()
+            .max_publishers($qos.max_publishers)
+            .max_subscribers($qos.max_subscribers)
+            .subscriber_max_buffer_size($qos.buffer)
+            .history_size($qos.history)
+            .max_nodes($qos.max_nodes)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok((full, factory))
+    }};
+}
+
 static LOG_LEVEL: Once = Once::new();
 static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -105,27 +133,7 @@ impl IpcBus {
         name: &str,
         qos: &IpcQos,
     ) -> Result<(String, PortFactory<ipc::Service, T, ()>), BusError> {
-        let full = self.service_name(name);
-        let service_name = ServiceName::new(&full).map_err(|e| BusError::InvalidName {
-            name: full.clone(),
-            reason: format!("{e:?}"),
-        })?;
-        let factory = self
-            .node
-            .service_builder(&service_name)
-            .publish_subscribe::<T>()
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .subscriber_max_buffer_size(qos.buffer)
-            .history_size(qos.history)
-            .max_nodes(qos.max_nodes)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| BusError::Service {
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
-        Ok((full, factory))
+        open_service!(self, name, qos, T)
     }
 
     /// A publisher on `name` with the default QoS.
@@ -146,11 +154,7 @@ impl IpcBus {
         let port = factory
             .publisher_builder()
             .create()
-            .map_err(|e| BusError::Port {
-                port: "publisher",
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
+            .map_err(port_error("publisher", &full))?;
         Ok(IpcPublisher {
             port,
             _service: factory,
@@ -177,16 +181,25 @@ impl IpcBus {
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
-            .map_err(|e| BusError::Port {
-                port: "subscriber",
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
+            .map_err(port_error("subscriber", &full))?;
         Ok(IpcSubscriber {
             port,
             _service: factory,
             name: full,
         })
+    }
+}
+
+/// The error of a port that could not be created on `service`.
+fn port_error<E: std::fmt::Display>(
+    port: &'static str,
+    service: &str,
+) -> impl FnOnce(E) -> BusError {
+    let service = service.to_owned();
+    move |e| BusError::Port {
+        port,
+        service,
+        reason: e.to_string(),
     }
 }
 
@@ -199,27 +212,7 @@ impl IpcBus {
         name: &str,
         qos: &IpcQos,
     ) -> Result<(String, FrameFactory<T>), BusError> {
-        let full = self.service_name(name);
-        let service_name = ServiceName::new(&full).map_err(|e| BusError::InvalidName {
-            name: full.clone(),
-            reason: format!("{e:?}"),
-        })?;
-        let factory = self
-            .node
-            .service_builder(&service_name)
-            .publish_subscribe::<[T]>()
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .subscriber_max_buffer_size(qos.buffer)
-            .history_size(qos.history)
-            .max_nodes(qos.max_nodes)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| BusError::Service {
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
-        Ok((full, factory))
+        open_service!(self, name, qos, [T])
     }
 
     /// The publisher of a frame: `slots` values of `T` sent as one sample.
@@ -234,11 +227,7 @@ impl IpcBus {
             .publisher_builder()
             .initial_max_slice_len(slots.max(1))
             .create()
-            .map_err(|e| BusError::Port {
-                port: "publisher",
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
+            .map_err(port_error("publisher", &full))?;
         Ok(FramePublisher {
             port,
             _service: factory,
@@ -258,11 +247,7 @@ impl IpcBus {
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
-            .map_err(|e| BusError::Port {
-                port: "subscriber",
-                service: full.clone(),
-                reason: e.to_string(),
-            })?;
+            .map_err(port_error("subscriber", &full))?;
         Ok(FrameSubscriber {
             port,
             _service: factory,
