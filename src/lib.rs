@@ -7,6 +7,7 @@
 //! wire messages, the leader, agent and plant tasks, lockstep simulation,
 //! recording and summaries.
 
+pub mod admission;
 pub mod check;
 pub mod engine;
 pub mod hil;

@@ -180,3 +180,62 @@ fn check_accepts_the_paper_scenario_and_prints_its_topological_order() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_placement_estimated_past_its_deadline_is_refused_unless_forced() {
+    let dir = common::temp_dir("admission");
+    // 64 agents around one pinned hub, one process each: 66 processes on
+    // one core cannot deliver their commands within 700 µs.
+    let text = common::scenario_text("chain8")
+        .replace("kind = \"chain\"", "kind = \"star\"")
+        .replace("agents = 8", "agents = 64");
+    let file = dir.join("star64.toml");
+    std::fs::write(&file, text).expect("write scenario");
+    let out = dir.join("out");
+    let per_agent = [
+        OsStr::new("--placement"),
+        OsStr::new("per-agent"),
+        OsStr::new("--processes"),
+    ];
+    let mut check: Vec<&OsStr> = vec![OsStr::new("check"), file.as_os_str()];
+    check.extend(per_agent);
+    let o = common::armada(&dir, &check);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    println!("{stdout}");
+    assert!(o.status.success(), "check only warns");
+    assert!(stdout.contains("admission"), "{stdout}");
+    assert!(
+        stdout.contains("warning: placement estimated to deliver its commands"),
+        "{stdout}"
+    );
+    let mut run: Vec<&OsStr> = vec![OsStr::new("run"), file.as_os_str()];
+    run.extend(per_agent);
+    run.extend([
+        OsStr::new("--duration"),
+        OsStr::new("1"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+    ]);
+    let o = common::armada(&dir, &run);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    println!("{stderr}");
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("armada: error: placement estimated"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("700 µs deadline") && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert!(
+        !out.join("trajectory.csv").exists(),
+        "a refused run started"
+    );
+    // The default placement of the same team fits.
+    let o = common::armada(&dir, &[OsStr::new("check"), file.as_os_str()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("commands at"), "{stdout}");
+    assert!(!stdout.contains("warning: placement estimated"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -35,8 +35,9 @@ pub enum Command {
     /// One process of an `armada hil` (started by the supervisor).
     #[command(hide = true)]
     HilChild(HilChildArgs),
-    /// Validate a scenario: graph, topological order, Lemma 1, gain warnings.
-    Check(ScenarioArg),
+    /// Validate a scenario: graph, topological order, Lemma 1, gain
+    /// warnings, and the estimated frame time of a placement.
+    Check(CheckArgs),
     /// Plots and tables from a run directory.
     Report(ReportArgs),
 }
@@ -79,6 +80,19 @@ pub struct ReportArgs {
 }
 
 #[derive(Debug, Args)]
+pub struct CheckArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Estimate this placement (`per-agent` or a placement file; default:
+    /// the default placement).
+    #[arg(long, value_name = "per-agent|FILE")]
+    pub placement: Option<PathBuf>,
+    /// Estimate the executors as processes (as `run --processes`).
+    #[arg(long)]
+    pub processes: bool,
+}
+
+#[derive(Debug, Args)]
 pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArg,
@@ -98,6 +112,10 @@ pub struct RunArgs {
     /// tasks, optional priority).
     #[arg(long, value_name = "per-agent|FILE")]
     pub placement: Option<PathBuf>,
+    /// Run a placement whose estimated frame time exceeds the deadline
+    /// (see `armada check --placement`).
+    #[arg(long)]
+    pub force: bool,
     /// Test hook: make an agent compute for extra µs in one tick, a real
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]

@@ -10,6 +10,7 @@ pub mod task;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use armada::realtime::Placement;
 use armada::scenario::Scenario;
 use armada::summary::Summary;
 
@@ -31,6 +32,20 @@ pub fn load_scenario_text(path: Option<&Path>) -> Result<(Scenario, String)> {
             let s =
                 Scenario::from_toml(&text).with_context(|| format!("scenario {}", p.display()))?;
             Ok((s, text))
+        }
+    }
+}
+
+/// The placement `--placement` names: `per-agent`, a placement file, or
+/// (none) the default placement of the scenario.
+pub fn load_placement(arg: Option<&Path>, s: &Scenario) -> Result<Placement> {
+    match arg {
+        None => Ok(Placement::default_for(s)),
+        Some(p) if p.as_os_str() == "per-agent" => Ok(Placement::per_agent(s)),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read placement {}", p.display()))?;
+            Ok(Placement::from_toml(&text, s)?)
         }
     }
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use armada::realtime::{Placement, RunConfig, run_threads};
+use armada::realtime::{RunConfig, run_threads};
 use armada_runtime::rt::RtMode;
 
 use super::{load_scenario_text, print_table, with_duration};
@@ -33,14 +33,18 @@ pub fn run(args: &RunArgs) -> Result<()> {
             })?,
         );
     }
-    if let Some(p) = &args.placement
-        && p.as_os_str() == "per-agent"
-    {
-        cfg.placement = Placement::per_agent(&cfg.scenario);
-    } else if let Some(p) = &args.placement {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read placement {}", p.display()))?;
-        cfg.placement = Placement::from_toml(&text, &cfg.scenario)?;
+    cfg.placement = super::load_placement(args.placement.as_deref(), &cfg.scenario)?;
+    let admission = armada::admission::Admission::estimate(
+        &cfg.placement,
+        args.processes,
+        cfg.deadline,
+        cfg.period(),
+    );
+    if let Some(why) = admission.refusal() {
+        if !args.force {
+            anyhow::bail!("{why}; run with --force to run it anyway\n{admission}");
+        }
+        tracing::warn!("{why}; running it anyway (--force)");
     }
     let stop =
         armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
