@@ -109,6 +109,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
     let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
     let result = (|| -> Result<Vec<GroupOutcome>, RunError> {
         for (i, e) in cfg.placement.executors.iter().enumerate() {
+            if stop.load(Ordering::Relaxed) {
+                // Asked to stop while starting the task processes.
+                for (_, _, stdin) in children.iter_mut() {
+                    let _ = writeln!(stdin, "STOP 0").and_then(|_| stdin.flush());
+                }
+                return Err(RunError::Stopped);
+            }
             let tasks: Vec<String> = e.tasks.iter().map(TaskRef::name).collect();
             let mut cmd = Command::new(&exe);
             cmd.arg("task")
@@ -273,7 +280,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
     })();
     // Task processes that were told to stop get a moment to release their
     // shared memory; any still there then are killed.
-    let grace = Instant::now() + Duration::from_millis(500);
+    let grace = Instant::now() + Duration::from_millis(250);
     for (_, mut child, _) in children {
         while Instant::now() < grace && matches!(child.try_wait(), Ok(None)) {
             std::thread::sleep(Duration::from_millis(5));
