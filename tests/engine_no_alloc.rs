@@ -1,0 +1,117 @@
+//! A whole frame of the engine allocates nothing after set-up but
+//! iceoryx2's own loan: two executors (plants; leader and agents)
+//! exchanging their frames over shared memory, driven tick by tick on one
+//! thread.
+
+use std::alloc::{GlobalAlloc, Layout, System as SystemAlloc};
+use std::cell::Cell;
+
+use armada::engine::{self, Sink, Tick};
+use armada::realtime::placement::{ExecutorSpec, Placement, TaskRef};
+use armada::record::Record;
+use armada::scenario::{PAPER_TOML, Scenario};
+use armada::system::System;
+use armada::topology::{ExecutorId, Topology};
+use armada_runtime::bus::ipc::IpcBus;
+use armada_runtime::{GapClock, NoStamps, SimClock};
+
+struct Counting;
+
+thread_local! {
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { SystemAlloc.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { SystemAlloc.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { SystemAlloc.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Counts the records instead of queueing them.
+struct CountingSink(Cell<u64>);
+
+impl Sink for CountingSink {
+    fn record(&self, _: Record) {
+        self.0.set(self.0.get() + 1);
+    }
+}
+
+#[test]
+fn a_frame_over_shared_memory_allocates_nothing_after_set_up() {
+    let s = Scenario::from_toml(PAPER_TOML).expect("paper");
+    let system = System::<2>::new(&s).expect("system");
+    let placement = Placement {
+        executors: vec![
+            ExecutorSpec::new("plants", None, (0..=2).map(TaskRef::Plant).collect()),
+            ExecutorSpec::new(
+                "control",
+                None,
+                vec![TaskRef::Leader, TaskRef::Agent(2), TaskRef::Agent(1)],
+            ),
+        ],
+    };
+    let topo = Topology::new(&s, &placement).expect("topology");
+    let bus = IpcBus::new(&format!("noalloc-{}", std::process::id())).expect("bus");
+    let mut plants = engine::build(&system, &topo, ExecutorId(0), Some(&bus)).expect("plants");
+    let mut control = engine::build(&system, &topo, ExecutorId(1), Some(&bus)).expect("control");
+    let clock = SimClock::new(0);
+    let gc = GapClock::since(&clock, 0);
+    let sink = CountingSink(Cell::new(0));
+    let mut held = 0u64;
+    let mut frame = |k: u64| {
+        let mut t = Tick {
+            k,
+            gc: &gc,
+            inject: None,
+            records: &sink,
+            held_inputs: &mut held,
+        };
+        let mut stamps = NoStamps;
+        plants.sample_phase(&mut stamps, &t).expect("samples");
+        control
+            .control_phase(&mut stamps, &mut t, &system)
+            .expect("control");
+        plants.command_phase(&mut stamps, &mut t).expect("commands");
+    };
+    for k in 0..50 {
+        frame(k);
+    }
+    let before = ALLOCS.with(Cell::get);
+    for k in 50..250 {
+        frame(k);
+    }
+    let allocations = ALLOCS.with(Cell::get) - before;
+    println!(
+        "200 frames: {allocations} allocations, {} records, {held} held inputs",
+        sink.0.get()
+    );
+    // Every tick's commands came over shared memory: no input was held.
+    assert_eq!(held, 0);
+    // 3 plant rows and 2 agent rows a tick.
+    assert_eq!(sink.0.get(), 250 * 5);
+    // iceoryx2 0.10's loan heap-allocates its sample's shared state (a
+    // 48-byte Arc) once per loaned sample: one per frame sent, two a tick
+    // (before the engine, nine a tick: two per controller and one per
+    // plant). Everything else in the frame (validation, the held table,
+    // the tasks, the records) allocates nothing.
+    assert_eq!(
+        allocations,
+        2 * 200,
+        "allocations beyond one per loaned frame"
+    );
+}
