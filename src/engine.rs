@@ -354,9 +354,10 @@ pub struct Frames<const N: usize> {
     control: Vec<Slot>,
     /// The control frame of the previous tick (previous-tick exchange).
     control_prev: Vec<Slot>,
-    /// Controllers that computed in this frame (their output takes effect
-    /// when the control frame is sent).
-    computed: Vec<TaskId>,
+    /// Controllers that computed in this frame, with the stall total when
+    /// they had their inputs (their output takes effect when the control
+    /// frame is sent).
+    computed: Vec<(TaskId, u64)>,
     lag: bool,
     exchange: armada_agents::ExchangePolicy,
     samples_out: Option<FramePublisher<Slot>>,
@@ -766,6 +767,7 @@ impl<const N: usize> Frames<N> {
             let mut lag = seen_late(m.sent_ns, looked_from);
             if matches!(self.controls[c].role, Role::Leader) {
                 ctx.inputs_ready(monitor);
+                let computing_from = t.gc.stalled();
                 let (state, command) = system.leader.step(&sample);
                 self.control[slot] = Slot::control(
                     TaskRef::Leader.code(),
@@ -777,7 +779,7 @@ impl<const N: usize> Frames<N> {
                     &command.tau,
                 );
                 ctx.note_stall(monitor, t.gc.stalled() + lag);
-                self.computed.push(monitor);
+                self.computed.push((monitor, computing_from));
                 continue;
             }
             let need = NeighbourSample::<N>::needed_tick(self.exchange, k);
@@ -839,7 +841,7 @@ impl<const N: usize> Frames<N> {
                 stalled - stalled_waiting
             };
             ctx.note_stall(monitor, own);
-            self.computed.push(monitor);
+            self.computed.push((monitor, stalled_waiting));
             job.last = Record::Agent {
                 tick: k,
                 agent: me,
@@ -849,7 +851,6 @@ impl<const N: usize> Frames<N> {
             };
             t.records.record(job.last);
         }
-        let before_send = t.gc.stalled();
         if let Some(out) = self.control_out.as_mut() {
             let now = wall(t.gc);
             let control = &self.control;
@@ -859,10 +860,12 @@ impl<const N: usize> Frames<N> {
                 ..control[i]
             })?;
         }
-        // A controller's output takes effect when its frame is sent.
-        let sending = t.gc.stalled() - before_send;
-        for &m in &self.computed {
-            ctx.note_stall(m, sending);
+        // A controller's output takes effect when its frame is sent: every
+        // stall from the moment it had its inputs to the send delayed it
+        // (its own computing, the controllers after it, the send).
+        let stalled = t.gc.stalled();
+        for &(m, from) in &self.computed {
+            ctx.note_stall(m, stalled - from);
             ctx.end(m);
         }
         self.computed.clear();
