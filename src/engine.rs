@@ -748,6 +748,7 @@ impl<const N: usize> Frames<N> {
             ctx.begin(monitor);
             let looked_from = wall(t.gc);
             let until = ctx.deadline(monitor);
+            let stalled_from = t.gc.stalled();
             let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
             let arm = match self.controls[c].role {
                 Role::Leader => 0,
@@ -755,9 +756,13 @@ impl<const N: usize> Frames<N> {
             };
             let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
             let Some(sample) = sample.filter(|_| m.fresh) else {
-                // No sample: no output this tick (the plant holds the last command).
+                // No sample: no output this tick (the plant holds the last
+                // command). Its producer explains that, unless this thread
+                // itself lost the CPU while it waited: that stall is the
+                // evidence, weighed against the lateness.
                 *t.held_inputs += 1;
                 ctx.inputs_ready(monitor);
+                ctx.note_stall(monitor, t.gc.stalled() - stalled_from);
                 ctx.end(monitor);
                 if matches!(self.controls[c].role, Role::Agent(_)) {
                     t.records.record(self.controls[c].last.at_tick(k));
