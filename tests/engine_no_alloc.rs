@@ -3,7 +3,6 @@
 //! exchanging their frames over shared memory, driven tick by tick on one
 //! thread.
 
-use std::alloc::{GlobalAlloc, Layout, System as SystemAlloc};
 use std::cell::Cell;
 
 use armada::engine::{self, Sink, Tick};
@@ -12,35 +11,12 @@ use armada::record::Record;
 use armada::scenario::{PAPER_TOML, Scenario};
 use armada::system::System;
 use armada::topology::{ExecutorId, Topology};
+use armada_runtime::alloc_count::{CountingAlloc, allocations_in};
 use armada_runtime::bus::ipc::IpcBus;
 use armada_runtime::{GapClock, NoStamps, SimClock};
 
-struct Counting;
-
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { SystemAlloc.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { SystemAlloc.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { SystemAlloc.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// Counts the records instead of queueing them.
 struct CountingSink(Cell<u64>);
@@ -91,11 +67,11 @@ fn a_frame_over_shared_memory_allocates_nothing_after_set_up() {
     for k in 0..50 {
         frame(k);
     }
-    let before = ALLOCS.with(Cell::get);
-    for k in 50..250 {
-        frame(k);
-    }
-    let allocations = ALLOCS.with(Cell::get) - before;
+    let allocations = allocations_in(|| {
+        for k in 50..250 {
+            frame(k);
+        }
+    });
     println!(
         "200 frames: {allocations} allocations, {} records, {held} held inputs",
         sink.0.get()

@@ -11,6 +11,7 @@
     clippy::missing_safety_doc
 )]
 
+pub mod alloc_count;
 pub mod baseline;
 pub mod bus;
 pub mod clock;
