@@ -1,13 +1,16 @@
 //! Admission: the estimated frame time of a placement, against the
 //! deadline, before anything runs.
 //!
-//! The estimate adds per-task and per-executor costs measured on this
-//! project's reference machine (2 vCPU KVM guest, Linux 6.18) by the
-//! benches, at the median: `cargo bench --bench frame_latency` (frame p50
-//! against team size: about 0.6 µs per agent in one executor, 12 µs for a
-//! two-executor frame of the paper, 14–21 µs per agent process sharing a
-//! core) and `cargo bench --bench control_step` (plant RK4 step 0.4 µs
-//! warm). It is a median figure for a quiet frame: host stalls come on top.
+//! The estimate adds per-task and per-executor costs taken from the
+//! benches on this project's reference machine (2 vCPU KVM guest, Linux
+//! 6.18), at the median, 2026-12-15. Measured: `cargo bench --bench
+//! frame_latency` gives 0.57–0.77 µs per agent in one executor (frame p50
+//! / N at N = 64…256), 12 µs for the paper's two-executor frame and 14–21
+//! µs per agent process sharing a core. Assumed: the split of the 12 µs
+//! into 6 µs per executor thread, and 1 µs for a plant step in a real
+//! frame (2.5 × the 0.4 µs warm RK4 step of `cargo bench --bench
+//! control_step`; the plants' own step time is not measured in a frame).
+//! It is a median figure for a quiet frame: host stalls come on top.
 //!
 //! Model. Executors on one core run one after another in priority order;
 //! cores run side by side. Commands reach their plants when the busiest
@@ -25,9 +28,10 @@ use crate::realtime::placement::{Placement, TaskRef};
 pub const CONTROLLER_NS: f64 = 600.0;
 /// A plant's sample (measure and write its slot), ns.
 pub const SAMPLE_NS: f64 = 80.0;
-/// A plant's step over the tick (RK4, cold in a real frame), ns.
+/// A plant's step over the tick (RK4 in a real frame; assumed, see above), ns.
 pub const PLANT_STEP_NS: f64 = 1_000.0;
-/// An executor thread's own cost per frame (wake-up, frames out and in), ns.
+/// An executor thread's own cost per frame (wake-up, frames out and in;
+/// half the paper's measured two-executor frame), ns.
 pub const THREAD_NS: f64 = 6_000.0;
 /// The same for an executor that is a process of its own (a process switch
 /// on a shared core costs more than a thread switch on this machine), ns.

@@ -358,7 +358,6 @@ pub struct Frames<const N: usize> {
     /// they had their inputs (their output takes effect when the control
     /// frame is sent).
     computed: Vec<(TaskId, u64)>,
-    lag: bool,
     exchange: armada_agents::ExchangePolicy,
     samples_out: Option<FramePublisher<Slot>>,
     control_out: Option<FramePublisher<Slot>>,
@@ -581,7 +580,6 @@ pub fn build<const N: usize>(
         control: vec![empty; controls.len()],
         control_prev: vec![empty; controls.len()],
         computed: Vec::with_capacity(controls.len()),
-        lag: topo.exchange() == armada_agents::ExchangePolicy::PreviousTick,
         exchange: topo.exchange(),
         plants,
         controls,
@@ -647,7 +645,7 @@ impl<const N: usize> Frames<N> {
         match src {
             Src::Sample(i) => Some(&self.samples[i]),
             Src::Control(i) => {
-                let s = if self.lag && t < k {
+                let s = if t < k {
                     &self.control_prev[i]
                 } else {
                     &self.control[i]
@@ -737,7 +735,7 @@ impl<const N: usize> Frames<N> {
         system: &System<N>,
     ) -> Result<(), BusError> {
         let (k, dof) = (t.k, N as u32);
-        if self.lag {
+        if self.exchange == armada_agents::ExchangePolicy::PreviousTick {
             self.control_prev.copy_from_slice(&self.control);
         }
         for c in 0..self.controls.len() {

@@ -663,15 +663,16 @@ fn a_star_of_64_around_one_pinned_agent_runs_2s() {
         assert!(m["class"] == "preempted" || m["class"] == "overrun", "{m}");
         assert!(m["cause"].as_str().is_some_and(|c| !c.is_empty()), "{m}");
     }
-    let hub_readers = s["deadline"]["tasks"]
+    // Every one of the 23 executors ran its frames and reported its monitors.
+    let reported = s["deadline"]["tasks"]
         .as_object()
         .expect("tasks")
         .values()
+        .filter(|t| t["wakeup"]["count"].as_u64() == Some(2000))
         .filter_map(|t| t["executor"].as_str())
-        .filter(|e| e.starts_with("leaves") || *e == "plants")
         .collect::<std::collections::BTreeSet<_>>()
         .len();
-    assert_eq!(hub_readers, 22, "executors that read the hub's frame");
+    assert_eq!(reported, 23, "executors that ran all 2000 frames");
 }
 
 /// Runs `cmd`, returning its exit status, stderr and how long it took.

@@ -27,8 +27,6 @@ use crate::topology::{ExecutorId, Topology};
 /// Timing settings shared by every executor of a run.
 #[derive(Debug, Clone, Copy)]
 pub struct Timing {
-    /// CLOCK_MONOTONIC ns of tick 0's start.
-    pub t0_abs: u64,
     /// Tick period.
     pub period: Duration,
     /// Commands must reach their plant this long after the frame start.

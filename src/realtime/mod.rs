@@ -230,7 +230,6 @@ impl DofVisitor for Threads<'_> {
         let live = LiveStats::default();
         let live = &live;
         let timing = Timing {
-            t0_abs: 0,
             period: cfg.period(),
             deadline: cfg.deadline,
             spin_margin: cfg.spin_margin,

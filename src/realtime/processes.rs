@@ -405,7 +405,6 @@ impl DofVisitor for Task<'_> {
             None => None,
         };
         let timing = Timing {
-            t0_abs: 0,
             period: Duration::from_secs_f64(s.period),
             deadline: a.deadline,
             spin_margin: a.spin_margin,
