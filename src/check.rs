@@ -151,7 +151,7 @@ impl DofVisitor for Check {
             if holds { "holds" } else { "fails" }
         );
         if !holds {
-            warnings.push("condition (38) fails at the initial states; it is only sufficient (MODEL.md): enforcing it with scalar eta wrecks the 1 kHz loop".into());
+            warnings.push("condition (38) fails at the initial states; it is only sufficient (docs/model.md): enforcing it with scalar eta wrecks the 1 kHz loop".into());
         }
         CheckReport { text: t, warnings }
     }

@@ -1,5 +1,5 @@
 //! Armada: distributed adaptive leader-following control of robot-arm teams
-//! (the paper in `leader-following-finite-time.txt`, resolved in MODEL.md)
+//! (IEEE CDC 2013, read as `docs/model.md` describes)
 //! as a deterministic 1 kHz runtime.
 //!
 //! This crate wires the algorithms ([`armada_agents`]) and the arm models

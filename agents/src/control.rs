@@ -4,7 +4,7 @@
 //! leader minus me"), sliding variable (eq. 31–37), the agent's row of
 //! (L+B)τ_c = K·SIGN(r̃) (eq. 42) and the torque
 //! τ_i = φ_vg Θ̂_i + η_i τ_ci + η_i r̃_i (eq. 41). With errors defined
-//! leader-minus-agent both terms are *added* (MODEL.md).
+//! leader-minus-agent both terms are *added* (docs/model.md).
 
 use armada_plant::Geometry;
 

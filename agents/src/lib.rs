@@ -1,6 +1,6 @@
 #![forbid(unsafe_code)]
 //! The distributed adaptive leader-following controller of the paper
-//! (`leader-following-finite-time.txt`), resolved as in `MODEL.md`.
+//! (IEEE CDC 2013), read as `docs/model.md` describes.
 //!
 //! Every piece is a plain state machine with fixed-size state, created at
 //! start; nothing allocates per tick.

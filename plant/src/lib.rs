@@ -5,7 +5,7 @@
 //!
 //! The arm moves in a vertical plane; `q_1` is link 1's angle from the +x
 //! axis, `q_j` (j > 1) is relative to link j−1, every joint axis is +z and
-//! gravity acts along −y. See `MODEL.md`, section "The arm (plant)".
+//! gravity acts along −y. See `docs/model.md`, section "The arm (plant)".
 //!
 //! Nothing on the per-tick path allocates: every quantity is a fixed-size
 //! nalgebra type parametrised by the number of joints `N` (1 ..= [`math::MAX_DOF`]).

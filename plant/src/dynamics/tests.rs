@@ -1,4 +1,4 @@
-//! The n = 2 model against MODEL.md's closed form, typed in by hand.
+//! The n = 2 model against the closed form of docs/model.md, typed in by hand.
 
 use crate::geometry::Geometry;
 use crate::math::{Matrix, Real, Vector};
@@ -10,7 +10,7 @@ struct ClosedForm {
     gravity: Vector<2>,
 }
 
-/// MODEL.md, "The arm (plant)", n = 2.
+/// docs/model.md, "The arm (plant)", n = 2.
 fn closed_form(geo: &Geometry<2>, masses: &Vector<2>, q: &Vector<2>, dq: &Vector<2>) -> ClosedForm {
     let [l1, l2] = *geo.length();
     let [a1, a2] = *geo.com();
