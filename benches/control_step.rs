@@ -64,6 +64,7 @@ fn controller<const N: usize>() -> AgentController<N> {
             dq: &dq,
             tau_applied_prev: (k > 0).then_some(&tau),
             gap: 1,
+            adapt: true,
             leader: Some((&q0, &dq0)),
             neighbours: &[],
         });
@@ -86,6 +87,7 @@ fn control_step<const N: usize>(c: &mut Criterion) {
                     dq: &dq,
                     tau_applied_prev: Some(&tau),
                     gap: 1,
+                    adapt: true,
                     leader: Some((&q0, &dq0)),
                     neighbours: &none,
                 }))

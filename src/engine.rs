@@ -33,7 +33,7 @@ use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 use crate::messages::{Command, NeighbourState, Slot, pack};
 use crate::realtime::placement::TaskRef;
 use crate::record::{Record, TaskName};
-use crate::system::{AgentTask, Diverged, PlantTask, System};
+use crate::system::{AgentTask, PlantError, PlantTask, System};
 use crate::topology::{ExecutorId, FrameId, Port, Topology};
 
 /// A deliberate overrun: `task` computes for `busy` extra in tick `tick`
@@ -156,6 +156,9 @@ struct Held {
     code: u32,
     slot: Slot,
     good: bool,
+    /// The newest slot refused for a non-finite value (a plant's safety
+    /// layer is told of a refused command of its tick).
+    refused: Option<Slot>,
 }
 
 /// The held table: every slot this executor reads from other executors,
@@ -201,6 +204,9 @@ impl Table {
                     self.held[entry].good = true;
                 }
                 Err(v) => {
+                    if matches!(v, Violation::NonFinite { .. }) {
+                        self.held[entry].refused = Some(*s);
+                    }
                     for &e in &self.feeds[entry] {
                         self.edges[e].1.count(&v);
                     }
@@ -296,18 +302,25 @@ pub(crate) struct PlantJob<const N: usize> {
 }
 
 impl<const N: usize> PlantJob<N> {
-    /// Holds `self.held` over the tick and records the row's plant part.
-    fn apply_and_record(&mut self, k: u64, records: &impl Sink) -> Result<(), Diverged> {
+    /// Holds `self.held` (this tick's command if `fresh`) over the tick
+    /// through the safety layer and records the row's plant part.
+    fn apply_and_record(
+        &mut self,
+        k: u64,
+        fresh: bool,
+        records: &impl Sink,
+    ) -> Result<(), PlantError> {
         let m = self.task.measure(k);
-        let applied = self.task.apply(k, &self.held)?;
+        let applied = self.task.apply(k, fresh, &self.held)?;
         records.record(Record::Plant {
             tick: k,
             arm: self.task.id,
             q: m.q,
             dq: m.dq,
-            tau: pack(&applied),
+            tau: pack(&applied.tau),
+            flags: applied.flags,
         });
-        Ok(())
+        self.task.check_safe_stop(k)
     }
 }
 
@@ -338,7 +351,7 @@ pub enum FrameError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]
-    Diverged(#[from] Diverged),
+    Plant(#[from] PlantError),
     #[error("set-up: {0}")]
     Setup(String),
     #[error("another executor failed to start")]
@@ -439,6 +452,7 @@ impl Wiring<'_> {
                     code: producer.code(),
                     slot: Slot::default(),
                     good: false,
+                    refused: None,
                 });
                 self.table.feeds.push(Vec::new());
                 let h = self.table.held.len() - 1;
@@ -540,6 +554,7 @@ pub fn build<const N: usize>(
                 tau_c: [0.0; MAX_DOF],
                 theta: [f64::NAN; MAX_DOF],
                 e_a: [f64::NAN; MAX_DOF],
+                frozen: false,
             },
         });
     }
@@ -787,6 +802,11 @@ impl<const N: usize> Frames<N> {
             }
             let need = NeighbourSample::<N>::needed_tick(self.exchange, k);
             let mut fresh = true;
+            // An input older than the bound (or never received) freezes adaptation.
+            let bound = system.stale_input_ticks;
+            let too_old =
+                |v: Option<&Slot>, nt: u64| v.is_none_or(|s| nt.saturating_sub(s.tick) > bound);
+            let mut stale = false;
             let mut leader = None;
             if let (Some((src, edge)), Some(nt)) = (self.controls[c].leader, need) {
                 let g = self.fetch(src, edge, k, nt, until, t.gc)?;
@@ -794,7 +814,9 @@ impl<const N: usize> Frames<N> {
                 if nt == k && g.fresh {
                     lag = lag.max(seen_late(g.sent_ns, looked_from));
                 }
-                leader = self.value(src, k, nt).map(Slot::leader_state);
+                let v = self.value(src, k, nt);
+                stale |= too_old(v, nt);
+                leader = v.map(Slot::leader_state);
             }
             if let Some(nt) = need {
                 for n in 0..self.controls[c].neighbours.len() {
@@ -804,9 +826,9 @@ impl<const N: usize> Frames<N> {
                     if nt == k && g.fresh {
                         lag = lag.max(seen_late(g.sent_ns, looked_from));
                     }
-                    let state = self
-                        .value(src, k, nt)
-                        .map(|v| v.neighbour_state(v.task & 0x00ff_ffff));
+                    let v = self.value(src, k, nt);
+                    stale |= too_old(v, nt);
+                    let state = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff));
                     if let Some(state) = state {
                         self.controls[c].inputs[n] = state;
                     }
@@ -822,7 +844,7 @@ impl<const N: usize> Frames<N> {
                 continue;
             };
             let me = task.id;
-            let (command, state, out) = task.step(&sample, leader.as_ref(), &job.inputs);
+            let (command, state, out) = task.step(&sample, leader.as_ref(), &job.inputs, !stale);
             if let Some(inj) = &t.inject {
                 inj.apply(TaskRef::Agent(me), k, t.gc);
             }
@@ -851,6 +873,7 @@ impl<const N: usize> Frames<N> {
                 tau_c: pack(&out.tau_c),
                 theta: pack(&out.theta),
                 e_a: pack(&out.e_a),
+                frozen: stale,
             };
             t.records.record(job.last);
         }
@@ -898,13 +921,19 @@ impl<const N: usize> Frames<N> {
                     return Ok(Arrival::Pending);
                 }
                 let h = self.table.held[held];
-                Ok(if h.good && h.slot.tick == k {
-                    // The command reached the plant when its frame was sent.
-                    let arrived = self.upstream[up]
+                // The command reached the plant when its frame was sent. One
+                // refused as not finite reaches it too: its safety layer
+                // refuses it again, and says so.
+                let arrived = || {
+                    self.upstream[up]
                         .sent_ns
                         .saturating_sub(gc.epoch_abs(0))
-                        .max(phase_start);
-                    Arrival::In(h.slot.command(sender), arrived)
+                        .max(phase_start)
+                };
+                Ok(if h.good && h.slot.tick == k {
+                    Arrival::In(h.slot.command(sender), arrived())
+                } else if let Some(r) = h.refused.filter(|r| r.tick == k) {
+                    Arrival::In(r.command(sender), arrived())
                 } else {
                     Arrival::Absent
                 })
@@ -960,7 +989,7 @@ impl<const N: usize> Frames<N> {
                         last = last.max(ctx.now());
                     }
                 }
-                job.apply_and_record(k, t.records)?;
+                job.apply_and_record(k, matches!(got, Arrival::In(..)), t.records)?;
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -979,6 +1008,7 @@ impl<const N: usize> Frames<N> {
             // Sent around the deadline: taken, late if after it.
             let got = self.command(p, k, phase_start, t.gc)?;
             let job = &mut self.plants[p];
+            let fresh = matches!(got, Arrival::In(..));
             if let Arrival::In(c, arrived) = got {
                 job.held = c;
                 ctx.inputs_ready(job.monitor);
@@ -992,7 +1022,7 @@ impl<const N: usize> Frames<N> {
                 ctx.end(job.monitor);
                 last = ctx.now();
             }
-            job.apply_and_record(k, t.records)?;
+            job.apply_and_record(k, fresh, t.records)?;
         }
         Ok(last)
     }

@@ -15,6 +15,7 @@ pub mod messages;
 pub mod output;
 pub mod realtime;
 pub mod record;
+pub mod safety;
 pub mod scenario;
 pub mod sim;
 pub mod summary;

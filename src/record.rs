@@ -14,27 +14,32 @@ use armada_runtime::Miss;
 use armada_runtime::codec::{cause_code, cause_from_code as cause_from};
 
 use crate::messages::Joints;
+use crate::safety::{PlantFlags, SafetyTally};
 use crate::scenario::Scenario;
 use crate::summary::{Metrics, Summary};
 
 /// One task's contribution to a trajectory row.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Record {
-    /// Arm `arm` (0 = leader): state sampled at t_k, torque held over [t_k, t_k+T).
+    /// Arm `arm` (0 = leader): state sampled at t_k, torque held over
+    /// [t_k, t_k+T), and what the safety layer did to it.
     Plant {
         tick: u64,
         arm: u32,
         q: Joints,
         dq: Joints,
         tau: Joints,
+        flags: PlantFlags,
     },
-    /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A.
+    /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A, and
+    /// whether adaptation was frozen (an input older than its bound).
     Agent {
         tick: u64,
         agent: u32,
         tau_c: Joints,
         theta: Joints,
         e_a: Joints,
+        frozen: bool,
     },
     /// A missed deadline of task `task`.
     Miss { task: TaskName, miss: Miss },
@@ -131,8 +136,12 @@ impl Record {
     }
 }
 
-/// Size of one encoded [`Record`], bytes.
-pub const RECORD_BYTES: usize = 1 + 8 + 4 + 3 * 8 * MAX_DOF;
+/// Size of one encoded [`Record`], bytes: kind, tick, id, three joint
+/// arrays, flags.
+pub const RECORD_BYTES: usize = 1 + 8 + 4 + 3 * 8 * MAX_DOF + 4;
+
+/// Where a record's flags are encoded.
+const FLAGS_AT: usize = RECORD_BYTES - 4;
 
 impl Record {
     /// Fixed-size little-endian encoding (for records shipped from a task process).
@@ -159,24 +168,27 @@ impl Record {
             }
             return b;
         }
-        let (kind, tick, id, v) = match self {
+        let (kind, tick, id, v, flags) = match self {
             Record::Plant {
                 tick,
                 arm,
                 q,
                 dq,
                 tau,
-            } => (0u8, *tick, *arm, [q, dq, tau]),
+                flags,
+            } => (0u8, *tick, *arm, [q, dq, tau], flags.0),
             Record::Agent {
                 tick,
                 agent,
                 tau_c,
                 theta,
                 e_a,
-            } => (1u8, *tick, *agent, [tau_c, theta, e_a]),
+                frozen,
+            } => (1u8, *tick, *agent, [tau_c, theta, e_a], u32::from(*frozen)),
             Record::Miss { .. } => return b, // encoded above
         };
         b[0] = kind;
+        b[FLAGS_AT..].copy_from_slice(&flags.to_le_bytes());
         b[1..9].copy_from_slice(&tick.to_le_bytes());
         b[9..13].copy_from_slice(&id.to_le_bytes());
         let mut at = 13;
@@ -199,6 +211,9 @@ impl Record {
         let mut id = [0u8; 4];
         id.copy_from_slice(&b[9..13]);
         let (tick, id) = (u64_at(1), u32::from_le_bytes(id));
+        let mut flags = [0u8; 4];
+        flags.copy_from_slice(&b[FLAGS_AT..]);
+        let flags = u32::from_le_bytes(flags);
         let joints = |n: usize| -> Joints {
             std::array::from_fn(|j| f64::from_bits(u64_at(13 + 8 * (n * MAX_DOF + j))))
         };
@@ -209,6 +224,7 @@ impl Record {
                 q: joints(0),
                 dq: joints(1),
                 tau: joints(2),
+                flags: PlantFlags(flags),
             }),
             1 => Some(Record::Agent {
                 tick,
@@ -216,6 +232,7 @@ impl Record {
                 tau_c: joints(0),
                 theta: joints(1),
                 e_a: joints(2),
+                frozen: flags & 1 != 0,
             }),
             2 => {
                 let role = match b[13] {
@@ -253,6 +270,8 @@ impl Record {
 struct Row {
     plants: Vec<Option<[Joints; 3]>>,
     agents: Vec<Option<[Joints; 3]>>,
+    plant_flags: Vec<PlantFlags>,
+    frozen: Vec<bool>,
     missing: usize,
 }
 
@@ -282,6 +301,7 @@ pub struct Recorder {
     out: Option<Box<dyn Write + Send>>,
     line: String,
     metrics: Metrics,
+    safety: SafetyTally,
     misses: Vec<(TaskName, Miss)>,
 }
 
@@ -310,6 +330,7 @@ impl Recorder {
             out,
             line: String::with_capacity(64 * (agents + 1) * dof),
             metrics: Metrics::new(scenario),
+            safety: SafetyTally::new(scenario),
             misses: Vec::new(),
         })
     }
@@ -328,22 +349,38 @@ impl Recorder {
         let row = self.pending.entry(tick).or_insert_with(|| Row {
             plants: vec![None; agents + 1],
             agents: vec![None; agents],
+            plant_flags: vec![PlantFlags::default(); agents + 1],
+            frozen: vec![false; agents],
             missing: 2 * agents + 1,
         });
         let slot = match r {
             Record::Plant {
-                arm, q, dq, tau, ..
-            } => row.plants.get_mut(arm as usize).map(|s| (s, [q, dq, tau])),
+                arm,
+                q,
+                dq,
+                tau,
+                flags,
+                ..
+            } => {
+                if let Some(f) = row.plant_flags.get_mut(arm as usize) {
+                    *f = flags;
+                }
+                row.plants.get_mut(arm as usize).map(|s| (s, [q, dq, tau]))
+            }
             Record::Agent {
                 agent,
                 tau_c,
                 theta,
                 e_a,
+                frozen,
                 ..
-            } => row
-                .agents
-                .get_mut((agent as usize).wrapping_sub(1))
-                .map(|s| (s, [tau_c, theta, e_a])),
+            } => {
+                let i = (agent as usize).wrapping_sub(1);
+                if let Some(f) = row.frozen.get_mut(i) {
+                    *f = frozen;
+                }
+                row.agents.get_mut(i).map(|s| (s, [tau_c, theta, e_a]))
+            }
             Record::Miss { .. } => None,
         };
         if let Some((slot, v)) = slot
@@ -368,6 +405,7 @@ impl Recorder {
         let plants: Vec<&[Joints; 3]> = row.plants.iter().flatten().collect();
         let agents: Vec<&[Joints; 3]> = row.agents.iter().flatten().collect();
         self.metrics.add(tick, &plants, &agents);
+        self.safety.add(tick, &row.plant_flags, &row.frozen);
         let Some(out) = self.out.as_mut() else {
             return Ok(());
         };
@@ -409,7 +447,9 @@ impl Recorder {
         if let Some(out) = self.out.as_mut() {
             out.flush()?;
         }
-        Ok(self.metrics.summary(scenario, self.next))
+        let mut summary = self.metrics.summary(scenario, self.next);
+        summary.safety = Some(self.safety.summary(scenario));
+        Ok(summary)
     }
 }
 
@@ -430,15 +470,21 @@ mod tests {
             q,
             dq: [1.5; MAX_DOF],
             tau: [-2.0; MAX_DOF],
+            flags: PlantFlags(0x8000_0105),
         };
         let d = Record::decode(&r.encode()).unwrap();
+        assert_eq!(d.encode(), r.encode());
         let Record::Plant {
-            tick, arm, q: dq_, ..
+            tick,
+            arm,
+            q: dq_,
+            flags,
+            ..
         } = d
         else {
             panic!("kind")
         };
-        assert_eq!((tick, arm), (42, 3));
+        assert_eq!((tick, arm, flags), (42, 3, PlantFlags(0x8000_0105)));
         assert_eq!(dq_.map(f64::to_bits), q.map(f64::to_bits));
         let a = Record::Agent {
             tick: 1,
@@ -446,8 +492,20 @@ mod tests {
             tau_c: [3.0; MAX_DOF],
             theta: q,
             e_a: q,
+            frozen: true,
         };
-        assert_eq!(Record::decode(&a.encode()).map(|r| r.tick()), Some(1));
+        let d = Record::decode(&a.encode());
+        assert!(
+            matches!(
+                d,
+                Some(Record::Agent {
+                    tick: 1,
+                    frozen: true,
+                    ..
+                })
+            ),
+            "{d:?}"
+        );
         let mut bad = a.encode();
         bad[0] = 9;
         assert!(Record::decode(&bad).is_none());

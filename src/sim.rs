@@ -16,7 +16,7 @@ use armada_runtime::{GapClock, NoStamps, SimClock};
 use crate::engine::{self, FrameError, Sink, Tick};
 use crate::realtime::placement::Placement;
 use crate::record::{Record, Recorder};
-use crate::system::{Diverged, System};
+use crate::system::{PlantError, System};
 use crate::topology::{ExecutorId, Topology, TopologyError};
 
 /// Why a simulation stopped early.
@@ -25,7 +25,7 @@ pub enum SimError {
     #[error(transparent)]
     Io(#[from] io::Error),
     #[error(transparent)]
-    Diverged(#[from] Diverged),
+    Plant(#[from] PlantError),
     #[error(transparent)]
     Topology(#[from] TopologyError),
     #[error("frame engine: {0}")]
@@ -35,7 +35,7 @@ pub enum SimError {
 impl From<FrameError> for SimError {
     fn from(e: FrameError) -> Self {
         match e {
-            FrameError::Diverged(d) => SimError::Diverged(d),
+            FrameError::Plant(d) => SimError::Plant(d),
             other => SimError::Engine(other.to_string()),
         }
     }

@@ -43,6 +43,9 @@ pub struct Summary {
     /// `armada hil`: commands, staleness, graph health, faults and restarts.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hil: Option<serde_json::Value>,
+    /// The safety layer: limits, safe stops, saturation, frozen adaptation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety: Option<crate::safety::SafetySummary>,
 }
 
 #[derive(Debug, Clone)]
@@ -158,6 +161,7 @@ impl Metrics {
                 .collect(),
             deadline: None,
             hil: None,
+            safety: None,
         }
     }
 }

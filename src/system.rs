@@ -13,6 +13,7 @@ use armada_plant::math::{MAX_DOF, Vector};
 use armada_plant::{ArmModel, ArmState, Geometry, SimulatedArm};
 
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack, unpack};
+use crate::safety::{Guarded, PlantGuard};
 use crate::scenario::{AgentSpec, Scenario, ScenarioError};
 
 fn vector<const N: usize>(v: &[f64]) -> Vector<N> {
@@ -49,7 +50,7 @@ pub fn with_dof<V: DofVisitor>(scenario: &Scenario, v: V) -> V::Output {
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 #[error(
     "plant {arm} diverged in tick {tick}: its state is not finite \
-     (|τ| up to {tau_max:e} N·m was applied; set arm.torque_limit to bound it)"
+     (|τ| up to {tau_max:e} N·m was applied; set safety.torque_limit to bound it)"
 )]
 pub struct Diverged {
     /// Arm index (0 = leader).
@@ -59,12 +60,54 @@ pub struct Diverged {
     pub tau_max: f64,
 }
 
-/// A simulated arm behind the plant's ports.
+/// Why a plant stops the run.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    #[error(transparent)]
+    Diverged(#[from] Diverged),
+    /// Its safe stop lasted longer than `safety.max_safe_stop_ms`.
+    #[error(
+        "plant {arm} has been in safe stop for {ticks} ticks by tick {tick}, longer than \
+         safety.max_safe_stop_ms allows ({max} ticks): {why}"
+    )]
+    SafeStop {
+        arm: u32,
+        tick: u64,
+        ticks: u64,
+        max: u64,
+        why: SafeStopCause,
+    },
+}
+
+/// Why a plant's commands stopped counting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SafeStopCause {
+    /// No command of the tick arrived in time.
+    Missing,
+    /// Commands came with a non-finite torque (the last in this tick).
+    NotFinite(u64),
+}
+
+impl std::fmt::Display for SafeStopCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Missing => write!(f, "its commands stopped coming"),
+            Self::NotFinite(k) => write!(
+                f,
+                "its commands are not finite (the last refused in tick {k}): \
+                 its controller diverged"
+            ),
+        }
+    }
+}
+
+/// A simulated arm behind the plant's ports, with its safety layer.
 #[derive(Debug, Clone)]
 pub struct PlantTask<const N: usize> {
     /// Arm index: 0 = leader, i = agent i.
     pub id: u32,
     arm: SimulatedArm<N>,
+    guard: PlantGuard<N>,
     applied: Vector<N>,
     period: f64,
 }
@@ -84,21 +127,59 @@ impl<const N: usize> PlantTask<N> {
         }
     }
 
-    /// Holds the command's torque (clamped to the actuator limit) over
-    /// [t_k, t_{k+1}), advancing the arm; returns the applied torque. An arm
-    /// whose state is no longer finite is an error: a simulated plant that
-    /// diverged cannot stand in for hardware, so the run stops and says so.
-    pub fn apply(&mut self, tick: u64, command: &Command) -> Result<Vector<N>, Diverged> {
-        self.applied = self.arm.step(&unpack(&command.tau), self.period);
+    /// Holds the command's torque over [t_k, t_{k+1}) through the safety
+    /// layer ([`PlantGuard::apply`]; `fresh`: the command is this tick's),
+    /// advancing the arm; returns what was applied. An arm whose state is
+    /// no longer finite is an error: a simulated plant that diverged cannot
+    /// stand in for hardware, so the run stops and says so. So is a safe
+    /// stop longer than allowed, once the tick is applied (its record kept).
+    pub fn apply(
+        &mut self,
+        tick: u64,
+        fresh: bool,
+        command: &Command,
+    ) -> Result<Guarded<N>, Diverged> {
+        let s = *self.arm.state();
+        let mut g = self.guard.apply(
+            tick,
+            fresh,
+            &unpack(&command.tau),
+            self.arm.model(),
+            (&s.q, &s.dq),
+            self.period,
+        );
+        g.tau = self.arm.step(&g.tau, self.period);
+        self.applied = g.tau;
         let s = self.arm.state();
         if s.q.iter().chain(s.dq.iter()).all(|x| x.is_finite()) {
-            Ok(self.applied)
+            Ok(g)
         } else {
             Err(Diverged {
                 arm: self.id,
                 tick,
                 tau_max: self.applied.amax(),
             })
+        }
+    }
+
+    /// An error if this plant's safe stop, up to tick `tick`, has lasted
+    /// longer than allowed.
+    pub fn check_safe_stop(&self, tick: u64) -> Result<(), PlantError> {
+        match self.guard.safe_stop_exceeded() {
+            None => Ok(()),
+            Some(ticks) => Err(PlantError::SafeStop {
+                arm: self.id,
+                tick,
+                ticks,
+                max: self.guard.max_safe_stop_ticks(),
+                why: match self.guard.last_refused() {
+                    // Refused during this safe stop: that is why.
+                    Some(k) if k + ticks + self.guard.watchdog().watchdog_ticks() > tick => {
+                        SafeStopCause::NotFinite(k)
+                    }
+                    _ => SafeStopCause::Missing,
+                },
+            }),
         }
     }
 
@@ -157,7 +238,8 @@ pub struct AgentTask<const N: usize> {
     leader_before_start: NeighbourSample<N>,
     exchange: ExchangePolicy,
     period: f64,
-    /// Tick of the last step (to tell the estimator about lost samples).
+    /// Tick of the last update of Θ̂ (to tell the estimator about lost
+    /// samples and frozen ticks).
     last_tick: Option<u64>,
 }
 
@@ -194,11 +276,16 @@ impl<const N: usize> AgentTask<N> {
     /// the tick the exchange policy needs ([`NeighbourSample::needed_tick`]);
     /// `leader` likewise. Under previous-tick at k = 0 both are ignored and
     /// the scenario's initial states stand in for tick −1.
+    ///
+    /// `adapt` false freezes Θ̂ this tick (an input older than its bound);
+    /// the next adapting tick restarts the estimator's filters, as after
+    /// lost samples.
     pub fn step(
         &mut self,
         m: &Measurement,
         leader: Option<&LeaderState>,
         neighbours: &[NeighbourState],
+        adapt: bool,
     ) -> (Command, NeighbourState, AgentOutput<N>) {
         let first = m.tick == 0;
         let before = self.exchange == ExchangePolicy::PreviousTick && first;
@@ -232,10 +319,13 @@ impl<const N: usize> AgentTask<N> {
             gap: self
                 .last_tick
                 .map_or(1, |t| m.tick.saturating_sub(t).max(1)),
+            adapt,
             leader: Some((&leader_used.q, &leader_used.dq)),
             neighbours: &self.samples,
         });
-        self.last_tick = Some(m.tick);
+        if adapt {
+            self.last_tick = Some(m.tick);
+        }
         let dof = N as u32;
         let command = Command {
             tick: m.tick,
@@ -267,6 +357,8 @@ pub struct System<const N: usize> {
     pub agents: Vec<AgentTask<N>>,
     /// `plants[0]` is the leader's arm, `plants[i]` agent i's.
     pub plants: Vec<PlantTask<N>>,
+    /// An agent input older than this many ticks freezes its adaptation.
+    pub stale_input_ticks: u64,
 }
 
 fn geometry<const N: usize>(s: &Scenario) -> Result<Geometry<N>, ScenarioError> {
@@ -290,17 +382,15 @@ fn plant<const N: usize>(
     let model = ArmModel::new(geometry::<N>(s)?, vector(masses))
         .map_err(|e| ScenarioError::field(field, e.to_string()))?;
     let bad = |e: armada_plant::ModelError| ScenarioError::field("arm", e.to_string());
-    let mut arm = SimulatedArm::new(model, ArmState { q: q0, dq: dq0 })
+    let arm = SimulatedArm::new(model, ArmState { q: q0, dq: dq0 })
         .with_substeps(s.substeps)
         .map_err(bad)?
         .with_damping(vector(&s.arm.damping))
         .map_err(bad)?;
-    if let Some(limit) = &s.arm.torque_limit {
-        arm = arm.with_torque_limit(vector(limit)).map_err(bad)?;
-    }
     Ok(PlantTask {
         id,
         arm,
+        guard: PlantGuard::new(&s.safety, s.period)?,
         applied: Vector::<N>::zeros(),
         period: s.period,
     })
@@ -424,6 +514,7 @@ impl<const N: usize> System<N> {
             },
             agents,
             plants,
+            stale_input_ticks: s.safety.stale_input_ticks,
         })
     }
 }

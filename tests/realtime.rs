@@ -487,16 +487,12 @@ fn an_injected_overrun_is_classified_overrun_processes() {
 /// within a fraction of a second: agent 1's arm diverges. Every mode stops
 /// with an error naming the plant and the tick, keeps the rows before it,
 /// and the real-time modes stop at once instead of running out the clock.
-#[test]
-fn a_diverging_plant_stops_every_mode_with_an_error() {
-    let _m = machine();
-    let dir = common::temp_dir("rt-diverge");
-    let text = common::replace_once(
-        &common::scenario_text("paper"),
-        "omega2 = 0.05",
-        "omega2 = 5.0\ndiscretisation = \"explicit\"",
-    );
-    let file = dir.join("diverging.toml");
+/// Runs `text` in sim, run and run --processes; each must end with an
+/// error line, soon, keeping its rows up to the failing tick (which the
+/// error line names after `tick_after`), and every recorded state finite.
+fn every_mode_fails(label: &str, text: &str, tick_after: &str, check: impl Fn(&str)) {
+    let dir = common::temp_dir(label);
+    let file = dir.join("scenario.toml");
     std::fs::write(&file, text).expect("write scenario");
     let file = file.display().to_string();
     let modes: [&[&str]; 3] = [
@@ -517,7 +513,7 @@ fn a_diverging_plant_stops_every_mode_with_an_error() {
         let took = started.elapsed();
         let stderr = String::from_utf8_lossy(&out.stderr);
         println!(
-            "[diverge] armada {}: {} in {took:?}\n{stderr}",
+            "[{label}] armada {}: {} in {took:?}\n{stderr}",
             args[0], out.status
         );
         assert!(!out.status.success(), "{args:?} succeeded");
@@ -526,20 +522,29 @@ fn a_diverging_plant_stops_every_mode_with_an_error() {
             .lines()
             .find(|l| l.starts_with("armada: error:"))
             .unwrap_or_else(|| panic!("{args:?}: no error line: {stderr}"));
+        check(line);
         let tick: u64 = line
-            .split("diverged in tick ")
+            .split(tick_after)
             .nth(1)
-            .and_then(|r| r.split(':').next())
+            .and_then(|r| r.split([':', ',', ' ']).next())
             .and_then(|t| t.parse().ok())
             .unwrap_or_else(|| panic!("{args:?}: error does not name the tick: {line}"));
         assert!(line.contains("plant 1"), "{args:?}: {line}");
-        // The divergence is about 0.15 s in.
-        assert!(tick < 2000, "{args:?}: diverged only at tick {tick}");
-        let rows = lines(&out_dir.join("trajectory.csv")).len() as u64 - 1;
+        let rows = lines(&out_dir.join("trajectory.csv"));
+        let kept = rows.len() as u64 - 1;
         assert!(
-            rows + 50 >= tick && rows <= tick,
-            "{args:?}: {rows} rows kept for a divergence in tick {tick}"
+            kept + 50 >= tick && kept <= tick + 1,
+            "{args:?}: {kept} rows kept for a failure in tick {tick}"
         );
+        let header: Vec<&str> = rows[0].split(',').collect();
+        for (k, row) in rows[1..].iter().enumerate() {
+            for (c, v) in row.split(',').enumerate() {
+                if header[c].starts_with('q') || header[c].starts_with("dq") {
+                    let v: f64 = v.parse().expect("number");
+                    assert!(v.is_finite(), "{args:?}: tick {k}: {} = {v}", header[c]);
+                }
+            }
+        }
         // Not a timing assertion of a unit of work: a run that ignored the
         // failure would take its full 60 s.
         assert!(
@@ -547,6 +552,44 @@ fn a_diverging_plant_stops_every_mode_with_an_error() {
             "{args:?} ran on for {took:?}"
         );
     }
+}
+
+/// The paper scenario with an estimator that diverges about 0.7 s in.
+fn diverging_estimator() -> String {
+    common::replace_once(
+        &common::scenario_text("paper"),
+        "omega2 = 0.05",
+        "omega2 = 5.0\ndiscretisation = \"explicit\"",
+    )
+}
+
+#[test]
+fn a_diverging_plant_stops_every_mode_with_an_error() {
+    let _m = machine();
+    // Without actuator limits the growing torques make the arm's state
+    // overflow before they turn into NaN.
+    let mut text = diverging_estimator();
+    for line in [
+        "torque_limit = [200.0, 100.0]\n",
+        "slew_rate = [300000.0, 200000.0]\n",
+    ] {
+        text = common::replace_once(&text, line, "");
+    }
+    every_mode_fails("rt-diverge", &text, "diverged in tick ", |line| {
+        assert!(line.contains("its state is not finite"), "{line}");
+    });
+}
+
+#[test]
+fn a_diverging_controller_puts_its_plant_in_safe_stop_and_ends_every_mode() {
+    let _m = machine();
+    // With the limits the arm stays bounded; the controller's torques turn
+    // NaN, the plant refuses them, its watchdog stops it, and the safe stop
+    // outlasting max_safe_stop_ms ends the run.
+    every_mode_fails("rt-refuse", &diverging_estimator(), "by tick ", |line| {
+        assert!(line.contains("safe stop for 1001 ticks"), "{line}");
+        assert!(line.contains("its commands are not finite"), "{line}");
+    });
 }
 
 /// A scenario file in `dir`: `scenarios/<base>.toml` with `edits` applied.

@@ -56,8 +56,13 @@ pub struct AgentInputs<'a, const N: usize> {
     pub dq: &'a Vector<N>,
     /// Torque applied over [t_{k−1}, t_k) (from the measurement), `None` at k = 0.
     pub tau_applied_prev: Option<&'a Vector<N>>,
-    /// Ticks since this agent's previous step (1 unless samples were lost).
+    /// Ticks since this agent's previous update of Θ̂ (1 unless samples
+    /// were lost or adaptation was frozen).
     pub gap: u64,
+    /// Whether Θ̂ and its filters update this tick. `false` freezes them
+    /// (inputs too old to trust); the next update after a freeze sees the
+    /// gap and restarts the filters. The control law runs either way.
+    pub adapt: bool,
     /// Leader state as used (pinned agents; ignored when b_i = 0).
     pub leader: Option<(&'a Vector<N>, &'a Vector<N>)>,
     /// In-neighbours' samples as used, in the order of [`Graph::in_neighbours`].
@@ -187,8 +192,10 @@ impl<const N: usize> AgentController<N> {
     pub fn step(&mut self, inputs: &AgentInputs<'_, N>) -> AgentOutput<N> {
         let (q, dq) = (inputs.q, inputs.dq);
         let regs = self.geometry.regressors(q, dq);
-        self.estimator
-            .update_after(&regs, inputs.tau_applied_prev, inputs.gap);
+        if inputs.adapt {
+            self.estimator
+                .update_after(&regs, inputs.tau_applied_prev, inputs.gap);
+        }
 
         // eq. 11–12 and the coupling sum of eq. 42.
         let mut e_a = Vector::<N>::zeros();

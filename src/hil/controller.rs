@@ -352,6 +352,8 @@ pub fn run<const N: usize>(
             (None, Some(_)) => MISSING_AGE,
             (_, None) => 0,
         };
+        // An input older than the bound (or never received) freezes adaptation.
+        let mut stale = false;
         let mut lead = None;
         if let Some(sub) = leader.as_mut() {
             let mut used = None;
@@ -363,11 +365,13 @@ pub fn run<const N: usize>(
                 lead = r.or(sub.last_good().copied());
                 used = lead.map(|l| l.tick);
             }
+            let age = age(used);
+            stale |= u64::from(age) > system.stale_input_ticks;
             writer.tx.try_send(ChildRecord::Edge(EdgeAge {
                 tick: k,
                 from: 0,
                 to: me,
-                age: age(used),
+                age,
             }));
         }
         for ((j, sub), slot) in neighbours.iter_mut().zip(inputs.iter_mut()) {
@@ -382,14 +386,16 @@ pub fn run<const N: usize>(
                     used = Some(v.tick);
                 }
             }
+            let age = age(used);
+            stale |= u64::from(age) > system.stale_input_ticks;
             writer.tx.try_send(ChildRecord::Edge(EdgeAge {
                 tick: k,
                 from: *j,
                 to: me,
-                age: age(used),
+                age,
             }));
         }
-        let (c, st, o) = task.step(&m, lead.as_ref(), &inputs);
+        let (c, st, o) = task.step(&m, lead.as_ref(), &inputs, !stale);
         cmd.publish(&c.sent_now()).map_err(e)?;
         state.publish(&st.sent_now()).map_err(e)?;
         let snap = EstimatorSnapshot::capture(k, me, task.controller().estimator().state());
@@ -400,6 +406,7 @@ pub fn run<const N: usize>(
             tau_c: pack(&o.tau_c),
             theta: pack(&o.theta),
             e_a: pack(&o.e_a),
+            frozen: stale,
         }));
         out.computed += 1;
     }

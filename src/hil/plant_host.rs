@@ -3,10 +3,12 @@
 //! drift from `[hil]` and the fault plan). It never waits for a controller:
 //! at the start of its tick j it reads the newest command of each arm,
 //! publishes the (quantised, noisy) sample at s_j, and holds the command over
-//! [s_j, s_{j+1}) through the actuator's slew and torque limits. A command
+//! [s_j, s_{j+1}) through the plant's safety layer ([`crate::safety`]: the
+//! actuator's slew and torque limits, and the watchdog that puts an arm into
+//! a damped, gravity-compensated hold after `watchdog_ms` without a fresh
+//! command), the same as every plant of `sim` and `run`. A command
 //! answering sample j−1 is on time; an older one is late and counted by age;
-//! none is missing. The watchdog puts an arm into a damped, gravity-
-//! compensated hold after `watchdog_ms` without a fresh command.
+//! none is missing.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -15,7 +17,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use armada_plant::math::{MAX_DOF, Vector};
+use armada_plant::math::MAX_DOF;
 use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
 use armada_runtime::bus::{Checked, Expect, Publish};
 use armada_runtime::{Executor, MonotonicClock, RunLimit};
@@ -23,9 +25,10 @@ use serde::Serialize;
 
 use super::child::{ChildRecord, Link, Writer};
 use super::fault::FaultPlan;
-use super::hardware::{Actuator, Sensor, Watchdog, WatchdogEvent, safe_stop_torque};
-use crate::messages::{Command, Measurement, pack, unpack};
+use super::hardware::Sensor;
+use crate::messages::{Command, Measurement, pack};
 use crate::record::Record;
+use crate::safety::WatchdogEvent;
 use crate::scenario::Scenario;
 use crate::system::{PlantTask, System};
 
@@ -74,9 +77,6 @@ pub struct PlantHostOutcome {
 struct Arm<const N: usize> {
     task: PlantTask<N>,
     sensor: Sensor<N>,
-    actuator: Actuator<N>,
-    watchdog: Watchdog,
-    damping: Vector<N>,
     out: IpcPublisher<Measurement>,
     cmd: Checked<Command, IpcSubscriber<Command>>,
     held: Command,
@@ -106,7 +106,6 @@ pub fn run<const N: usize>(
     let system = System::<N>::new(s).map_err(|e| e.to_string())?;
     let spec = &s.hil;
     let dof = N as u32;
-    let damping = spec.damping_vector::<N>().map_err(|e| e.to_string())?;
     let mut arms = Vec::new();
     for task in &system.plants {
         let i = task.id;
@@ -118,9 +117,6 @@ pub fn run<const N: usize>(
         arms.push(Arm {
             task: task.clone(),
             sensor: Sensor::new(spec, i),
-            actuator: Actuator::from_spec(spec).map_err(|e| e.to_string())?,
-            watchdog: Watchdog::new(spec.watchdog_ticks(s.period), spec.resume),
-            damping,
             out: bus
                 .publisher(&format!("plant/{i}/measurement"))
                 .map_err(|e| e.to_string())?,
@@ -222,45 +218,44 @@ pub fn run<const N: usize>(
                     live[1].fetch_add(1, Ordering::Relaxed);
                 }
             }
-            if let Some(ev) = a.watchdog.observe(j, fresh.is_some())
-                && out.events.len() < MAX_EVENTS
-            {
-                let event = match ev {
-                    WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
-                    WatchdogEvent::Resumed { .. } => "watchdog resumed: commands fresh again",
-                };
-                out.events.push(PlantEvent {
-                    tick: j,
-                    plant: a.task.id,
-                    event: event.into(),
-                });
-            }
-            let wanted = if a.watchdog.safe_stop() {
-                a.stats.safe_stop_ticks += 1;
-                live[2].fetch_add(1, Ordering::Relaxed);
-                safe_stop_torque(a.task.arm().model(), &state.q, &state.dq, &a.damping)
-            } else {
-                unpack::<N>(&a.held.tau)
-            };
-            let tau = a.actuator.limit(&wanted, s.period);
-            let command = Command {
-                tau: pack(&tau),
-                ..a.held
-            };
-            match a.task.apply(j, &command) {
+            match a.task.apply(j, fresh.is_some(), &a.held) {
                 Ok(applied) => {
+                    if let Some(ev) = applied.event
+                        && out.events.len() < MAX_EVENTS
+                    {
+                        let event = match ev {
+                            WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
+                            WatchdogEvent::Resumed { .. } => {
+                                "watchdog resumed: commands fresh again"
+                            }
+                        };
+                        out.events.push(PlantEvent {
+                            tick: j,
+                            plant: a.task.id,
+                            event: event.into(),
+                        });
+                    }
+                    if applied.flags.safe_stop() {
+                        a.stats.safe_stop_ticks += 1;
+                        live[2].fetch_add(1, Ordering::Relaxed);
+                    }
                     writer.tx.try_send(ChildRecord::Row(Record::Plant {
                         tick: j,
                         arm: a.task.id,
                         q: truth.q,
                         dq: truth.dq,
-                        tau: pack(&applied),
+                        tau: pack(&applied.tau),
+                        flags: applied.flags,
                     }));
                 }
                 Err(e) => {
                     failure = Some(e.to_string());
                     return ControlFlow::Break(());
                 }
+            }
+            if let Err(e) = a.task.check_safe_stop(j) {
+                failure = Some(e.to_string());
+                return ControlFlow::Break(());
             }
         }
         ctx.end(me);

@@ -478,6 +478,7 @@ fn merge(
             tau_c: [0.0; armada_plant::math::MAX_DOF],
             theta: [f64::NAN; armada_plant::math::MAX_DOF],
             e_a: [f64::NAN; armada_plant::math::MAX_DOF],
+            frozen: false,
         };
         for k in 0..ticks {
             if let Some(r) = agent_rows.get(&(a, k)) {

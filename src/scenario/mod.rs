@@ -14,6 +14,7 @@ use armada_agents::estimator::Discretisation;
 use armada_agents::{ExchangePolicy, Graph, SignMode};
 
 pub use crate::hil::hardware::HilSpec;
+pub use crate::safety::SafetySpec;
 pub(crate) use generate::SplitMix64;
 pub use raw::RawScenario;
 
@@ -45,8 +46,6 @@ pub struct ArmSpec {
     pub com: Vec<f64>,
     pub inertia: Vec<f64>,
     pub gravity: f64,
-    /// Actuator torque limit per joint (N·m), applied by the plant.
-    pub torque_limit: Option<Vec<f64>>,
     /// Viscous joint damping (N·m·s/rad).
     pub damping: Vec<f64>,
 }
@@ -121,6 +120,8 @@ pub struct Scenario {
     pub agents: Vec<AgentSpec>,
     /// Hardware-in-the-loop rehearsal settings (`[hil]`, all defaulted).
     pub hil: HilSpec,
+    /// The plant's safety layer (`[safety]`, all defaulted).
+    pub safety: SafetySpec,
 }
 
 impl Scenario {

@@ -36,6 +36,9 @@ pub struct RawScenario {
     /// Hardware-in-the-loop rehearsal settings; every field optional.
     #[serde(default)]
     pub hil: RawHil,
+    /// The plant's safety layer; every field optional.
+    #[serde(default)]
+    pub safety: RawSafety,
 }
 
 fn default_exchange() -> String {
@@ -55,7 +58,6 @@ pub struct RawArm {
     pub com: Vec<f64>,
     pub inertia: Vec<f64>,
     pub gravity: f64,
-    pub torque_limit: Option<PerJoint>,
     pub damping: Option<PerJoint>,
 }
 
@@ -144,20 +146,32 @@ pub struct RawAgent {
 }
 
 /// The optional `[hil]` table (defaults in [`crate::hil::hardware::HilSpec`]).
+/// Other keys are collected in `other` and refused by validation.
 #[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
 pub struct RawHil {
     pub clock_offset_ms: Option<f64>,
     pub drift_ppm: Option<f64>,
-    pub watchdog_ms: Option<f64>,
-    pub resume: Option<String>,
-    pub resume_after: Option<u32>,
-    pub safe_stop_damping: Option<PerJoint>,
     pub encoder_counts: Option<u64>,
     pub position_noise: Option<f64>,
     pub velocity_noise: Option<f64>,
     pub noise_seed: Option<u64>,
+    /// Any other key (a `[safety]` key written here, a typo): refused.
+    #[serde(flatten)]
+    pub other: std::collections::BTreeMap<String, toml::Value>,
+}
+
+/// The optional `[safety]` table (defaults in [`crate::safety::SafetySpec`]).
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RawSafety {
+    pub watchdog_ms: Option<f64>,
+    pub resume: Option<String>,
+    pub resume_after: Option<u32>,
+    pub safe_stop_damping: Option<PerJoint>,
+    pub torque_limit: Option<PerJoint>,
     pub slew_rate: Option<PerJoint>,
+    pub max_safe_stop_ms: Option<f64>,
+    pub stale_input_ticks: Option<u64>,
 }
 
 impl RawGains {

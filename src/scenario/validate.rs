@@ -6,11 +6,12 @@ use armada_agents::{ExchangePolicy, Graph, SignMode};
 use armada_plant::math::MAX_DOF;
 
 use super::generate::{SplitMix64, topology};
-use super::raw::{PerJoint, RawEstimator, RawGains, RawHil, RawScenario};
+use super::raw::{PerJoint, RawEstimator, RawGains, RawHil, RawSafety, RawScenario};
 use super::{
     AgentSpec, ArmSpec, EstimatorSpec, GainSpec, LeaderSpec, Scenario, ScenarioError, SineSpec,
 };
-use crate::hil::hardware::{HilSpec, ResumePolicy};
+use crate::hil::hardware::HilSpec;
+use crate::safety::{ResumePolicy, SafetySpec};
 
 type Result<T> = std::result::Result<T, ScenarioError>;
 
@@ -132,11 +133,6 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
         com,
         inertia: joints("arm.inertia", &a.inertia, dof, non_negative)?,
         gravity: non_negative("arm.gravity", a.gravity)?,
-        torque_limit: a
-            .torque_limit
-            .as_ref()
-            .map(|t| per_joint("arm.torque_limit", t, dof, positive))
-            .transpose()?,
         damping: match &a.damping {
             Some(d) => per_joint("arm.damping", d, dof, non_negative)?,
             None => vec![0.0; dof],
@@ -251,7 +247,8 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
         }
     };
 
-    let hil = hil(&raw.hil, dof)?;
+    let hil = hil(&raw.hil)?;
+    let safety = safety(&raw.safety, dof)?;
 
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "unnamed".into()),
@@ -266,12 +263,48 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
         graph,
         agents,
         hil,
+        safety,
     })
 }
 
+/// Keys of the `[hil]` table.
+const HIL_KEYS: [&str; 6] = [
+    "clock_offset_ms",
+    "drift_ppm",
+    "encoder_counts",
+    "position_noise",
+    "velocity_noise",
+    "noise_seed",
+];
+
+/// Keys of the `[safety]` table that a `[hil]` table may still carry.
+const SAFETY_IN_HIL: [&str; 5] = [
+    "watchdog_ms",
+    "resume",
+    "resume_after",
+    "safe_stop_damping",
+    "slew_rate",
+];
+
 /// The `[hil]` table; an absent field takes its [`HilSpec`] default.
-fn hil(h: &RawHil, dof: usize) -> Result<HilSpec> {
-    let d = HilSpec::defaults(dof);
+fn hil(h: &RawHil) -> Result<HilSpec> {
+    if let Some(key) = h.other.keys().next() {
+        if SAFETY_IN_HIL.contains(&key.as_str()) {
+            return err(
+                format!("hil.{key}"),
+                format!(
+                    "belongs to the [safety] table (`safety.{key}`): the safety layer \
+                     applies to the plants of every mode"
+                ),
+            );
+        }
+        let expected: Vec<String> = HIL_KEYS.iter().map(|k| format!("`{k}`")).collect();
+        return Err(ScenarioError::Parse(format!(
+            "unknown field `{key}` in [hil], expected one of {}",
+            expected.join(", ")
+        )));
+    }
+    let d = HilSpec::defaults();
     let clock_offset_ms = match h.clock_offset_ms {
         Some(v) => non_negative("hil.clock_offset_ms", v)?,
         None => d.clock_offset_ms,
@@ -285,32 +318,6 @@ fn hil(h: &RawHil, dof: usize) -> Result<HilSpec> {
             );
         }
         None => d.drift_ppm,
-    };
-    let watchdog_ms = match h.watchdog_ms {
-        Some(v) => positive("hil.watchdog_ms", v)?,
-        None => d.watchdog_ms,
-    };
-    let resume = match (h.resume.as_deref(), h.resume_after) {
-        (Some("latch"), None) => ResumePolicy::Latch,
-        (Some("latch"), Some(_)) => {
-            return err(
-                "hil.resume_after",
-                "is only meaningful with hil.resume = \"fresh\"",
-            );
-        }
-        (None | Some("fresh"), Some(0)) => return err("hil.resume_after", "must be >= 1, got 0"),
-        (None | Some("fresh"), Some(n)) => ResumePolicy::Fresh(n),
-        (None | Some("fresh"), None) => d.resume,
-        (Some(other), _) => {
-            return err(
-                "hil.resume",
-                format!("must be \"latch\" or \"fresh\", got {other:?}"),
-            );
-        }
-    };
-    let safe_stop_damping = match &h.safe_stop_damping {
-        Some(v) => per_joint("hil.safe_stop_damping", v, dof, positive)?,
-        None => d.safe_stop_damping,
     };
     let encoder_counts = match h.encoder_counts {
         Some(0) => {
@@ -328,18 +335,66 @@ fn hil(h: &RawHil, dof: usize) -> Result<HilSpec> {
     Ok(HilSpec {
         clock_offset_ms,
         drift_ppm,
-        watchdog_ms,
-        resume,
-        safe_stop_damping,
         encoder_counts,
         position_noise: noise("hil.position_noise", h.position_noise, d.position_noise)?,
         velocity_noise: noise("hil.velocity_noise", h.velocity_noise, d.velocity_noise)?,
         noise_seed: h.noise_seed.unwrap_or(d.noise_seed),
-        slew_rate: h
-            .slew_rate
-            .as_ref()
-            .map(|v| per_joint("hil.slew_rate", v, dof, positive))
-            .transpose()?,
+    })
+}
+
+/// The `[safety]` table; an absent field takes its [`SafetySpec`] default.
+fn safety(r: &RawSafety, dof: usize) -> Result<SafetySpec> {
+    let d = SafetySpec::defaults(dof);
+    let watchdog_ms = match r.watchdog_ms {
+        Some(v) => positive("safety.watchdog_ms", v)?,
+        None => d.watchdog_ms,
+    };
+    let resume = match (r.resume.as_deref(), r.resume_after) {
+        (Some("latch"), None) => ResumePolicy::Latch,
+        (Some("latch"), Some(_)) => {
+            return err(
+                "safety.resume_after",
+                "is only meaningful with safety.resume = \"fresh\"",
+            );
+        }
+        (None | Some("fresh"), Some(0)) => {
+            return err("safety.resume_after", "must be >= 1, got 0");
+        }
+        (None | Some("fresh"), Some(n)) => ResumePolicy::Fresh(n),
+        (None | Some("fresh"), None) => d.resume,
+        (Some(other), _) => {
+            return err(
+                "safety.resume",
+                format!("must be \"latch\" or \"fresh\", got {other:?}"),
+            );
+        }
+    };
+    let joints = |field: &str, v: &Option<PerJoint>| {
+        v.as_ref()
+            .map(|v| per_joint(field, v, dof, positive))
+            .transpose()
+    };
+    let safe_stop_damping = match &r.safe_stop_damping {
+        Some(v) => per_joint("safety.safe_stop_damping", v, dof, positive)?,
+        None => d.safe_stop_damping,
+    };
+    let max_safe_stop_ms = match r.max_safe_stop_ms {
+        Some(v) => positive("safety.max_safe_stop_ms", v)?,
+        None => d.max_safe_stop_ms,
+    };
+    let stale_input_ticks = match r.stale_input_ticks {
+        Some(0) => return err("safety.stale_input_ticks", "must be >= 1 tick, got 0"),
+        Some(n) => n,
+        None => d.stale_input_ticks,
+    };
+    Ok(SafetySpec {
+        watchdog_ms,
+        resume,
+        safe_stop_damping,
+        torque_limit: joints("safety.torque_limit", &r.torque_limit)?,
+        slew_rate: joints("safety.slew_rate", &r.slew_rate)?,
+        max_safe_stop_ms,
+        stale_input_ticks,
     })
 }
 
