@@ -4,7 +4,7 @@
 
 mod common;
 
-use armada::scenario::PAPER_TOML;
+use armada::scenario::{PAPER_TOML, Scenario};
 use armada::summary::Summary;
 
 fn assert_tracks_and_identifies(label: &str, s: &Summary) {
@@ -75,4 +75,34 @@ fn paper_sat_r_tracks_identifies_and_keeps_ripple_below_2nm() {
             );
         }
     }
+}
+
+#[test]
+fn the_embedded_safety_limits_never_bind_in_the_paper_example() {
+    // The limits sit above the nominal run's torques and torque steps: the
+    // run with them is the run without them, bit for bit, and the safety
+    // layer counts no saturated, slew-limited or safe-stop tick.
+    let paper = Scenario::paper();
+    let mut free = paper.clone();
+    free.safety.torque_limit = None;
+    free.safety.slew_rate = None;
+    let (limited, unlimited) = (common::run(&paper, true), common::run(&free, true));
+    assert!(!limited.csv.is_empty());
+    assert_eq!(
+        limited.csv, unlimited.csv,
+        "the limits changed the trajectory"
+    );
+    assert_eq!(limited.final_bits, unlimited.final_bits);
+    let safety = limited.summary.safety.as_ref().expect("safety section");
+    for p in &safety.plants {
+        let cut: u64 = p.saturated_ticks.iter().chain(&p.slew_limited_ticks).sum();
+        assert_eq!(
+            (cut, p.safe_stop_ticks, p.refused_commands),
+            (0, 0, 0),
+            "plant {}",
+            p.arm
+        );
+    }
+    assert!(safety.agents.iter().all(|a| a.frozen_ticks == 0));
+    assert!(safety.events.is_empty(), "{:?}", safety.events);
 }

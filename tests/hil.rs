@@ -780,6 +780,7 @@ fn delay_drift_and_leader_loss_show_in_staleness_and_graph_health() {
                 .is_some_and(|k| (2520..3500).contains(&k))),
         "{tl}"
     );
+    assert_adaptation_freezes_on_stale_leader_data(&dir, &s);
     // The plant host ran 200 ppm slow: 5 s of its ticks end about 1 ms late.
     let f = std::fs::read_to_string(dir.join("faults.toml")).expect("faults.toml");
     assert!(f.contains("drift:ppm=200"), "{f}");
@@ -790,4 +791,75 @@ fn delay_drift_and_leader_loss_show_in_staleness_and_graph_health() {
     // is asserted is that it stays bounded, an order of magnitude below the
     // initial errors.
     assert_converges("hil-delay", &s, &Traj::read(&dir), 1e-1);
+}
+
+/// Agent 2 (pinned, no other input) freezes Θ̂ in the first tick of the
+/// leader-loss window whose leader data is older than
+/// `safety.stale_input_ticks`, holds it constant while frozen, and resumes.
+fn assert_adaptation_freezes_on_stale_leader_data(dir: &Path, s: &Value) {
+    let bound = s["safety"]["stale_input_ticks"].as_u64().expect("bound");
+    let edges = std::fs::read(dir.join("hil/agent-2.0.edges")).expect("agent 2 edge ages");
+    let first_stale = edges
+        .chunks_exact(20)
+        .map(|r| {
+            let word = |i: usize, n: usize| {
+                let mut b = [0u8; 8];
+                b[..n].copy_from_slice(&r[i..i + n]);
+                u64::from_le_bytes(b)
+            };
+            (word(0, 8), word(8, 4), word(16, 4))
+        })
+        .find(|&(tick, from, age)| from == 0 && tick >= 2500 && age > bound)
+        .map(|(tick, _, age)| (tick, age))
+        .expect("agent 2 used leader data older than the bound in the window");
+    let events: Vec<&Value> = s["safety"]["events"]
+        .as_array()
+        .expect("events")
+        .iter()
+        .filter(|e| e["task"] == "agent/2")
+        .collect();
+    println!(
+        "[hil-delay] agent 2: leader data {} ticks old at tick {}; {events:?}",
+        first_stale.1, first_stale.0
+    );
+    let at = first_stale.0;
+    let frozen = events
+        .iter()
+        .rfind(|e| e["tick"].as_u64().is_some_and(|k| k <= at))
+        .expect("an adaptation event by the first stale tick");
+    assert!(
+        frozen["event"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("adaptation frozen")),
+        "agent 2 adapting on stale data at tick {at}: {frozen}"
+    );
+    let from = frozen["tick"].as_u64().expect("tick") as usize;
+    let resumed = events
+        .iter()
+        .find(|e| {
+            e["tick"].as_u64().is_some_and(|k| k as usize > from)
+                && e["event"]
+                    .as_str()
+                    .is_some_and(|e| e.starts_with("adaptation resumed"))
+        })
+        .expect("agent 2 resumed adapting");
+    let to = resumed["tick"].as_u64().expect("tick") as usize;
+    let t = Traj::read(dir);
+    let cols = [t.col("theta2_1"), t.col("theta2_2")];
+    for k in from..to {
+        for &c in &cols {
+            assert_eq!(
+                t.rows[k][c].to_bits(),
+                t.rows[from][c].to_bits(),
+                "Θ̂ of agent 2 moved while frozen (tick {k})"
+            );
+        }
+    }
+    let moved = (to..t.rows.len().min(to + 50))
+        .any(|k| cols.iter().any(|&c| t.rows[k][c] != t.rows[from][c]));
+    println!("[hil-delay] agent 2 frozen over ticks {from}..{to}, Θ̂ moves again after: {moved}");
+    assert!(
+        moved,
+        "Θ̂ of agent 2 never moved after resuming at tick {to}"
+    );
 }

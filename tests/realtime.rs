@@ -822,3 +822,158 @@ fn sigterm_during_start_up_ends_the_run_within_1s() {
     println!("[sigterm] iceoryx2 entries in /dev/shm: {before} before, {after} after");
     assert!(after <= before, "{before} -> {after}");
 }
+
+/// Every recorded state of `trajectory.csv` is finite and every applied
+/// torque within `limit[j]` (joint j+1); returns the rows.
+fn assert_finite_and_within(label: &str, traj: &Path, limit: &[f64]) -> Vec<Vec<f64>> {
+    let text = lines(traj);
+    let header: Vec<&str> = text[0].split(',').collect();
+    let mut rows = Vec::with_capacity(text.len());
+    for (k, line) in text[1..].iter().enumerate() {
+        let row: Vec<f64> = line
+            .split(',')
+            .map(|v| v.parse().expect("number"))
+            .collect();
+        for (c, &v) in row.iter().enumerate() {
+            let name = header[c];
+            if name.starts_with('q') || name.starts_with("dq") {
+                assert!(v.is_finite(), "[{label}] tick {k}: {name} = {v}");
+            }
+            if name.starts_with("tau") && !name.starts_with("tauc") {
+                let j: usize = name
+                    .rsplit('_')
+                    .next()
+                    .and_then(|j| j.parse().ok())
+                    .expect("joint");
+                assert!(
+                    v.abs() <= limit[j - 1],
+                    "[{label}] tick {k}: {name} = {v} beyond its limit {}",
+                    limit[j - 1]
+                );
+            }
+        }
+        rows.push(row);
+    }
+    rows
+}
+
+/// Tracking error ‖q_i − q_0‖ of agent `i` in a 2-dof trajectory row.
+fn tracking(row: &[f64], i: usize) -> f64 {
+    let (q0, qi) = ((row[1], row[4]), (row[1 + 6 * i], row[4 + 6 * i]));
+    ((qi.0 - q0.0).powi(2) + (qi.1 - q0.1).powi(2)).sqrt()
+}
+
+#[test]
+fn a_stalled_control_executor_puts_every_plant_in_safe_stop_and_the_run_recovers() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-stall");
+    // Agent 2 computes for 50 ms in tick 2000: the control frame of tick
+    // 2000 and the next ~50 go out late, and no plant has a fresh command.
+    let limits = [200.0, 100.0];
+    for (label, extra) in [("threads", &[][..]), ("processes", &["--processes"][..])] {
+        let out = dir.join(label);
+        let mut args = vec![
+            "run",
+            "--duration",
+            "4",
+            "--inject-overrun",
+            "agent/2@2000:50000",
+        ];
+        args.extend_from_slice(extra);
+        let s = run(&args, &out);
+        report(&format!("stall {label}"), &s);
+        let events = s["safety"]["events"].as_array().expect("events");
+        let watchdog = s["safety"]["watchdog_ms"].as_f64().expect("watchdog_ms") as u64;
+        for plant in 0..=2 {
+            let task = format!("plant/{plant}");
+            let mine: Vec<&Value> = events
+                .iter()
+                .filter(|e| e["task"] == task.as_str())
+                .collect();
+            // In safe stop at 2000 + watchdog: the last change by then is a
+            // stop (one a host stall caused just before counts too).
+            let by = 2000 + watchdog;
+            let last = mine
+                .iter()
+                .rfind(|e| e["tick"].as_u64().is_some_and(|k| k <= by))
+                .unwrap_or_else(|| panic!("[{label}] {task}: no safe stop by tick {by}: {mine:?}"));
+            println!("[stall {label}] {task}: {last}");
+            assert!(
+                last["event"]
+                    .as_str()
+                    .is_some_and(|e| e.starts_with("safe stop:")),
+                "[{label}] {task} not in safe stop at tick {by}: {last}"
+            );
+            // ... and out of it again afterwards.
+            let ended = mine
+                .iter()
+                .find(|e| {
+                    e["tick"].as_u64().is_some_and(|k| k > by)
+                        && e["event"]
+                            .as_str()
+                            .is_some_and(|e| e.starts_with("safe stop ended"))
+                })
+                .unwrap_or_else(|| panic!("[{label}] {task} never resumed: {mine:?}"));
+            if plant > 0 {
+                let rows = assert_finite_and_within(label, &out.join("trajectory.csv"), &limits);
+                let from = ended["tick"].as_u64().expect("tick") as usize;
+                let back = rows[from..].iter().position(|r| tracking(r, plant) < 1e-2);
+                println!(
+                    "[stall {label}] agent {plant}: back within 1e-2 rad {back:?} ticks after the stop"
+                );
+                assert!(
+                    back.is_some(),
+                    "[{label}] agent {plant} never tracked again"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn per_agent_chain32_that_cannot_keep_up_stays_bounded() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-chain32");
+    let file = scenario_file(
+        &dir,
+        "chain32",
+        "chain8",
+        &[
+            ("agents = 8", "agents = 32"),
+            ("name = \"chain8\"", "name = \"chain32\""),
+        ],
+    );
+    let out = dir.join("run");
+    // 32 agent processes at ~15–25 µs a hop cannot fit 1 ms on 2 cores
+    // (`armada check` says so; --force runs it anyway).
+    let started = Instant::now();
+    let o = Command::new(common::armada_bin())
+        .args(["run", &file, "--processes", "--placement", "per-agent"])
+        .args(["--duration", "5", "--force", "-q", "--out"])
+        .arg(&out)
+        .output()
+        .expect("spawn armada");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    println!(
+        "[chain32] {} in {:?}\n{stderr}",
+        o.status,
+        started.elapsed()
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    if !o.status.success() {
+        let line = stderr
+            .lines()
+            .find(|l| l.starts_with("armada: error:"))
+            .unwrap_or_else(|| panic!("no error line: {stderr}"));
+        assert!(
+            line.contains("in safe stop for") && line.contains("max_safe_stop_ms"),
+            "ended for another reason: {line}"
+        );
+    }
+    let rows = assert_finite_and_within("chain32", &out.join("trajectory.csv"), &[400.0, 350.0]);
+    println!(
+        "[chain32] {} rows, every state finite, every torque within its limit",
+        rows.len()
+    );
+    assert!(rows.len() > 1000, "{} rows", rows.len());
+}
