@@ -40,9 +40,26 @@ pub enum Command {
     Check(CheckArgs),
     /// Plots and tables from a run directory.
     Report(ReportArgs),
+    /// A long real-time run (`run` for N ticks), optionally under a bounded
+    /// CPU load on every core that it starts and stops itself.
+    Soak(SoakArgs),
 }
 
 #[derive(Debug, Args)]
+pub struct SoakArgs {
+    /// The run: scenario, mode, placement and output, as for `run`.
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Ticks to run.
+    #[arg(long, value_name = "N")]
+    pub ticks: u64,
+    /// Load every core with a SCHED_OTHER thread streaming 32 MiB while the
+    /// run lasts (bounded: it stops by itself 60 s after the planned end).
+    #[arg(long)]
+    pub load: bool,
+}
+
+#[derive(Debug, Clone, Args)]
 pub struct ScenarioArg {
     /// Scenario TOML file (default: the embedded paper scenario).
     pub scenario: Option<PathBuf>,
@@ -60,7 +77,7 @@ pub struct SimArgs {
 }
 
 /// Where a run's files go and what is printed.
-#[derive(Debug, Args)]
+#[derive(Debug, Clone, Args)]
 pub struct OutputArgs {
     /// Output directory (default: out/<scenario>-<command>).
     #[arg(long, value_name = "DIR")]
@@ -92,7 +109,7 @@ pub struct CheckArgs {
     pub processes: bool,
 }
 
-#[derive(Debug, Args)]
+#[derive(Debug, Clone, Args)]
 pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArg,

@@ -28,6 +28,7 @@ fn main() -> ExitCode {
         Command::HilChild(a) => command::hil::child(a),
         Command::Check(a) => command::check::run(a),
         Command::Report(a) => command::report::run(a),
+        Command::Soak(a) => command::soak::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

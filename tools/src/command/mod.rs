@@ -5,6 +5,7 @@ pub mod hil;
 pub mod report;
 pub mod run;
 pub mod sim;
+pub mod soak;
 pub mod task;
 
 use std::path::Path;
