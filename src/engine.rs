@@ -32,7 +32,9 @@ use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 
 use crate::messages::{Command, NeighbourState, Slot, pack};
 use crate::realtime::placement::TaskRef;
+use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
 use crate::record::{Record, TaskName};
+use crate::replay::Feed;
 use crate::system::{AgentTask, PlantError, PlantTask, System};
 use crate::topology::{ExecutorId, FrameId, Port, Topology};
 
@@ -332,6 +334,7 @@ enum Role<const N: usize> {
 /// A controller (leader or agent) of this executor.
 struct ControlJob<const N: usize> {
     role: Role<N>,
+    name: TaskName,
     monitor: TaskId,
     slot: usize,
     /// Its plant's sample.
@@ -378,6 +381,8 @@ pub struct Frames<const N: usize> {
     pub(crate) table: Table,
     /// Monitor names, typed, by monitor id.
     pub(crate) names: Vec<TaskName>,
+    /// The recorded data flow this executor follows (a replay), if any.
+    replay: Option<Feed>,
 }
 
 impl<const N: usize> std::fmt::Debug for Frames<N> {
@@ -392,6 +397,22 @@ impl<const N: usize> std::fmt::Debug for Frames<N> {
 }
 
 impl<const N: usize> Frames<N> {
+    /// Follows the recorded data flow `feed` instead of the arrivals (a
+    /// replay, on one executor that holds every task).
+    pub fn follow(&mut self, feed: Feed) {
+        self.replay = Some(feed);
+    }
+
+    /// The replay's feed, if following one.
+    pub fn feed_mut(&mut self) -> Option<&mut Feed> {
+        self.replay.as_mut()
+    }
+
+    /// The number of control slots (tasks computing a control output).
+    pub fn control_slots(&self) -> usize {
+        self.controls.len()
+    }
+
     /// Puts the tasks' state back into `system` (after a lockstep run).
     pub fn restore_into(self, system: &mut System<N>) {
         for p in self.plants {
@@ -543,6 +564,7 @@ pub fn build<const N: usize>(
         controls.push(ControlJob {
             inputs: vec![NeighbourState::default(); neighbours.len()],
             role,
+            name,
             monitor,
             slot,
             meas,
@@ -603,6 +625,7 @@ pub fn build<const N: usize>(
         upstream,
         table: w.table,
         names,
+        replay: None,
     })
 }
 
@@ -624,6 +647,55 @@ struct Got {
     fresh: bool,
     /// When it was sent (0 for a local slot).
     sent_ns: u64,
+}
+
+/// A controller's [`Record::Flow`]s of one tick, filled input by input
+/// (several records when it has more than [`FLOW_AGES`] inputs).
+struct FlowOut {
+    tick: u64,
+    task: TaskName,
+    computed: bool,
+    offset: u16,
+    n: u16,
+    ages: [u16; FLOW_AGES],
+}
+
+impl FlowOut {
+    fn new(tick: u64, task: TaskName, computed: bool) -> Self {
+        Self {
+            tick,
+            task,
+            computed,
+            offset: 0,
+            n: 0,
+            ages: [0; FLOW_AGES],
+        }
+    }
+
+    fn push(&mut self, age: u16, records: &impl Sink) {
+        if usize::from(self.n) == FLOW_AGES {
+            self.send(records);
+        }
+        self.ages[usize::from(self.n)] = age;
+        self.n += 1;
+    }
+
+    fn send(&mut self, records: &impl Sink) {
+        records.record(Record::Flow {
+            tick: self.tick,
+            task: self.task,
+            computed: self.computed,
+            offset: self.offset,
+            n: self.n,
+            ages: self.ages,
+        });
+        self.offset += self.n;
+        self.n = 0;
+    }
+
+    fn finish(mut self, records: &impl Sink) {
+        self.send(records);
+    }
 }
 
 /// Where an executor's records go: the telemetry queue to the writer
@@ -671,6 +743,16 @@ impl<const N: usize> Frames<N> {
                 let h = &self.table.held[held];
                 h.good.then_some(&h.slot)
             }
+        }
+    }
+
+    /// The value input `n` of controller `c` uses in frame `k` when it asks
+    /// for tick `nt`: [`Frames::value`], or in a replay the output of the
+    /// tick the recording names.
+    fn input(&mut self, c: usize, n: usize, src: Src, k: u64, nt: u64) -> Option<Slot> {
+        match (self.replay.as_mut(), src) {
+            (Some(f), Src::Control(i)) => f.input(k, self.controls[c].name, n, i, nt),
+            _ => self.value(src, k, nt).copied(),
         }
     }
 
@@ -767,8 +849,14 @@ impl<const N: usize> Frames<N> {
                 Role::Leader => 0,
                 Role::Agent(ref a) => a.id,
             };
+            let name = self.controls[c].name;
+            let computed = match self.replay.as_mut() {
+                Some(f) => f.computed(k, name),
+                None => m.fresh,
+            };
             let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
-            let Some(sample) = sample.filter(|_| m.fresh) else {
+            let Some(sample) = sample.filter(|_| computed) else {
+                FlowOut::new(k, name, false).finish(t.records);
                 // No sample: no output this tick (the plant holds the last
                 // command). Its producer explains that, unless this thread
                 // itself lost the CPU while it waited: that stall is the
@@ -798,25 +886,37 @@ impl<const N: usize> Frames<N> {
                 );
                 ctx.note_stall(monitor, t.gc.stalled() + lag);
                 self.computed.push((monitor, computing_from));
+                FlowOut::new(k, name, true).finish(t.records);
+                if let Some(f) = self.replay.as_mut() {
+                    f.keep(slot, &self.control[slot]);
+                }
                 continue;
             }
             let need = NeighbourSample::<N>::needed_tick(self.exchange, k);
             let mut fresh = true;
             // An input older than the bound (or never received) freezes adaptation.
             let bound = system.stale_input_ticks;
-            let too_old =
-                |v: Option<&Slot>, nt: u64| v.is_none_or(|s| nt.saturating_sub(s.tick) > bound);
+            let mut flow = FlowOut::new(k, name, true);
             let mut stale = false;
+            let mut used = |v: &Option<Slot>, nt: u64| {
+                let age = v.map_or(AGE_NEVER, |s| {
+                    nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
+                });
+                stale |= age == AGE_NEVER || u64::from(age) > bound;
+                flow.push(age, t.records);
+            };
             let mut leader = None;
+            let mut input = 0;
             if let (Some((src, edge)), Some(nt)) = (self.controls[c].leader, need) {
                 let g = self.fetch(src, edge, k, nt, until, t.gc)?;
                 fresh &= g.fresh;
                 if nt == k && g.fresh {
                     lag = lag.max(seen_late(g.sent_ns, looked_from));
                 }
-                let v = self.value(src, k, nt);
-                stale |= too_old(v, nt);
-                leader = v.map(Slot::leader_state);
+                let v = self.input(c, input, src, k, nt);
+                input += 1;
+                used(&v, nt);
+                leader = v.as_ref().map(Slot::leader_state);
             }
             if let Some(nt) = need {
                 for n in 0..self.controls[c].neighbours.len() {
@@ -826,8 +926,9 @@ impl<const N: usize> Frames<N> {
                     if nt == k && g.fresh {
                         lag = lag.max(seen_late(g.sent_ns, looked_from));
                     }
-                    let v = self.value(src, k, nt);
-                    stale |= too_old(v, nt);
+                    let v = self.input(c, input, src, k, nt);
+                    input += 1;
+                    used(&v, nt);
                     let state = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff));
                     if let Some(state) = state {
                         self.controls[c].inputs[n] = state;
@@ -848,6 +949,7 @@ impl<const N: usize> Frames<N> {
             if let Some(inj) = &t.inject {
                 inj.apply(TaskRef::Agent(me), k, t.gc);
             }
+            flow.finish(t.records);
             self.control[slot] = Slot::control(
                 TaskRef::Agent(me).code(),
                 k,
@@ -857,6 +959,9 @@ impl<const N: usize> Frames<N> {
                 &state.tau_c,
                 &command.tau,
             );
+            if let Some(f) = self.replay.as_mut() {
+                f.keep(slot, &self.control[slot]);
+            }
             // Stalls while waiting count only if the inputs came (else the
             // producer decides); stalls computing always count.
             let stalled = t.gc.stalled();
@@ -907,6 +1012,24 @@ impl<const N: usize> Frames<N> {
         gc: &GapClock<'_, impl Clock>,
     ) -> Result<Arrival, BusError> {
         let sender = self.plants[p].sender;
+        if let Some(f) = self.replay.as_mut() {
+            let arm = self.plants[p].task.id;
+            if !f.plant_fresh(k, arm) {
+                return Ok(Arrival::Absent);
+            }
+            return Ok(match self.plants[p].command {
+                Src::Control(i) if self.control[i].dof != 0 && self.control[i].tick == k => {
+                    Arrival::In(self.control[i].command(sender), phase_start)
+                }
+                _ => {
+                    f.inconsistent(format!(
+                        "dataflow.bin: plant/{arm}'s command of tick {k} came, but its \
+                         controller did not compute it in the replay"
+                    ));
+                    Arrival::Absent
+                }
+            });
+        }
         match self.plants[p].command {
             Src::Control(i) => {
                 let s = self.control[i];

@@ -9,12 +9,14 @@
 
 pub mod admission;
 pub mod check;
+pub mod dataflow;
 pub mod engine;
 pub mod hil;
 pub mod messages;
 pub mod output;
 pub mod realtime;
 pub mod record;
+pub mod replay;
 pub mod safety;
 pub mod scenario;
 pub mod sim;

@@ -36,6 +36,19 @@ pub fn trajectory_writer(dir: &Path) -> Result<Box<dyn Write + Send>, OutputErro
     Ok(Box::new(BufWriter::with_capacity(1 << 20, f)))
 }
 
+/// Writes `dir/scenario.toml`: the scenario a run ran (what a replay reads).
+pub fn write_scenario(dir: &Path, text: &str) -> Result<(), OutputError> {
+    let path = dir.join("scenario.toml");
+    fs::write(&path, text).map_err(OutputError::at(&path))
+}
+
+/// Opens `dir/dataflow.bin` for writing (what a replay follows).
+pub fn dataflow_writer(dir: &Path) -> Result<Box<dyn Write + Send>, OutputError> {
+    let path = dir.join("dataflow.bin");
+    let f = File::create(&path).map_err(OutputError::at(&path))?;
+    Ok(Box::new(f))
+}
+
 /// Writes `dir/summary.json`.
 pub fn write_summary(dir: &Path, summary: &Summary) -> Result<(), OutputError> {
     let path = dir.join("summary.json");

@@ -43,7 +43,30 @@ pub enum Record {
     },
     /// A missed deadline of task `task`.
     Miss { task: TaskName, miss: Miss },
+    /// What controller `task` used in tick `tick`: whether it computed
+    /// (its sample came), and the age in ticks of inputs `offset..offset+n`
+    /// (leader first, then in-neighbours in the controller's order) relative
+    /// to the tick its exchange policy asks for; [`AGE_NEVER`]: none ever
+    /// received. The data flow a replay runs ([`crate::replay`]).
+    Flow {
+        tick: u64,
+        task: TaskName,
+        computed: bool,
+        offset: u16,
+        n: u16,
+        ages: [u16; FLOW_AGES],
+    },
 }
+
+/// Input ages one [`Record::Flow`] carries; a controller with more inputs
+/// sends several.
+pub const FLOW_AGES: usize = 80;
+
+/// The age of an input never received.
+pub const AGE_NEVER: u16 = u16::MAX;
+
+/// The largest age told (older ones are told as this).
+pub const AGE_MAX: u16 = u16::MAX - 1;
 
 /// A task's name as plain data: `plant/<i>`, `sample/<i>`, `leader/0`, `agent/<i>`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -121,7 +144,9 @@ impl std::fmt::Display for TaskName {
 impl Record {
     pub fn tick(&self) -> u64 {
         match self {
-            Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick,
+            Record::Plant { tick, .. } | Record::Agent { tick, .. } | Record::Flow { tick, .. } => {
+                *tick
+            }
             Record::Miss { miss, .. } => miss.tick,
         }
     }
@@ -129,11 +154,23 @@ impl Record {
     /// The same record stamped with another tick.
     pub fn at_tick(mut self, k: u64) -> Self {
         match &mut self {
-            Record::Plant { tick, .. } | Record::Agent { tick, .. } => *tick = k,
+            Record::Plant { tick, .. } | Record::Agent { tick, .. } | Record::Flow { tick, .. } => {
+                *tick = k
+            }
             Record::Miss { miss, .. } => miss.tick = k,
         }
         self
     }
+}
+
+fn role_from(b: u8) -> Option<Role> {
+    Some(match b {
+        0 => Role::Plant,
+        1 => Role::Sample,
+        2 => Role::Leader,
+        3 => Role::Agent,
+        _ => return None,
+    })
 }
 
 /// Size of one encoded [`Record`], bytes: kind, tick, id, three joint
@@ -142,6 +179,8 @@ pub const RECORD_BYTES: usize = 1 + 8 + 4 + 3 * 8 * MAX_DOF + 4;
 
 /// Where a record's flags are encoded.
 const FLAGS_AT: usize = RECORD_BYTES - 4;
+
+const _: () = assert!(19 + 2 * FLOW_AGES <= FLAGS_AT, "a flow record fits");
 
 impl Record {
     /// Fixed-size little-endian encoding (for records shipped from a task process).
@@ -168,6 +207,27 @@ impl Record {
             }
             return b;
         }
+        if let Record::Flow {
+            tick,
+            task,
+            computed,
+            offset,
+            n,
+            ages,
+        } = self
+        {
+            b[0] = 3;
+            b[1..9].copy_from_slice(&tick.to_le_bytes());
+            b[9..13].copy_from_slice(&task.id.to_le_bytes());
+            b[13] = task.role as u8;
+            b[14] = u8::from(*computed);
+            b[15..17].copy_from_slice(&offset.to_le_bytes());
+            b[17..19].copy_from_slice(&n.to_le_bytes());
+            for (i, a) in ages.iter().enumerate() {
+                b[19 + 2 * i..21 + 2 * i].copy_from_slice(&a.to_le_bytes());
+            }
+            return b;
+        }
         let (kind, tick, id, v, flags) = match self {
             Record::Plant {
                 tick,
@@ -185,7 +245,7 @@ impl Record {
                 e_a,
                 frozen,
             } => (1u8, *tick, *agent, [tau_c, theta, e_a], u32::from(*frozen)),
-            Record::Miss { .. } => return b, // encoded above
+            Record::Miss { .. } | Record::Flow { .. } => return b, // encoded above
         };
         b[0] = kind;
         b[FLAGS_AT..].copy_from_slice(&flags.to_le_bytes());
@@ -234,14 +294,20 @@ impl Record {
                 e_a: joints(2),
                 frozen: flags & 1 != 0,
             }),
+            3 => {
+                let role = role_from(b[13])?;
+                let u16_at = |i: usize| u16::from_le_bytes([b[i], b[i + 1]]);
+                Some(Record::Flow {
+                    tick,
+                    task: TaskName { role, id },
+                    computed: b[14] != 0,
+                    offset: u16_at(15),
+                    n: u16_at(17),
+                    ages: std::array::from_fn(|i| u16_at(19 + 2 * i)),
+                })
+            }
             2 => {
-                let role = match b[13] {
-                    0 => Role::Plant,
-                    1 => Role::Sample,
-                    2 => Role::Leader,
-                    3 => Role::Agent,
-                    _ => return None,
-                };
+                let role = role_from(b[13])?;
                 let f = |i: usize| u64_at(14 + 8 * i);
                 let cause = cause_from(f(0))?;
                 Some(Record::Miss {
@@ -303,6 +369,8 @@ pub struct Recorder {
     metrics: Metrics,
     safety: SafetyTally,
     misses: Vec<(TaskName, Miss)>,
+    /// `dataflow.bin`, when recorded.
+    flow: Option<crate::dataflow::FlowWriter>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -332,14 +400,28 @@ impl Recorder {
             metrics: Metrics::new(scenario),
             safety: SafetyTally::new(scenario),
             misses: Vec::new(),
+            flow: None,
         })
+    }
+
+    /// Also writes the data flow (`dataflow.bin`) to `w`.
+    pub fn with_dataflow(mut self, w: Box<dyn Write + Send>) -> io::Result<Self> {
+        self.flow = Some(crate::dataflow::FlowWriter::new(w)?);
+        Ok(self)
     }
 
     /// Adds one record; completed rows are written in tick order.
     pub fn push(&mut self, r: Record) -> io::Result<()> {
-        if let Record::Miss { task, miss } = r {
-            self.misses.push((task, miss));
-            return Ok(());
+        if let Some(f) = self.flow.as_mut() {
+            f.push(&r)?;
+        }
+        match r {
+            Record::Miss { task, miss } => {
+                self.misses.push((task, miss));
+                return Ok(());
+            }
+            Record::Flow { .. } => return Ok(()),
+            _ => {}
         }
         let tick = r.tick();
         if tick < self.next {
@@ -381,7 +463,7 @@ impl Recorder {
                 }
                 row.agents.get_mut(i).map(|s| (s, [tau_c, theta, e_a]))
             }
-            Record::Miss { .. } => None,
+            Record::Miss { .. } | Record::Flow { .. } => None,
         };
         if let Some((slot, v)) = slot
             && slot.replace(v).is_none()
@@ -446,6 +528,9 @@ impl Recorder {
     pub fn finish(mut self, scenario: &Scenario) -> io::Result<Summary> {
         if let Some(out) = self.out.as_mut() {
             out.flush()?;
+        }
+        if let Some(f) = self.flow.as_mut() {
+            f.flush()?;
         }
         let mut summary = self.metrics.summary(scenario, self.next);
         summary.safety = Some(self.safety.summary(scenario));

@@ -105,13 +105,20 @@ fn joint_vector<const N: usize>(field: &str, v: &[f64]) -> Result<Vector<N>, Sce
 
 /// What the safety layer did to one tick's torque, as record flags: bit 0
 /// safe stop, bit 1 + j joint j torque-saturated, bit 1 + MAX_DOF + j joint
-/// j slew-limited, bit 31 the command refused as not finite.
+/// j slew-limited, bit 30 the tick's command came in time, bit 31 the
+/// command refused as not finite.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PlantFlags(pub u32);
 
 impl PlantFlags {
     const SAFE_STOP: u32 = 1;
+    const FRESH: u32 = 1 << 30;
     const REFUSED: u32 = 1 << 31;
+
+    /// The tick's own command came in time (else the last one was held).
+    pub fn fresh(self) -> bool {
+        self.0 & Self::FRESH != 0
+    }
 
     /// The arm was in safe stop over the tick.
     pub fn safe_stop(self) -> bool {
@@ -393,6 +400,9 @@ impl<const N: usize> PlantGuard<N> {
         }
         if !finite {
             flags.0 |= PlantFlags::REFUSED;
+        }
+        if fresh {
+            flags.0 |= PlantFlags::FRESH;
         }
         Guarded { tau, flags, event }
     }

@@ -13,9 +13,11 @@ use std::io;
 
 use armada_runtime::{GapClock, NoStamps, SimClock};
 
+use crate::dataflow::DataFlow;
 use crate::engine::{self, FrameError, Sink, Tick};
 use crate::realtime::placement::Placement;
 use crate::record::{Record, Recorder};
+use crate::replay::Feed;
 use crate::system::{PlantError, System};
 use crate::topology::{ExecutorId, Topology, TopologyError};
 
@@ -30,6 +32,9 @@ pub enum SimError {
     Topology(#[from] TopologyError),
     #[error("frame engine: {0}")]
     Engine(String),
+    /// A replay met a recording it cannot follow.
+    #[error("replay: {0}")]
+    Replay(String),
 }
 
 impl From<FrameError> for SimError {
@@ -68,6 +73,23 @@ impl<const N: usize> System<N> {
         recorder: Option<&mut Recorder>,
         progress: Option<Progress<'_>>,
     ) -> Result<(), SimError> {
+        self.lockstep(ticks, recorder, progress, None)
+    }
+
+    /// Runs the frames a recorded data flow covers in lockstep, following it
+    /// ([`crate::replay`]); records go to `recorder`.
+    pub fn replay(&mut self, flow: DataFlow, recorder: &mut Recorder) -> Result<(), SimError> {
+        let ticks = flow.ticks;
+        self.lockstep(ticks, Some(recorder), None, Some(flow))
+    }
+
+    fn lockstep(
+        &mut self,
+        ticks: u64,
+        recorder: Option<&mut Recorder>,
+        progress: Option<Progress<'_>>,
+        flow: Option<DataFlow>,
+    ) -> Result<(), SimError> {
         let n = self.agents.len() as u32;
         let pinned: Vec<bool> = self.agents.iter().map(|a| a.pinned()).collect();
         let neighbours: Vec<Vec<u32>> = self
@@ -79,6 +101,10 @@ impl<const N: usize> System<N> {
         let placement = Placement::single(n, (1..=n).rev());
         let topo = Topology::from_graph(self.exchange, &pinned, &neighbours, &placement)?;
         let mut frames = engine::build(self, &topo, ExecutorId(0), None)?;
+        if let Some(flow) = flow {
+            let feed = Feed::new(flow, frames.control_slots());
+            frames.follow(feed);
+        }
         let sink = RecorderSink {
             recorder: RefCell::new(recorder),
             error: RefCell::new(None),
@@ -112,6 +138,10 @@ impl<const N: usize> System<N> {
             }
             if let Some(e) = sink.error.borrow_mut().take() {
                 result = Err(e.into());
+                break;
+            }
+            if let Some(why) = frames.feed_mut().and_then(Feed::take_error) {
+                result = Err(SimError::Replay(why));
                 break;
             }
             if let Some(p) = progress.as_mut()

@@ -213,11 +213,13 @@ impl DofVisitor for Threads<'_> {
         let locked = lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("memory locked: {locked}"));
         output::create_dir(&cfg.out)?;
+        output::write_scenario(&cfg.out, &cfg.scenario_toml)?;
         let run_id = new_run_id();
         let ticks = cfg.ticks.unwrap_or(u64::MAX);
         let (tx, rx) = telemetry::<Record>(record_queue_capacity(s.agent_count()));
         let csv = output::trajectory_writer(&cfg.out)?;
-        let recorder = Recorder::new(s, Some(csv))?;
+        let recorder =
+            Recorder::new(s, Some(csv))?.with_dataflow(output::dataflow_writer(&cfg.out)?)?;
         let writer = spawn_recorder(rx, recorder)?;
         let n = cfg.placement.executors.len();
         let ledger_path = core_ledger_path(&cfg.out);

@@ -294,7 +294,8 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         .stop()
         .map_err(|e| RunError::Rt(e.to_string()))?;
     rt_notes.push(format!("host baseline: {}", baseline.granted));
-    let mut recorder = Recorder::new(s, Some(output::trajectory_writer(&cfg.out)?))?;
+    let mut recorder = Recorder::new(s, Some(output::trajectory_writer(&cfg.out)?))?
+        .with_dataflow(output::dataflow_writer(&cfg.out)?)?;
     for e in &cfg.placement.executors {
         let path = gdir.join(format!("{}.records", e.name));
         let Ok(f) = File::open(&path) else { continue };

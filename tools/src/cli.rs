@@ -40,9 +40,21 @@ pub enum Command {
     Check(CheckArgs),
     /// Plots and tables from a run directory.
     Report(ReportArgs),
+    /// Re-run a real-time run offline from its recorded data flow and
+    /// check that its trajectory is reproduced bit for bit.
+    Replay(ReplayArgs),
     /// A long real-time run (`run` for N ticks), optionally under a bounded
     /// CPU load on every core that it starts and stops itself.
     Soak(SoakArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// Run directory of `armada run` (scenario.toml, dataflow.bin, trajectory.csv).
+    pub dir: PathBuf,
+    /// Where the replay's files go (default: DIR/replay).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

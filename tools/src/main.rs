@@ -29,6 +29,7 @@ fn main() -> ExitCode {
         Command::Check(a) => command::check::run(a),
         Command::Report(a) => command::report::run(a),
         Command::Soak(a) => command::soak::run(a),
+        Command::Replay(a) => command::replay::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

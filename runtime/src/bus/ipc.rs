@@ -379,13 +379,52 @@ pub struct CleanupReport {
     pub last_failure: Option<NodeCleanupFailure>,
     /// Nodes that could not be inspected.
     pub inaccessible: u32,
+    /// Empty, never initialised segments a process died creating (removed).
+    pub abandoned_segments: u32,
+}
+
+/// A segment still empty this long after it was created is abandoned: its
+/// creator sizes it within microseconds.
+const ABANDONED_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Removes the empty iceoryx2 segments under `/dev/shm` older than
+/// [`ABANDONED_AFTER`]: a process killed between creating a service's
+/// segment and sizing it leaves one, and iceoryx2 0.10 waits for ever for
+/// such a segment to be sized when it opens it (the dead-node clean-up
+/// does), so one `kill -9` at the wrong moment would hang every later start.
+fn remove_abandoned_segments() -> u32 {
+    let prefix = Config::global_config().global.prefix.to_string();
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in dir.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else {
+            continue;
+        };
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age >= ABANDONED_AFTER);
+        if meta.is_file() && meta.len() == 0 && old && std::fs::remove_file(entry.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process died
 /// (e.g. after `kill -9`), so a new run starts clean. Call at start.
 pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     quiet_iceoryx2_logs();
-    let mut report = CleanupReport::default();
+    let mut report = CleanupReport {
+        abandoned_segments: remove_abandoned_segments(),
+        ..Default::default()
+    };
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,

@@ -2,6 +2,7 @@
 
 pub mod check;
 pub mod hil;
+pub mod replay;
 pub mod report;
 pub mod run;
 pub mod sim;

@@ -1,0 +1,364 @@
+//! Replay: a real-time run re-run on the simulated clock with the data flow
+//! it recorded (`dataflow.bin`): the frame engine with every task in one
+//! executor, as `sim` runs it, where each controller computes exactly in the
+//! ticks it computed in the run, with the inputs of exactly the ticks it
+//! used, and each plant takes a command exactly in the ticks its command
+//! came. Everything else is the same deterministic code, so the replay's
+//! `trajectory.csv` is the run's, bit for bit, misses, held inputs and
+//! safe stops included. A difference means the run did something the
+//! engine does not explain; [`compare`] names the first tick and column.
+
+use std::path::Path;
+
+use crate::dataflow::{ControlTick, DataFlow, FlowError};
+use crate::messages::Slot;
+use crate::record::{AGE_NEVER, TaskName};
+
+/// What the engine follows in a replay: the recorded data flow, and the
+/// history of every controller's outputs that its consumers may ask for.
+#[derive(Debug)]
+pub struct Feed {
+    flow: DataFlow,
+    /// Per control slot, the outputs of the last `depth` ticks (by tick % depth).
+    history: Vec<Vec<Slot>>,
+    depth: u64,
+    /// The first inconsistency met (the replay stops on it).
+    error: Option<String>,
+    no_ages: ControlTick,
+}
+
+impl Feed {
+    /// A feed of `flow` for an executor with `controls` control slots.
+    pub fn new(flow: DataFlow, controls: usize) -> Self {
+        let oldest = flow
+            .controls
+            .values()
+            .flat_map(|c| c.ages.iter().copied())
+            .filter(|&a| a != AGE_NEVER)
+            .max()
+            .unwrap_or(0);
+        let depth = (u64::from(oldest) + 2).next_power_of_two();
+        Self {
+            flow,
+            history: vec![vec![Slot::default(); depth as usize]; controls],
+            depth,
+            error: None,
+            no_ages: ControlTick::default(),
+        }
+    }
+
+    fn fail(&mut self, why: String) {
+        self.error.get_or_insert(why);
+    }
+
+    /// Notes an inconsistency the engine met (the first one is kept).
+    pub fn inconsistent(&mut self, why: String) {
+        self.fail(why);
+    }
+
+    /// The first inconsistency between the recording and the replay, if any.
+    pub fn take_error(&mut self) -> Option<String> {
+        self.error.take()
+    }
+
+    fn tick(&mut self, k: u64, task: TaskName) -> &ControlTick {
+        if !self.flow.controls.contains_key(&(k, task)) {
+            self.fail(format!("dataflow.bin has no entry for {task} in tick {k}"));
+            return &self.no_ages;
+        }
+        &self.flow.controls[&(k, task)]
+    }
+
+    /// Whether controller `task` computed in tick `k`.
+    pub fn computed(&mut self, k: u64, task: TaskName) -> bool {
+        self.tick(k, task).computed
+    }
+
+    /// The value input `n` of controller `task` used in tick `k`, produced
+    /// by control slot `slot`, when it asked for tick `nt`; `None`: never
+    /// received.
+    pub fn input(
+        &mut self,
+        k: u64,
+        task: TaskName,
+        n: usize,
+        slot: usize,
+        nt: u64,
+    ) -> Option<Slot> {
+        let age = match self.tick(k, task).ages.get(n) {
+            Some(&a) => a,
+            None => {
+                self.fail(format!("dataflow.bin: {task} in tick {k} has no input {n}"));
+                return None;
+            }
+        };
+        if age == AGE_NEVER {
+            return None;
+        }
+        let Some(used) = nt.checked_sub(u64::from(age)) else {
+            self.fail(format!(
+                "dataflow.bin: {task} in tick {k}: input {n} of age {age} before tick 0"
+            ));
+            return None;
+        };
+        let s = self.history[slot][(used % self.depth) as usize];
+        if s.tick != used || s.dof == 0 {
+            self.fail(format!(
+                "dataflow.bin: {task} in tick {k} used input {n} of tick {used}, which its \
+                 producer did not compute in the replay"
+            ));
+            return None;
+        }
+        Some(s)
+    }
+
+    /// Keeps control slot `slot`'s output of its tick.
+    pub fn keep(&mut self, slot: usize, s: &Slot) {
+        self.history[slot][(s.tick % self.depth) as usize] = *s;
+    }
+
+    /// Whether plant `arm`'s command of tick `k` came in time.
+    pub fn plant_fresh(&mut self, k: u64, arm: u32) -> bool {
+        match self.flow.plants.get(&(k, arm)) {
+            Some(f) => f.fresh(),
+            None => {
+                self.fail(format!(
+                    "dataflow.bin has no entry for plant/{arm} in tick {k}"
+                ));
+                false
+            }
+        }
+    }
+
+    /// Ticks the recording covers.
+    pub fn ticks(&self) -> u64 {
+        self.flow.ticks
+    }
+}
+
+/// What a replay reproduced.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Reproduced {
+    pub ticks: u64,
+    /// Controller ticks that did not compute (no sample in time).
+    pub not_computed: u64,
+    /// Controller ticks that used an input older than asked for, or none.
+    pub held_inputs: u64,
+    /// Plant ticks without a fresh command.
+    pub held_commands: u64,
+    pub safe_stop_ticks: u64,
+}
+
+impl Reproduced {
+    /// Counts what `flow` holds.
+    pub fn of(flow: &DataFlow) -> Self {
+        let mut r = Reproduced {
+            ticks: flow.ticks,
+            ..Default::default()
+        };
+        for c in flow.controls.values() {
+            r.not_computed += u64::from(!c.computed);
+            r.held_inputs += u64::from(c.computed && c.ages.iter().any(|&a| a != 0));
+        }
+        for f in flow.plants.values() {
+            r.held_commands += u64::from(!f.fresh());
+            r.safe_stop_ticks += u64::from(f.safe_stop());
+        }
+        r
+    }
+}
+
+/// The first difference between two `trajectory.csv` texts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Difference {
+    /// Row index (tick), or `None` for the header.
+    pub tick: Option<u64>,
+    /// Column name (`q1_2`, `tauc2_1`, …) and the task it belongs to.
+    pub column: String,
+    pub task: String,
+    pub run: String,
+    pub replay: String,
+}
+
+impl std::fmt::Display for Difference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.tick {
+            Some(k) => write!(
+                f,
+                "first difference in tick {k}, task {}, column {}: run {} vs replay {}",
+                self.task, self.column, self.run, self.replay
+            ),
+            None => write!(
+                f,
+                "the headers differ: run {} vs replay {}",
+                self.run, self.replay
+            ),
+        }
+    }
+}
+
+/// The task a `trajectory.csv` column belongs to.
+fn column_task(column: &str) -> String {
+    let digits = |s: &str| -> String { s.chars().take_while(char::is_ascii_digit).collect() };
+    for (prefix, role) in [
+        ("tauc", "agent"),
+        ("theta", "agent"),
+        ("eA", "agent"),
+        ("dq", "plant"),
+        ("tau", "plant"),
+        ("q", "plant"),
+    ] {
+        if let Some(rest) = column.strip_prefix(prefix) {
+            let id = digits(rest);
+            if !id.is_empty() {
+                return format!("{role}/{id}");
+            }
+        }
+    }
+    column.to_owned()
+}
+
+/// Compares two `trajectory.csv` texts row by row and column by column.
+pub fn compare(run: &str, replay: &str) -> Option<Difference> {
+    let (mut a, mut b) = (run.lines(), replay.lines());
+    let (ha, hb) = (a.next().unwrap_or(""), b.next().unwrap_or(""));
+    if ha != hb {
+        return Some(Difference {
+            tick: None,
+            column: String::new(),
+            task: String::new(),
+            run: ha.to_owned(),
+            replay: hb.to_owned(),
+        });
+    }
+    let header: Vec<&str> = ha.split(',').collect();
+    let mut k = 0u64;
+    loop {
+        match (a.next(), b.next()) {
+            (None, None) => return None,
+            (ra, rb) => {
+                let (ra, rb) = (ra.unwrap_or(""), rb.unwrap_or(""));
+                if ra != rb {
+                    let (ca, cb): (Vec<&str>, Vec<&str>) =
+                        (ra.split(',').collect(), rb.split(',').collect());
+                    let c = (0..ca.len().max(cb.len()))
+                        .find(|&c| ca.get(c) != cb.get(c))
+                        .unwrap_or(0);
+                    let column = header.get(c).copied().unwrap_or("(row length)").to_owned();
+                    let missing = || "(no row)".to_owned();
+                    return Some(Difference {
+                        tick: Some(k),
+                        task: column_task(&column),
+                        column,
+                        run: ca.get(c).map_or_else(missing, |v| (*v).to_owned()),
+                        replay: cb.get(c).map_or_else(missing, |v| (*v).to_owned()),
+                    });
+                }
+            }
+        }
+        k += 1;
+    }
+}
+
+/// Reads a run directory's `dataflow.bin`.
+pub fn read_flow(dir: &Path) -> Result<DataFlow, FlowError> {
+    let bytes = std::fs::read(dir.join("dataflow.bin"))?;
+    DataFlow::parse(&bytes)
+}
+
+/// Why a replay could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{path}: {source}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    #[error(transparent)]
+    Flow(#[from] FlowError),
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+/// A replay's outcome: what it reproduced and the first difference, if any.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub reproduced: Reproduced,
+    /// `dataflow.bin` bytes per tick of the run.
+    pub flow_bytes_per_tick: f64,
+    pub difference: Option<Difference>,
+}
+
+fn read(path: std::path::PathBuf) -> Result<Vec<u8>, ReplayError> {
+    std::fs::read(&path).map_err(|source| ReplayError::Read { path, source })
+}
+
+struct Replayer<'a> {
+    flow: DataFlow,
+    out: &'a Path,
+}
+
+impl crate::system::DofVisitor for Replayer<'_> {
+    type Output = Result<(), ReplayError>;
+
+    fn visit<const N: usize>(self, s: &crate::scenario::Scenario) -> Self::Output {
+        let mut system = crate::system::System::<N>::new(s)?;
+        let csv = crate::output::trajectory_writer(self.out)?;
+        let mut recorder = crate::record::Recorder::new(s, Some(csv))?;
+        let replayed = system.replay(self.flow, &mut recorder);
+        // The rows replayed so far are kept, whatever stopped the replay.
+        let summary = recorder.finish(s)?;
+        crate::output::write_summary(self.out, &summary)?;
+        replayed?;
+        Ok(())
+    }
+}
+
+/// Replays run directory `run` into `out` (`trajectory.csv`,
+/// `summary.json`) and compares the two trajectories.
+pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
+    let text = read(run.join("scenario.toml"))?;
+    let scenario = crate::scenario::Scenario::from_toml(&String::from_utf8_lossy(&text))?;
+    let bytes = read(run.join("dataflow.bin"))?;
+    let flow = DataFlow::parse(&bytes)?;
+    let reproduced = Reproduced::of(&flow);
+    let flow_bytes_per_tick = bytes.len() as f64 / flow.ticks.max(1) as f64;
+    crate::output::create_dir(out)?;
+    crate::system::with_dof(&scenario, Replayer { flow, out })?;
+    let ran = read(run.join("trajectory.csv"))?;
+    let again = read(out.join("trajectory.csv"))?;
+    Ok(Outcome {
+        reproduced,
+        flow_bytes_per_tick,
+        difference: compare(
+            &String::from_utf8_lossy(&ran),
+            &String::from_utf8_lossy(&again),
+        ),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compare_names_the_first_differing_tick_task_and_column() {
+        let run = "t,q0_1,tau1_2,tauc2_1\n0,1,2,3\n0.001,1,2,3\n";
+        assert_eq!(compare(run, run), None);
+        let d = compare(run, "t,q0_1,tau1_2,tauc2_1\n0,1,2,3\n0.001,1,2.5,3\n").expect("differs");
+        assert_eq!(d.tick, Some(1));
+        assert_eq!((d.column.as_str(), d.task.as_str()), ("tau1_2", "plant/1"));
+        assert_eq!((d.run.as_str(), d.replay.as_str()), ("2", "2.5"));
+        let d = compare(run, "t,q0_1,tau1_2,tauc2_1\n0,1,2,4\n").expect("differs");
+        assert_eq!((d.tick, d.task.as_str()), (Some(0), "agent/2"));
+        // A missing row is a difference too.
+        let d = compare(run, "t,q0_1,tau1_2,tauc2_1\n0,1,2,3\n").expect("differs");
+        assert_eq!((d.tick, d.replay.as_str()), (Some(1), "(no row)"));
+    }
+}
