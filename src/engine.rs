@@ -1080,6 +1080,9 @@ impl<const N: usize> Frames<N> {
         for p in &mut self.plants {
             p.done = false;
         }
+        // A plant that stops the run does so after every plant took its
+        // tick: the tick is recorded whole, whatever order commands came in.
+        let mut failed = None;
         let until = self
             .plants
             .first()
@@ -1112,7 +1115,9 @@ impl<const N: usize> Frames<N> {
                         last = last.max(ctx.now());
                     }
                 }
-                job.apply_and_record(k, matches!(got, Arrival::In(..)), t.records)?;
+                if let Err(e) = job.apply_and_record(k, matches!(got, Arrival::In(..)), t.records) {
+                    failed.get_or_insert(e);
+                }
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -1145,8 +1150,13 @@ impl<const N: usize> Frames<N> {
                 ctx.end(job.monitor);
                 last = ctx.now();
             }
-            job.apply_and_record(k, fresh, t.records)?;
+            if let Err(e) = job.apply_and_record(k, fresh, t.records) {
+                failed.get_or_insert(e);
+            }
         }
-        Ok(last)
+        match failed {
+            Some(e) => Err(e.into()),
+            None => Ok(last),
+        }
     }
 }

@@ -218,6 +218,11 @@ fn column_task(column: &str) -> String {
     column.to_owned()
 }
 
+/// A row's cells; none for a missing row.
+fn cells(row: Option<&str>) -> Vec<&str> {
+    row.map_or_else(Vec::new, |r| r.split(',').collect())
+}
+
 /// Compares two `trajectory.csv` texts row by row and column by column.
 pub fn compare(run: &str, replay: &str) -> Option<Difference> {
     let (mut a, mut b) = (run.lines(), replay.lines());
@@ -237,10 +242,8 @@ pub fn compare(run: &str, replay: &str) -> Option<Difference> {
         match (a.next(), b.next()) {
             (None, None) => return None,
             (ra, rb) => {
-                let (ra, rb) = (ra.unwrap_or(""), rb.unwrap_or(""));
                 if ra != rb {
-                    let (ca, cb): (Vec<&str>, Vec<&str>) =
-                        (ra.split(',').collect(), rb.split(',').collect());
+                    let (ca, cb) = (cells(ra), cells(rb));
                     let c = (0..ca.len().max(cb.len()))
                         .find(|&c| ca.get(c) != cb.get(c))
                         .unwrap_or(0);
@@ -269,10 +272,10 @@ pub fn read_flow(dir: &Path) -> Result<DataFlow, FlowError> {
 /// Why a replay could not be run.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Read {
         path: std::path::PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error(transparent)]
     Scenario(#[from] crate::scenario::ScenarioError),
@@ -292,11 +295,14 @@ pub struct Outcome {
     pub reproduced: Reproduced,
     /// `dataflow.bin` bytes per tick of the run.
     pub flow_bytes_per_tick: f64,
+    /// The plant error the replay ended with, as the run did (a safe stop
+    /// that lasted too long, a diverged arm).
+    pub ended_with: Option<crate::system::PlantError>,
     pub difference: Option<Difference>,
 }
 
 fn read(path: std::path::PathBuf) -> Result<Vec<u8>, ReplayError> {
-    std::fs::read(&path).map_err(|source| ReplayError::Read { path, source })
+    std::fs::read(&path).map_err(|error| ReplayError::Read { path, error })
 }
 
 struct Replayer<'a> {
@@ -305,7 +311,7 @@ struct Replayer<'a> {
 }
 
 impl crate::system::DofVisitor for Replayer<'_> {
-    type Output = Result<(), ReplayError>;
+    type Output = Result<Option<crate::system::PlantError>, ReplayError>;
 
     fn visit<const N: usize>(self, s: &crate::scenario::Scenario) -> Self::Output {
         let mut system = crate::system::System::<N>::new(s)?;
@@ -315,8 +321,11 @@ impl crate::system::DofVisitor for Replayer<'_> {
         // The rows replayed so far are kept, whatever stopped the replay.
         let summary = recorder.finish(s)?;
         crate::output::write_summary(self.out, &summary)?;
-        replayed?;
-        Ok(())
+        match replayed {
+            Ok(()) => Ok(None),
+            Err(crate::sim::SimError::Plant(e)) => Ok(Some(e)),
+            Err(e) => Err(e.into()),
+        }
     }
 }
 
@@ -330,12 +339,13 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     let reproduced = Reproduced::of(&flow);
     let flow_bytes_per_tick = bytes.len() as f64 / flow.ticks.max(1) as f64;
     crate::output::create_dir(out)?;
-    crate::system::with_dof(&scenario, Replayer { flow, out })?;
+    let ended_with = crate::system::with_dof(&scenario, Replayer { flow, out })?;
     let ran = read(run.join("trajectory.csv"))?;
     let again = read(out.join("trajectory.csv"))?;
     Ok(Outcome {
         reproduced,
         flow_bytes_per_tick,
+        ended_with,
         difference: compare(
             &String::from_utf8_lossy(&ran),
             &String::from_utf8_lossy(&again),

@@ -24,10 +24,35 @@ fn machine() -> MutexGuard<'static, ()> {
     MACHINE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Runs `armada <args> --out dir`; the run must succeed and its replay
+/// reproduce it bit for bit.
 fn run(args: &[&str], dir: &Path) -> Value {
     common::armada_ok(args, dir);
+    assert_replays(&args.join(" "), dir);
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary.json parses")
+}
+
+/// `armada replay dir` reproduces the run's whole `trajectory.csv`: every
+/// tick, misses, held inputs and safe stops included. Returns its report.
+fn assert_replays(label: &str, dir: &Path) -> String {
+    let out = Command::new(common::armada_bin())
+        .arg("replay")
+        .arg(dir)
+        .arg("--out")
+        .arg(dir.join("replay"))
+        .output()
+        .expect("spawn armada replay");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    println!("[{label}] {}", stdout.trim_end());
+    assert!(
+        out.status.success() && stdout.contains("identical: trajectory.csv matches"),
+        "[{label}] replay differs from the run: {stdout}{stderr}"
+    );
+    stdout.into_owned()
 }
 
 fn f(v: &Value) -> f64 {
@@ -530,6 +555,13 @@ fn every_mode_fails(label: &str, text: &str, tick_after: &str, check: impl Fn(&s
             .and_then(|t| t.parse().ok())
             .unwrap_or_else(|| panic!("{args:?}: error does not name the tick: {line}"));
         assert!(line.contains("plant 1"), "{args:?}: {line}");
+        if args[0] == "run" {
+            let replay = assert_replays(label, &out_dir);
+            assert!(
+                replay.contains("the replay ends as the run did"),
+                "{replay}"
+            );
+        }
         let rows = lines(&out_dir.join("trajectory.csv"));
         let kept = rows.len() as u64 - 1;
         assert!(
@@ -970,10 +1002,58 @@ fn per_agent_chain32_that_cannot_keep_up_stays_bounded() {
             "ended for another reason: {line}"
         );
     }
+    assert_replays("chain32", &out);
     let rows = assert_finite_and_within("chain32", &out.join("trajectory.csv"), &[400.0, 350.0]);
     println!(
         "[chain32] {} rows, every state finite, every torque within its limit",
         rows.len()
     );
     assert!(rows.len() > 1000, "{} rows", rows.len());
+}
+
+#[test]
+fn replay_names_the_first_tick_task_and_column_of_an_altered_input() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-alter");
+    run(&["run", "--duration", "2"], &dir);
+    // dataflow.bin (src/dataflow.rs): after the 8-byte magic, plant entries
+    // of 17 bytes and controller entries of 19 + 2n bytes. Find agent 1's
+    // first tick from 1000 on in which it computed with its input (agent 2)
+    // fresh, and tell the replay it used agent 2's state of the tick before.
+    let path = dir.join("dataflow.bin");
+    let mut b = std::fs::read(&path).expect("dataflow.bin");
+    let mut at = 8;
+    let altered = loop {
+        assert!(
+            at < b.len(),
+            "agent 1 never computed with a fresh input after tick 1000"
+        );
+        let tick = u64::from_le_bytes(b[at + 1..at + 9].try_into().expect("8 bytes"));
+        if b[at] == 0 {
+            at += 17;
+            continue;
+        }
+        let id = u32::from_le_bytes(b[at + 10..at + 14].try_into().expect("4 bytes"));
+        let n = usize::from(u16::from_le_bytes([b[at + 17], b[at + 18]]));
+        let age = u16::from_le_bytes([b[at + 19], b[at + 20]]);
+        if b[at + 9] == 3 && id == 1 && tick >= 1000 && b[at + 14] == 1 && n == 1 && age == 0 {
+            b[at + 19] = 1;
+            break tick;
+        }
+        at += 19 + 2 * n;
+    };
+    std::fs::write(&path, &b).expect("write dataflow.bin");
+    let out = Command::new(common::armada_bin())
+        .arg("replay")
+        .arg(&dir)
+        .output()
+        .expect("spawn armada replay");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("[alter] agent 1's input of tick {altered} made one tick older: {stderr}");
+    assert!(
+        !out.status.success(),
+        "an altered recording replayed as identical"
+    );
+    let want = format!("first difference in tick {altered}, task plant/1, column tau1_1");
+    assert!(stderr.contains(&want), "wanted {want:?} in {stderr}");
 }

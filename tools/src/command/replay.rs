@@ -23,6 +23,9 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         r.held_commands,
         r.safe_stop_ticks
     );
+    if let Some(e) = &o.ended_with {
+        println!("the replay ends as the run did: {e}");
+    }
     match &o.difference {
         None => {
             println!("identical: trajectory.csv matches the run's bit for bit");
