@@ -115,6 +115,16 @@ impl PlantFlags {
     const FRESH: u32 = 1 << 30;
     const REFUSED: u32 = 1 << 31;
 
+    /// The flags of a tick whose command came in time and passed untouched.
+    pub fn fresh_command() -> Self {
+        Self(Self::FRESH)
+    }
+
+    /// The flags of a tick without a command in time.
+    pub fn no_command() -> Self {
+        Self(0)
+    }
+
     /// The tick's own command came in time (else the last one was held).
     pub fn fresh(self) -> bool {
         self.0 & Self::FRESH != 0
