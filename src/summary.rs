@@ -43,6 +43,10 @@ pub struct Summary {
     /// `armada hil`: commands, staleness, graph health, faults and restarts.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hil: Option<serde_json::Value>,
+    /// Why the run failed, when it did: the summary then covers the ticks
+    /// recorded up to the failure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failed: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -158,6 +162,7 @@ impl Metrics {
                 .collect(),
             deadline: None,
             hil: None,
+            failed: None,
         }
     }
 }

@@ -180,6 +180,11 @@ impl<'a> Follower<'a> {
         }
     }
 
+    /// The plant host's tick due now by the run's clock.
+    fn clock_tick(&self) -> u64 {
+        self.clock.now().saturating_sub(self.offset) / self.period.max(1)
+    }
+
     fn next(
         &mut self,
         meas: &mut Checked<Measurement, IpcSubscriber<Measurement>>,
@@ -205,6 +210,11 @@ impl<'a> Follower<'a> {
                     && r.tick >= want
                 {
                     self.last = Some(r.tick);
+                }
+                // Without samples (the plant host may be gone) the run's
+                // clock says when a STOP applies.
+                if self.link.stopped(self.clock_tick()) {
+                    return Ok(None);
                 }
                 continue;
             };

@@ -9,7 +9,6 @@
 //! compensated hold after `watchdog_ms` without a fresh command.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -161,8 +160,7 @@ pub fn run<const N: usize>(
                     .iter()
                     .map(|x| x.load(Ordering::Relaxed).to_string())
                     .collect();
-                println!("HILSTATUS {}", v.join(" "));
-                let _ = std::io::stdout().flush();
+                crate::realtime::link::tell(format_args!("HILSTATUS {}", v.join(" ")));
             }
         });
     }

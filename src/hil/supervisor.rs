@@ -23,6 +23,7 @@ use super::child::{EDGE_BYTES, EdgeAge, Link, MISSING_AGE, Writer, hil_dir};
 use super::fault::{Fault, FaultPlan};
 use crate::messages::EstimatorSnapshot;
 use crate::output;
+use crate::realtime::link::{ORPHANED_EXIT, complain, tell};
 use crate::realtime::placement::{Placement, TaskRef};
 use crate::realtime::{RunError, current_tick, new_run_id};
 use crate::record::{RECORD_BYTES, Record, Recorder};
@@ -142,21 +143,30 @@ impl DofVisitor for Child_<'_> {
             )
             .and_then(|o| serde_json::to_value(o).map_err(|e| e.to_string()))
         };
-        writer.finish()?;
+        // The records up to here reach their files however this ends.
+        let written = writer.finish();
+        drop(bus);
+        // Every way out below ends the process: the link thread blocks on stdin.
+        if link.orphaned() {
+            complain(format_args!(
+                "armada hil-child {}: the supervisor is gone (its end of the control pipe closed); stopped, records kept",
+                a.role
+            ));
+            std::process::exit(ORPHANED_EXIT);
+        }
+        written?;
         let hdir = hil_dir(&a.dir);
         match result {
             Ok(v) => {
                 let path = hdir.join(format!("{name}.json"));
                 fs::write(&path, v.to_string()).map_err(io_err(&path))?;
-                println!("DONE");
-                let _ = std::io::stdout().flush();
-                // The link thread blocks on stdin: leave now.
+                tell(format_args!("DONE"));
                 std::process::exit(0);
             }
             Err(e) => {
                 let path = hdir.join(format!("{name}.error"));
                 let _ = fs::write(&path, &e);
-                eprintln!("armada hil-child {}: {e}", a.role);
+                complain(format_args!("armada hil-child {}: {e}", a.role));
                 std::process::exit(1);
             }
         }
@@ -173,6 +183,151 @@ struct Proc {
 /// A timeline entry.
 fn event(tick: u64, period: f64, what: &str, detail: Value) -> Value {
     json!({ "tick": tick, "t_s": tick as f64 * period, "event": what, "detail": detail })
+}
+
+/// How often the supervisor looks at its children.
+const POLL: Duration = Duration::from_millis(2);
+
+/// How long children told to stop have to write their files.
+const STOP_GRACE: Duration = Duration::from_millis(500);
+
+/// The children of a rehearsal: how to start one, and what they say.
+struct Children<'a> {
+    cfg: &'a HilConfig,
+    exe: PathBuf,
+    run_id: String,
+    hdir: PathBuf,
+    line_tx: mpsc::Sender<(String, String)>,
+    lines: mpsc::Receiver<(String, String)>,
+    procs: Vec<Proc>,
+    /// The thread that keeps the agents' estimator snapshots, and its stop.
+    keeper: Option<std::thread::JoinHandle<Result<(), String>>>,
+    keeper_stop: Arc<AtomicBool>,
+}
+
+impl Children<'_> {
+    /// Starts `role` (its `generation`, resuming from `restore`).
+    fn spawn(&self, role: &str, generation: u32, restore: Option<&Path>) -> Result<Proc, RunError> {
+        let cfg = self.cfg;
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("hil-child")
+            .arg("--dir")
+            .arg(&cfg.out)
+            .arg("--run-id")
+            .arg(&self.run_id)
+            .arg("--role")
+            .arg(role)
+            .arg("--generation")
+            .arg(generation.to_string())
+            .arg("--ticks")
+            .arg(cfg.ticks.to_string())
+            .arg("--rt")
+            .arg(cfg.rt.to_string())
+            .arg("--cpu")
+            .arg(if role == "plant-host" { "0" } else { "1" });
+        if let Some(r) = restore {
+            cmd.arg("--restore").arg(r);
+        }
+        let (child, stdin) = crate::realtime::link::spawn_child(
+            &mut cmd,
+            role,
+            stem(role, generation),
+            &self.line_tx,
+        )?;
+        Ok(Proc {
+            role: role.to_owned(),
+            generation,
+            child,
+            stdin,
+        })
+    }
+
+    /// Why child `p` failed, ended with `status` at `tick`: its own word
+    /// (`<stem>.error`), or how it died.
+    fn failure(&self, p: &Proc, status: std::process::ExitStatus, tick: u64) -> RunError {
+        let path = self
+            .hdir
+            .join(format!("{}.error", stem(&p.role, p.generation)));
+        match fs::read_to_string(&path) {
+            Ok(reason) => RunError::Executor {
+                executor: p.role.clone(),
+                reason,
+            },
+            Err(_) => RunError::died("hil process", &p.role, status, tick),
+        }
+    }
+
+    /// The first child that ended unsuccessfully, as an error.
+    fn first_failure(&mut self, tick: u64) -> Result<Option<RunError>, RunError> {
+        for i in 0..self.procs.len() {
+            if let Some(st) = self.procs[i].child.try_wait()?
+                && !st.success()
+            {
+                return Ok(Some(self.failure(&self.procs[i], st, tick)));
+            }
+        }
+        Ok(None)
+    }
+
+    /// Waits until the children `names` said `READY`; their `RT` notes.
+    /// Ends early on `stop` or when a child fails.
+    fn wait_ready(&mut self, names: &[String], stop: &AtomicBool) -> Result<Vec<String>, RunError> {
+        let mut notes = Vec::new();
+        let mut left: Vec<&String> = names.iter().collect();
+        let until = Instant::now() + Duration::from_secs(30);
+        while !left.is_empty() {
+            if stop.load(Ordering::Relaxed) {
+                return Err(RunError::Stopped);
+            }
+            if let Some(e) = self.first_failure(0)? {
+                return Err(e);
+            }
+            if Instant::now() >= until {
+                return Err(RunError::Process(format!("{left:?} did not become ready")));
+            }
+            while let Ok((name, line)) = self.lines.recv_timeout(Duration::from_millis(10)) {
+                if line.trim() == "READY" {
+                    left.retain(|n| **n != name);
+                } else if let Some(n) = line.strip_prefix("RT ") {
+                    notes.push(format!("{name}: {n}"));
+                }
+            }
+        }
+        Ok(notes)
+    }
+
+    /// Tells every child to stop before tick `at`.
+    fn stop_all(&mut self, at: u64) {
+        for p in self.procs.iter_mut() {
+            let _ = writeln!(p.stdin, "STOP {at}").and_then(|_| p.stdin.flush());
+        }
+    }
+
+    /// Stops the snapshot keeper.
+    fn stop_keeper(&mut self) {
+        self.keeper_stop.store(true, Ordering::Relaxed);
+        if let Some(k) = self.keeper.take() {
+            let _ = k.join();
+        }
+    }
+
+    /// Waits for every child until `until`, then kills those still there.
+    fn reap(&mut self, until: Instant) {
+        for p in self.procs.iter_mut() {
+            while matches!(p.child.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+        }
+    }
+}
+
+/// What the rehearsal's loop hands the merge.
+struct Played {
+    timeline: Vec<Value>,
+    restarts: Vec<Value>,
+    failure: Option<RunError>,
 }
 
 /// Runs a HIL rehearsal; `stop` (SIGINT/SIGTERM) ends it early.
@@ -194,112 +349,129 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
         Some(p) => p.clone(),
         None => std::env::current_exe()?,
     };
-    let run_id = new_run_id();
-    let period = Duration::from_secs_f64(s.period);
-    let (line_tx, line_rx) = mpsc::channel::<(String, String)>();
-    let spawn = |role: &str, generation: u32, restore: Option<&Path>| -> Result<Proc, RunError> {
-        let mut cmd = Command::new(&exe);
-        cmd.arg("hil-child")
-            .arg("--dir")
-            .arg(&cfg.out)
-            .arg("--run-id")
-            .arg(&run_id)
-            .arg("--role")
-            .arg(role)
-            .arg("--generation")
-            .arg(generation.to_string())
-            .arg("--ticks")
-            .arg(cfg.ticks.to_string())
-            .arg("--rt")
-            .arg(cfg.rt.to_string())
-            .arg("--cpu")
-            .arg(if role == "plant-host" { "0" } else { "1" });
-        if let Some(r) = restore {
-            cmd.arg("--restore").arg(r);
-        }
-        let (child, stdin) =
-            crate::realtime::link::spawn_child(&mut cmd, role, stem(role, generation), &line_tx)?;
-        Ok(Proc {
-            role: role.to_owned(),
-            generation,
-            child,
-            stdin,
-        })
+    let (line_tx, lines) = mpsc::channel::<(String, String)>();
+    let mut kids = Children {
+        cfg,
+        exe,
+        run_id: new_run_id(),
+        hdir: hdir.clone(),
+        line_tx,
+        lines,
+        procs: Vec::new(),
+        keeper: None,
+        keeper_stop: Arc::new(AtomicBool::new(false)),
     };
-    let wait_ready = |names: &[String]| -> Result<Vec<String>, RunError> {
-        let mut notes = Vec::new();
-        let mut left: Vec<&String> = names.iter().collect();
-        let until = Instant::now() + Duration::from_secs(30);
-        while !left.is_empty() {
-            let (name, line) = line_rx
-                .recv_timeout(until.saturating_duration_since(Instant::now()))
-                .map_err(|_| RunError::Process(format!("{left:?} did not become ready")))?;
-            if line.trim() == "READY" {
-                left.retain(|n| **n != name);
-            } else if let Some(n) = line.strip_prefix("RT ") {
-                notes.push(format!("{name}: {n}"));
-            }
-        }
-        Ok(notes)
-    };
+    let mut rt_notes = Vec::new();
+    let played = rehearse(cfg, &plan, &mut kids, stop, &mut rt_notes);
+    if played.is_err() {
+        // Called off before or while running: stop every child now.
+        kids.stop_all(0);
+    }
+    // Every child was told to stop (or is done): one grace period to write
+    // its files, then whatever is left is killed and its shared memory
+    // released.
+    kids.reap(Instant::now() + STOP_GRACE);
+    kids.stop_keeper();
+    let _ = cleanup_dead_nodes();
+    let played = played?;
+    let failed = played.failure.as_ref().map(ToString::to_string);
+    let merged = merge(
+        cfg,
+        &plan,
+        &hdir,
+        played.timeline,
+        played.restarts,
+        rt_notes,
+        failed,
+    );
+    match played.failure {
+        Some(e) => Err(e),
+        None => merged,
+    }
+}
 
+/// The latest estimator snapshot of every agent (index = agent id).
+type Snapshots = Arc<Mutex<Vec<Option<EstimatorSnapshot>>>>;
+
+/// Keeps the latest estimator snapshot of every agent in `snapshots`, off
+/// the real-time path, until `stop`.
+fn spawn_keeper(
+    run_id: String,
+    agents: u32,
+    dof: u32,
+    snapshots: Snapshots,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<Result<(), String>> {
+    std::thread::spawn(move || -> Result<(), String> {
+        let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
+        let mut subs = Vec::new();
+        for i in 1..=agents {
+            let sub = bus
+                .subscriber::<EstimatorSnapshot>(&format!("agent/{i}/estimator"))
+                .map_err(|e| e.to_string())?;
+            subs.push((i, Checked::new(sub)));
+        }
+        while !stop.load(Ordering::Relaxed) {
+            for (i, sub) in subs.iter_mut() {
+                if let Ok(Some(r)) = sub.recv(&Expect::new(*i, 0).with_dof(dof))
+                    && r.fresh
+                    && let Ok(mut v) = snapshots.lock()
+                {
+                    v[*i as usize] = Some(r.value);
+                }
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        Ok(())
+    })
+}
+
+/// Starts the children, runs the rehearsal with the plan's kills and
+/// restarts, and stops the children when it is over, `stop` is set or a
+/// child fails (the failure is in the result).
+fn rehearse(
+    cfg: &HilConfig,
+    plan: &FaultPlan,
+    kids: &mut Children<'_>,
+    stop: &AtomicBool,
+    rt_notes: &mut Vec<String>,
+) -> Result<Played, RunError> {
+    let s = &cfg.scenario;
+    let period = Duration::from_secs_f64(s.period);
     let agents = s.agent_count() as u32;
     let mut roles = vec!["plant-host".to_owned(), "leader".to_owned()];
     roles.extend((1..=agents).map(|i| format!("agent/{i}")));
-    let mut procs = Vec::new();
     for r in &roles {
-        procs.push(spawn(r, 0, None)?);
+        let p = kids.spawn(r, 0, None)?;
+        kids.procs.push(p);
     }
     let names: Vec<String> = roles.iter().map(|r| stem(r, 0)).collect();
-    let mut rt_notes = wait_ready(&names)?;
+    rt_notes.extend(kids.wait_ready(&names, stop)?);
     let t0 = monotonic_now_abs() + 100_000_000;
-    for p in procs.iter_mut() {
+    for p in kids.procs.iter_mut() {
         writeln!(p.stdin, "START {t0}").and_then(|_| p.stdin.flush())?;
     }
+    let snapshots: Snapshots = Arc::new(Mutex::new(vec![None; agents as usize + 1]));
+    kids.keeper = Some(spawn_keeper(
+        kids.run_id.clone(),
+        agents,
+        s.dof as u32,
+        Arc::clone(&snapshots),
+        Arc::clone(&kids.keeper_stop),
+    ));
 
-    // The latest estimator snapshot of every agent, kept off the real-time path.
-    let snapshots: Arc<Mutex<Vec<Option<EstimatorSnapshot>>>> =
-        Arc::new(Mutex::new(vec![None; agents as usize + 1]));
-    let keeper_stop = Arc::new(AtomicBool::new(false));
-    let keeper = {
-        let snapshots = Arc::clone(&snapshots);
-        let stop = Arc::clone(&keeper_stop);
-        let run_id = run_id.clone();
-        let dof = s.dof as u32;
-        std::thread::spawn(move || -> Result<(), String> {
-            let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
-            let mut subs = Vec::new();
-            for i in 1..=agents {
-                let sub = bus
-                    .subscriber::<EstimatorSnapshot>(&format!("agent/{i}/estimator"))
-                    .map_err(|e| e.to_string())?;
-                subs.push((i, Checked::new(sub)));
-            }
-            while !stop.load(Ordering::Relaxed) {
-                for (i, sub) in subs.iter_mut() {
-                    if let Ok(Some(r)) = sub.recv(&Expect::new(*i, 0).with_dof(dof))
-                        && r.fresh
-                        && let Ok(mut v) = snapshots.lock()
-                    {
-                        v[*i as usize] = Some(r.value);
-                    }
-                }
-                std::thread::sleep(Duration::from_micros(500));
-            }
-            Ok(())
-        })
+    let mut played = Played {
+        timeline: Vec::new(),
+        restarts: Vec::new(),
+        failure: None,
     };
-
-    let mut timeline = Vec::new();
     let mut kills: Vec<(u32, u64)> = plan.kills().collect();
     kills.sort_by_key(|k| k.1);
-    let mut restarts = Vec::new();
-    let mut failure = None;
     let mut last_status = Instant::now();
     let mut plant_status = String::new();
     loop {
-        std::thread::sleep(Duration::from_millis(2));
-        while let Ok((name, l)) = line_rx.try_recv() {
+        std::thread::sleep(POLL);
+        while let Ok((name, l)) = kids.lines.try_recv() {
             if let Some(n) = l.strip_prefix("RT ") {
                 rt_notes.push(format!("{name}: {n}"));
             } else if let Some(v) = l.strip_prefix("HILSTATUS ") {
@@ -311,105 +483,105 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
             && now_tick >= at
         {
             kills.remove(0);
-            let role = format!("agent/{agent}");
-            if let Some(idx) = procs.iter().position(|p| p.role == role) {
-                let mut old = procs.remove(idx);
-                let _ = old.child.kill();
-                let _ = old.child.wait();
-                let killed_at = current_tick(t0, period);
-                timeline.push(event(
-                    killed_at,
-                    s.period,
-                    "killed",
-                    json!({ "agent": agent, "signal": "SIGKILL" }),
-                ));
-                let snap = snapshots.lock().ok().and_then(|v| v[agent as usize]);
-                let restore = match snap {
-                    Some(sn) => {
-                        let path =
-                            hdir.join(format!("restore-agent-{agent}.{}.bin", old.generation + 1));
-                        fs::write(&path, sn.to_bytes()).map_err(io_err(&path))?;
-                        Some((path, sn.tick))
-                    }
-                    None => None,
-                };
-                let generation = old.generation + 1;
-                let mut p = spawn(&role, generation, restore.as_ref().map(|r| r.0.as_path()))?;
-                rt_notes.extend(wait_ready(&[stem(&role, generation)])?);
-                writeln!(p.stdin, "START {t0}").and_then(|_| p.stdin.flush())?;
-                let restarted_at = current_tick(t0, period);
-                let from = restore.as_ref().map(|r| r.1);
-                timeline.push(event(
-                    restarted_at,
-                    s.period,
-                    "restarted",
-                    json!({ "agent": agent, "generation": generation, "resumed_from_snapshot_of_tick": from }),
-                ));
-                restarts.push(json!({ "agent": agent, "killed_at_tick": killed_at, "restarted_at_tick": restarted_at, "snapshot_tick": from }));
-                procs.push(p);
-            }
+            restart(kids, &snapshots, agent, t0, stop, rt_notes, &mut played)?;
         }
+        played.failure = kids.first_failure(now_tick)?;
         let mut all_done = true;
-        for p in procs.iter_mut() {
-            match p.child.try_wait()? {
-                Some(st) if !st.success() => {
-                    let path = hdir.join(format!("{}.error", stem(&p.role, p.generation)));
-                    let why = fs::read_to_string(&path).unwrap_or_else(|_| st.to_string());
-                    failure = Some(RunError::Executor {
-                        executor: p.role.clone(),
-                        reason: why,
-                    });
-                }
-                Some(_) => {}
-                None => all_done = false,
+        for p in kids.procs.iter_mut() {
+            if p.child.try_wait()?.is_none() {
+                all_done = false;
             }
         }
-        if failure.is_some()
+        if played.failure.is_some()
             || stop.load(Ordering::Relaxed)
             || all_done
             || now_tick > cfg.ticks + 200
         {
-            let at = now_tick + 5;
-            for p in procs.iter_mut() {
-                let _ = writeln!(p.stdin, "STOP {at}").and_then(|_| p.stdin.flush());
-            }
-            break;
+            kids.stop_all(now_tick + 5);
+            return Ok(played);
         }
         if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
             last_status = Instant::now();
-            let v: Vec<u64> = plant_status
-                .split_whitespace()
-                .filter_map(|x| x.parse().ok())
-                .collect();
-            let restarted = restarts.len();
-            match v[..] {
-                [late, missing, safe, worst] => println!(
-                    "[armada hil] tick {now_tick} ({:.1} s): commands late {late}, missing {missing}; \
-                     safe-stop ticks {safe}; plant host worst wake-up {:.1} µs; restarts {restarted}",
-                    now_tick as f64 * s.period,
-                    worst as f64 / 1e3
-                ),
-                _ => println!(
-                    "[armada hil] tick {now_tick} ({:.1} s)",
-                    now_tick as f64 * s.period
-                ),
-            }
+            status_line(now_tick, s.period, &plant_status, played.restarts.len());
         }
     }
-    for p in procs.iter_mut() {
-        let end = Instant::now() + Duration::from_secs(10);
-        while p.child.try_wait()?.is_none() && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(10));
+}
+
+/// The supervisor's status line (once per second; never panics).
+fn status_line(now_tick: u64, period: f64, plant_status: &str, restarted: usize) {
+    let v: Vec<u64> = plant_status
+        .split_whitespace()
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    match v[..] {
+        [late, missing, safe, worst] => tell(format_args!(
+            "[armada hil] tick {now_tick} ({:.1} s): commands late {late}, missing {missing}; \
+             safe-stop ticks {safe}; plant host worst wake-up {:.1} µs; restarts {restarted}",
+            now_tick as f64 * period,
+            worst as f64 / 1e3
+        )),
+        _ => tell(format_args!(
+            "[armada hil] tick {now_tick} ({:.1} s)",
+            now_tick as f64 * period
+        )),
+    };
+}
+
+/// The plan's `kill -9` of `agent`, and its restart from the latest
+/// estimator snapshot the supervisor kept.
+fn restart(
+    kids: &mut Children<'_>,
+    snapshots: &Snapshots,
+    agent: u32,
+    t0: u64,
+    stop: &AtomicBool,
+    rt_notes: &mut Vec<String>,
+    played: &mut Played,
+) -> Result<(), RunError> {
+    let s = &kids.cfg.scenario;
+    let period = Duration::from_secs_f64(s.period);
+    let role = format!("agent/{agent}");
+    let Some(idx) = kids.procs.iter().position(|p| p.role == role) else {
+        return Ok(());
+    };
+    let mut old = kids.procs.remove(idx);
+    let _ = old.child.kill();
+    let _ = old.child.wait();
+    let killed_at = current_tick(t0, period);
+    played.timeline.push(event(
+        killed_at,
+        s.period,
+        "killed",
+        json!({ "agent": agent, "signal": "SIGKILL" }),
+    ));
+    let snap = snapshots.lock().ok().and_then(|v| v[agent as usize]);
+    let restore = match snap {
+        Some(sn) => {
+            let path = kids
+                .hdir
+                .join(format!("restore-agent-{agent}.{}.bin", old.generation + 1));
+            fs::write(&path, sn.to_bytes()).map_err(io_err(&path))?;
+            Some((path, sn.tick))
         }
-        let _ = p.child.kill();
-        let _ = p.child.wait();
+        None => None,
+    };
+    let generation = old.generation + 1;
+    let p = kids.spawn(&role, generation, restore.as_ref().map(|r| r.0.as_path()))?;
+    kids.procs.push(p);
+    rt_notes.extend(kids.wait_ready(&[stem(&role, generation)], stop)?);
+    if let Some(p) = kids.procs.last_mut() {
+        writeln!(p.stdin, "START {t0}").and_then(|_| p.stdin.flush())?;
     }
-    keeper_stop.store(true, Ordering::Relaxed);
-    let _ = keeper.join();
-    if let Some(f) = failure {
-        return Err(f);
-    }
-    merge(cfg, &plan, &hdir, timeline, restarts, rt_notes)
+    let restarted_at = current_tick(t0, period);
+    let from = restore.as_ref().map(|r| r.1);
+    played.timeline.push(event(
+        restarted_at,
+        s.period,
+        "restarted",
+        json!({ "agent": agent, "generation": generation, "resumed_from_snapshot_of_tick": from }),
+    ));
+    played.restarts.push(json!({ "agent": agent, "killed_at_tick": killed_at, "restarted_at_tick": restarted_at, "snapshot_tick": from }));
+    Ok(())
 }
 
 fn read_fixed<const B: usize>(path: &Path) -> Vec<[u8; B]> {
@@ -440,6 +612,7 @@ fn merge(
     mut timeline: Vec<Value>,
     restarts: Vec<Value>,
     rt_notes: Vec<String>,
+    failed: Option<String>,
 ) -> Result<Summary, RunError> {
     let s = &cfg.scenario;
     let agents = s.agent_count() as u32;
@@ -652,6 +825,7 @@ fn merge(
         "restarts": restarts,
         "rt": rt_notes,
     }));
+    summary.failed = failed;
     output::write_summary(&cfg.out, &summary)?;
     Ok(summary)
 }

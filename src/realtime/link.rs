@@ -1,14 +1,20 @@
 //! The child's end of the supervisor protocol, shared by `run --processes`
 //! task processes and `hil` children: the child prints `READY` once its
 //! ports exist (or `FAILED <why>` if they could not be made) and waits for
-//! `START <t0>` (CLOCK_MONOTONIC ns of tick 0);
-//! `STOP <tick>` stops it before that tick, and a closed stdin (the
-//! supervisor died, even by `kill -9`) stops it at once.
-
+//! `START <t0>` (CLOCK_MONOTONIC ns of tick 0); `STOP <tick>` stops it
+//! before that tick.
+//!
+//! The supervisor holds the only write end of the child's stdin (pipes are
+//! close-on-exec, so no other child inherits it). A stdin that closes before
+//! any `STOP` therefore means the supervisor died, even by `kill -9`: the
+//! child stops at once ([`Link::orphaned`]), keeps its records, says so in
+//! one line on stderr and exits with [`ORPHANED_EXIT`]. Lines to the
+//! supervisor go through [`tell`], which never panics: a closed stdout (the
+//! supervisor is gone) is not an error of the child.
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -16,11 +22,27 @@ use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory
 
 use super::RunError;
 
+/// Exit status of a child whose supervisor went away.
+pub const ORPHANED_EXIT: i32 = 3;
+
+/// Writes one line to the supervisor (stdout) and flushes it; `false` when
+/// it cannot be written (the supervisor is gone). Never panics.
+pub fn tell(line: std::fmt::Arguments<'_>) -> bool {
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{line}").and_then(|()| out.flush()).is_ok()
+}
+
+/// Writes one line to stderr, ignoring a closed stderr. Never panics.
+pub fn complain(line: std::fmt::Arguments<'_>) {
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}
+
 /// The child's end of the supervisor protocol.
 #[derive(Debug)]
 pub struct Link {
     /// Stop before this tick (`u64::MAX` until told).
     pub stop_at: Arc<AtomicU64>,
+    orphaned: Arc<AtomicBool>,
     start: mpsc::Receiver<u64>,
 }
 
@@ -28,11 +50,13 @@ impl Link {
     /// Starts the stdin reader thread.
     pub fn open() -> std::io::Result<Self> {
         let stop_at = Arc::new(AtomicU64::new(u64::MAX));
+        let orphaned = Arc::new(AtomicBool::new(false));
         let (tx, start) = mpsc::channel();
-        let stop = Arc::clone(&stop_at);
+        let (stop, gone) = (Arc::clone(&stop_at), Arc::clone(&orphaned));
         std::thread::Builder::new()
             .name("armada-link".into())
             .spawn(move || {
+                let mut told_to_stop = false;
                 for line in std::io::stdin().lock().lines() {
                     let Ok(line) = line else { break };
                     let mut it = line.split_whitespace();
@@ -41,6 +65,7 @@ impl Link {
                             let _ = tx.send(t0);
                         }
                         (Some("STOP"), Some(k)) => {
+                            told_to_stop = true;
                             stop.store(k, Ordering::SeqCst);
                             // Before START: the run is called off.
                             let _ = tx.send(0);
@@ -48,17 +73,28 @@ impl Link {
                         _ => {}
                     }
                 }
-                // The supervisor is gone (or closed our stdin): stop now.
-                stop.store(0, Ordering::SeqCst);
+                if !told_to_stop {
+                    // Closed without a STOP: the supervisor is gone. Stop now.
+                    gone.store(true, Ordering::SeqCst);
+                    stop.store(0, Ordering::SeqCst);
+                }
                 let _ = tx.send(0);
             })?;
-        Ok(Self { stop_at, start })
+        Ok(Self {
+            stop_at,
+            orphaned,
+            start,
+        })
+    }
+
+    /// Whether the supervisor went away without telling this child to stop.
+    pub fn orphaned(&self) -> bool {
+        self.orphaned.load(Ordering::SeqCst)
     }
 
     /// Says `READY` and waits for `START <t0>`.
     pub fn ready(&self) -> Option<u64> {
-        println!("READY");
-        let _ = std::io::stdout().flush();
+        tell(format_args!("READY"));
         // 0: called off (STOP, or the supervisor went away) before START.
         self.start
             .recv_timeout(Duration::from_secs(60))
@@ -72,8 +108,7 @@ impl Link {
         match setup {
             Ok(()) => self.ready(),
             Err(why) => {
-                println!("FAILED {}", why.replace('\n', " "));
-                let _ = std::io::stdout().flush();
+                tell(format_args!("FAILED {}", why.replace('\n', " ")));
                 None
             }
         }
@@ -91,7 +126,7 @@ pub fn setup_rt(rt: RtMode, cpu: Option<usize>, priority: u8) -> Result<(), RunE
     let locked = lock_memory(rt).map_err(|e| RunError::Rt(e.to_string()))?;
     let granted = apply_to_current_thread(rt, &RtRequest { priority, cpu })
         .map_err(|e| RunError::Rt(e.to_string()))?;
-    println!("RT {granted} (mlockall: {locked})");
+    tell(format_args!("RT {granted} (mlockall: {locked})"));
     Ok(())
 }
 

@@ -103,6 +103,41 @@ pub enum RunError {
     Topology(#[from] crate::topology::TopologyError),
     #[error("stopped by a signal during start-up")]
     Stopped,
+    /// A child process of the run ended on its own before the run did.
+    #[error("{kind} {name:?} died ({how}) at about tick {tick}")]
+    Died {
+        /// `task process` or `hil process`.
+        kind: &'static str,
+        name: String,
+        /// `signal 9`, `exit code 101`.
+        how: String,
+        /// The run's tick when the supervisor noticed.
+        tick: u64,
+    },
+}
+
+impl RunError {
+    /// The error for child `name` that ended with `status` while the run
+    /// was at `tick`.
+    pub(crate) fn died(
+        kind: &'static str,
+        name: &str,
+        status: std::process::ExitStatus,
+        tick: u64,
+    ) -> Self {
+        use std::os::unix::process::ExitStatusExt as _;
+        let how = match (status.signal(), status.code()) {
+            (Some(sig), _) => format!("signal {sig}"),
+            (None, Some(code)) => format!("exit code {code}"),
+            (None, None) => status.to_string(),
+        };
+        Self::Died {
+            kind,
+            name: name.to_owned(),
+            how,
+            tick,
+        }
+    }
 }
 
 /// The run's core ledger (see [`armada_runtime::ledger`]): a small shared
@@ -336,6 +371,7 @@ impl DofVisitor for Threads<'_> {
             &baseline,
             gate.t0(),
             &rt_notes,
+            None,
         )
     }
 }
@@ -469,7 +505,7 @@ pub(crate) fn supervise(
         }
         if cfg.status && monotonic_now_abs() - last_status >= 1_000_000_000 {
             last_status = monotonic_now_abs();
-            println!(
+            link::tell(format_args!(
                 "[armada] tick {now_tick} ({:.1} s): {}",
                 now_tick as f64 * cfg.scenario.period,
                 LiveStats::describe(
@@ -478,7 +514,7 @@ pub(crate) fn supervise(
                     live.overruns.load(Ordering::Relaxed),
                     live.worst_frame_ns.load(Ordering::Relaxed),
                 )
-            );
+            ));
         }
     }
 }
@@ -506,6 +542,7 @@ pub(crate) fn finish(
     baseline: &armada_runtime::baseline::BaselineReport,
     t0_abs: u64,
     rt: &[String],
+    failed: Option<String>,
 ) -> Result<Summary, RunError> {
     let (s, dir) = (&cfg.scenario, cfg.out.as_path());
     let misses = recorder.misses().to_vec();
@@ -517,6 +554,7 @@ pub(crate) fn finish(
         deadline_ns: cfg.deadline.as_nanos() as u64,
     };
     summary.deadline = Some(report::deadline_json(topo, groups, &misses, &host, rt));
+    summary.failed = failed;
     report::write_deadline_files(
         dir,
         groups,

@@ -28,7 +28,7 @@ use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
 use super::group::{GroupError, GroupOutcome, Timing, run_group};
-use super::link::{Link, setup_rt, spawn_child};
+use super::link::{Link, ORPHANED_EXIT, complain, setup_rt, spawn_child, tell};
 use super::placement::{Placement, TaskRef};
 use super::{RunConfig, RunError, current_tick, finish, new_run_id};
 use crate::output::{self, OutputError};
@@ -107,7 +107,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
     let seats = cfg.placement.ledger_seats();
     let mut children: Vec<(String, Child, ChildStdin)> = Vec::new();
     let (line_tx, line_rx) = mpsc::channel::<(usize, String)>();
-    let result = (|| -> Result<Vec<GroupOutcome>, RunError> {
+    let result = (|| -> Result<(Vec<GroupOutcome>, Option<RunError>), RunError> {
         for (i, e) in cfg.placement.executors.iter().enumerate() {
             if stop.load(Ordering::Relaxed) {
                 // Asked to stop while starting the task processes.
@@ -212,59 +212,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
             writeln!(stdin, "START {t0}").and_then(|_| stdin.flush())?;
         }
         // Supervise: stop on signal or when a task process dies.
-        let mut status = vec![[0u64; 4]; children.len()];
-        let period = cfg.period();
-        let mut last_status = Instant::now();
-        loop {
-            std::thread::sleep(Duration::from_millis(20));
-            while let Ok((i, l)) = line_rx.try_recv() {
-                if let Some(note) = l.strip_prefix("RT ") {
-                    rt_notes.push(format!("{}: {note}", children[i].0));
-                } else if let Some(v) = super::LiveStats::parse_status(&l) {
-                    status[i] = v;
-                }
-            }
-            let now_tick = current_tick(t0, period);
-            let mut died = None;
-            let mut all_done = true;
-            for (name, child, _) in children.iter_mut() {
-                match child.try_wait()? {
-                    Some(st) if !st.success() => {
-                        died = Some(format!("task process {name} exited with {st}"))
-                    }
-                    Some(_) => {}
-                    None => all_done = false,
-                }
-            }
-            if all_done {
-                break;
-            }
-            if stop.load(Ordering::Relaxed) || died.is_some() {
-                let at = now_tick + 5;
-                for (_, _, stdin) in children.iter_mut() {
-                    let _ = writeln!(stdin, "STOP {at}").and_then(|_| stdin.flush());
-                }
-                if let Some(d) = died {
-                    rt_notes.push(d);
-                }
-                break;
-            }
-            if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
-                last_status = Instant::now();
-                let sum = |j: usize| status.iter().map(|v| v[j]).sum::<u64>();
-                let worst = status.iter().map(|v| v[3]).max().unwrap_or(0);
-                println!(
-                    "[armada] tick {now_tick} ({:.1} s, {} task processes): {}",
-                    now_tick as f64 * cfg.scenario.period,
-                    children.len(),
-                    super::LiveStats::describe(sum(0), sum(1), sum(2), worst)
-                );
-            }
-        }
+        let died = supervise_children(cfg, t0, &mut children, &line_rx, stop, &mut rt_notes)?;
+        // Every task process is done or was told to stop: they share one
+        // grace period to write their records and outcomes.
+        let until = Instant::now() + STOP_GRACE;
         let mut outcomes = Vec::new();
-        for (name, child, stdin) in children.drain(..) {
-            drop(stdin);
-            let status = wait_with_timeout(child, Duration::from_secs(10))?;
+        for (name, child, _) in children.iter_mut() {
+            let status = wait_until(child, until)?;
             let path = gdir.join(format!("{name}.outcome"));
             match fs::read(&path) {
                 Ok(bytes) => outcomes.push(
@@ -276,7 +230,7 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
                 )),
             }
         }
-        Ok(outcomes)
+        Ok((outcomes, died))
     })();
     // Task processes that were told to stop get a moment to release their
     // shared memory; any still there then are killed.
@@ -288,7 +242,10 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         let _ = child.kill();
         let _ = child.wait();
     }
-    let groups = result?;
+    // What a task process that died (or was killed) held in shared memory
+    // is released now, not only at the next start.
+    let _ = cleanup_dead_nodes();
+    let (groups, died) = result?;
     let baseline = baseline
         .ok_or_else(|| RunError::Process("the run never started".into()))?
         .stop()
@@ -307,31 +264,108 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         }
     }
     let _ = fs::remove_file(&ledger_path);
-    // An executor that failed (e.g. a diverged plant) fails the run, after
-    // its records up to the failure are in trajectory.csv.
-    for e in &cfg.placement.executors {
-        if let Ok(reason) = fs::read_to_string(gdir.join(format!("{}.error", e.name))) {
-            return Err(RunError::Executor {
+    // An executor that failed (e.g. a diverged plant) says why; else a task
+    // process that died fails the run. Either way the records up to the
+    // failure are in trajectory.csv and summary.json says why it failed.
+    let failure = cfg
+        .placement
+        .executors
+        .iter()
+        .find_map(|e| {
+            let reason = fs::read_to_string(gdir.join(format!("{}.error", e.name))).ok()?;
+            Some(RunError::Executor {
                 executor: e.name.clone(),
                 reason,
-            });
-        }
+            })
+        })
+        .or(died);
+    let why = failure.as_ref().map(ToString::to_string);
+    let summary = finish(
+        cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes, why,
+    )?;
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(summary),
     }
-    finish(cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes)
 }
 
-fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<String, RunError> {
-    let end = Instant::now() + timeout;
+/// How often the supervisor looks at its task processes.
+const POLL: Duration = Duration::from_millis(10);
+
+/// How long task processes told to stop have to write their files.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// Watches the started task processes until all are done, `stop` is set or
+/// one of them dies, then tells the others to stop five ticks ahead.
+/// Returns the death that ended the run, if one did.
+fn supervise_children(
+    cfg: &RunConfig,
+    t0: u64,
+    children: &mut [(String, Child, ChildStdin)],
+    lines: &mpsc::Receiver<(usize, String)>,
+    stop: &AtomicBool,
+    rt_notes: &mut Vec<String>,
+) -> Result<Option<RunError>, RunError> {
+    let mut status = vec![[0u64; 4]; children.len()];
+    let period = cfg.period();
+    let mut last_status = Instant::now();
+    loop {
+        std::thread::sleep(POLL);
+        while let Ok((i, l)) = lines.try_recv() {
+            if let Some(note) = l.strip_prefix("RT ") {
+                rt_notes.push(format!("{}: {note}", children[i].0));
+            } else if let Some(v) = super::LiveStats::parse_status(&l) {
+                status[i] = v;
+            }
+        }
+        let now_tick = current_tick(t0, period);
+        let mut died = None;
+        let mut all_done = true;
+        for (name, child, _) in children.iter_mut() {
+            match child.try_wait()? {
+                Some(st) if !st.success() => {
+                    died.get_or_insert_with(|| RunError::died("task process", name, st, now_tick));
+                }
+                Some(_) => {}
+                None => all_done = false,
+            }
+        }
+        if all_done {
+            return Ok(died);
+        }
+        if stop.load(Ordering::Relaxed) || died.is_some() {
+            let at = now_tick + 5;
+            for (_, _, stdin) in children.iter_mut() {
+                let _ = writeln!(stdin, "STOP {at}").and_then(|_| stdin.flush());
+            }
+            return Ok(died);
+        }
+        if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
+            last_status = Instant::now();
+            let sum = |j: usize| status.iter().map(|v| v[j]).sum::<u64>();
+            let worst = status.iter().map(|v| v[3]).max().unwrap_or(0);
+            tell(format_args!(
+                "[armada] tick {now_tick} ({:.1} s, {} task processes): {}",
+                now_tick as f64 * cfg.scenario.period,
+                children.len(),
+                super::LiveStats::describe(sum(0), sum(1), sum(2), worst)
+            ));
+        }
+    }
+}
+
+/// Waits for `child` until `until`, then kills it; how it ended.
+fn wait_until(child: &mut Child, until: Instant) -> Result<String, RunError> {
     loop {
         if let Some(st) = child.try_wait()? {
             return Ok(st.to_string());
         }
-        if Instant::now() >= end {
+        if Instant::now() >= until {
             let _ = child.kill();
             let _ = child.wait();
-            return Ok("killed after timeout".into());
+            return Ok("killed: did not stop in time".into());
         }
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -385,8 +419,15 @@ impl DofVisitor for Task<'_> {
             .name("armada-writer".into())
             .spawn(move || {
                 let mut w = BufWriter::with_capacity(1 << 20, file);
+                let mut flushed = Instant::now();
                 while let Some(r) = rx.recv() {
                     w.write_all(&r.encode())?;
+                    // A task process that is killed loses at most the
+                    // records of the last RECORD_FLUSH.
+                    if rx.is_empty() && flushed.elapsed() >= RECORD_FLUSH {
+                        w.flush()?;
+                        flushed = Instant::now();
+                    }
                 }
                 w.flush()
             })?;
@@ -418,8 +459,7 @@ impl DofVisitor for Task<'_> {
             std::thread::spawn(move || {
                 while !stop.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_secs(1));
-                    println!("{}", live.status_line());
-                    let _ = std::io::stdout().flush();
+                    tell(format_args!("{}", live.status_line()));
                 }
             });
         }
@@ -442,34 +482,42 @@ impl DofVisitor for Task<'_> {
         );
         status_stop.store(true, Ordering::Relaxed);
         drop(tx);
+        // The records up to here reach their file however this ends; the
+        // ports are gone with `run_group`, the node goes now.
+        let written = writer
+            .join()
+            .map_err(|_| RunError::Process("writer panicked".into()));
+        drop(bus);
+        // Every way out below ends the process: the link thread blocks on stdin.
+        if link.orphaned() {
+            complain(format_args!(
+                "armada task {}: the supervisor is gone (its end of the control pipe closed); stopped, records kept",
+                a.executor
+            ));
+            std::process::exit(ORPHANED_EXIT);
+        }
         let outcome = match outcome {
             Ok(o) => o,
-            Err(GroupError::Setup(_) | GroupError::Aborted) => {
-                // Reported at start-up (or called off by the supervisor).
-                let _ = writer.join();
-                std::process::exit(1);
-            }
+            // Reported at start-up (or called off by the supervisor).
+            Err(GroupError::Setup(_) | GroupError::Aborted) => std::process::exit(1),
             Err(e) => {
-                // Keep the records up to the failure, tell the supervisor
-                // why, and exit (the stdin thread never returns by itself).
-                let _ = writer.join();
+                // Keep the records up to the failure and tell the supervisor why.
                 let path = gdir.join(format!("{}.error", a.executor));
                 let _ = fs::write(&path, e.to_string());
-                eprintln!("armada task {}: {e}", a.executor);
+                complain(format_args!("armada task {}: {e}", a.executor));
                 std::process::exit(1);
             }
         };
+        written??;
         let bytes = outcome
             .encode()
             .map_err(|e| RunError::Process(e.to_string()))?;
         let path = gdir.join(format!("{}.outcome", a.executor));
         fs::write(&path, bytes).map_err(io_err(&path))?;
-        writer
-            .join()
-            .map_err(|_| RunError::Process("writer panicked".into()))??;
-        println!("DONE");
-        let _ = std::io::stdout().flush();
-        // The link thread blocks on stdin: leave now.
+        tell(format_args!("DONE"));
         std::process::exit(0);
     }
 }
+
+/// How often a task process's writer flushes its records file at least.
+const RECORD_FLUSH: Duration = Duration::from_millis(50);
