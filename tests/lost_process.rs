@@ -444,7 +444,7 @@ fn sigterm_ends_hil_promptly() {
     // A child the supervisor left behind would be reparented to this process.
     become_subreaper();
     for after in [
-        Duration::from_millis(100),
+        Duration::from_millis(30),
         Duration::from_millis(300),
         KILL_AFTER,
     ] {

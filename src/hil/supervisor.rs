@@ -3,6 +3,14 @@
 //! last published estimator snapshot), then merges every process's records
 //! into `trajectory.csv`, `summary.json` (with a `hil` section) and
 //! `timeline.jsonl`.
+//!
+//! A child that ends unsuccessfully without the plan killing it (the plant
+//! host or a controller, `kill -9` included) ends the rehearsal within a few
+//! ticks: the others are stopped, the files merged with `failed` in
+//! `summary.json`, shared memory released, and the error names the child
+//! ([`RunError::Died`], or its own `<stem>.error`). SIGINT/SIGTERM stop the
+//! rehearsal at any time, start-up included, within half a second and the
+//! merge.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};

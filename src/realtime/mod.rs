@@ -534,6 +534,8 @@ fn spawn_recorder(
 }
 
 /// Summary with the deadline section, `summary.json` and `deadline/` files.
+/// `failed`: why the run failed, for `summary.json`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn finish(
     cfg: &RunConfig,
     topo: &Topology,

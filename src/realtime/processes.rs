@@ -5,12 +5,18 @@
 //! starts one task process per executor with piped stdin/stdout. Each task
 //! creates its iceoryx2 ports and prints `READY`; when all are ready the
 //! supervisor sends `START <t0>` (CLOCK_MONOTONIC ns of tick 0, common to
-//! all). To stop it sends `STOP <tick>`; a task whose stdin closes (the
-//! supervisor died, even by `kill -9`) stops at once. Each task writes its
-//! per-tick records and its monitors into `groups/` of the run directory,
-//! which the supervisor merges into `trajectory.csv` and `summary.json`. A
-//! task process that dies is noticed and the others are stopped; iceoryx2
-//! resources of dead processes are removed at the next start.
+//! all). To stop it sends `STOP <tick>`. Each task writes its per-tick
+//! records (flushed at least every 50 ms) and its monitors into
+//! `groups/` of the run directory, which the supervisor merges into
+//! `trajectory.csv` and `summary.json`.
+//!
+//! A lost process never goes unnoticed. A task process that dies (even by
+//! `kill -9`) is seen within 10 ms: the others are stopped five ticks
+//! later, the records so far are merged, `summary.json` says why the run
+//! failed, the shared memory of every task process is released, and the run
+//! ends with [`RunError::Died`] naming the process and the tick. A task
+//! process whose supervisor died sees its stdin close without a `STOP` and
+//! stops at once (see [`super::link`]).
 
 use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Read, Write};

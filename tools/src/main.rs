@@ -1,6 +1,7 @@
 #![forbid(unsafe_code)]
 //! The `armada` binary.
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use armada_tools::cli::{Cli, Command};
@@ -32,7 +33,8 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("armada: error: {e:#}");
+            // A closed stderr must not turn the error into a panic.
+            let _ = writeln!(std::io::stderr(), "armada: error: {e:#}");
             ExitCode::FAILURE
         }
     }
