@@ -132,11 +132,15 @@ fn wait_for(child: &mut Child, since: Instant, limit: Duration) -> (ExitStatus, 
     }
 }
 
-/// Waits until `parent` has the `count` children it starts.
-fn wait_for_children(parent: i32, count: usize) -> Vec<Proc> {
+/// Waits until `parent` has the `count` children it starts, each past its
+/// exec (its command line has `flag`, which names its role).
+fn wait_for_children(parent: i32, count: usize, flag: &str) -> Vec<Proc> {
     let until = Instant::now() + Duration::from_secs(30);
     loop {
-        let kids = children_of(parent);
+        let kids: Vec<Proc> = children_of(parent)
+            .into_iter()
+            .filter(|p| p.arg(flag).is_some())
+            .collect();
         if kids.len() >= count {
             return kids;
         }
@@ -203,7 +207,7 @@ fn lost_task_process(label: &str, extra: &[&str], victim: &str) {
     args.extend_from_slice(extra);
     let mut sup = start(&args, &dir);
     let expected = if extra.contains(&"per-agent") { 4 } else { 2 };
-    let kids = wait_for_children(sup.id() as i32, expected);
+    let kids = wait_for_children(sup.id() as i32, expected, "--executor");
     std::thread::sleep(KILL_AFTER);
     let target = kids
         .iter()
@@ -311,7 +315,7 @@ fn lost_supervisor(label: &str, args: &[&str], count: usize, role_flag: &str, ne
     become_subreaper();
     let dir = common::temp_dir(label);
     let mut sup = start(args, &dir);
-    let kids = wait_for_children(sup.id() as i32, count);
+    let kids = wait_for_children(sup.id() as i32, count, role_flag);
     std::thread::sleep(KILL_AFTER);
     let killed = Instant::now();
     kill(sup.id() as i32, libc::SIGKILL);
@@ -385,7 +389,7 @@ fn hil_that_loses_its_plant_host_fails_naming_it() {
     let before = shm_entries();
     let dir = common::temp_dir("lost-plant-host");
     let mut sup = start(&["hil", "--duration", "8"], &dir);
-    let kids = wait_for_children(sup.id() as i32, 4);
+    let kids = wait_for_children(sup.id() as i32, 4, "--role");
     std::thread::sleep(KILL_AFTER);
     let host = kids
         .iter()

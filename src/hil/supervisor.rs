@@ -491,9 +491,15 @@ fn rehearse(
             && now_tick >= at
         {
             kills.remove(0);
-            restart(kids, &snapshots, agent, t0, stop, rt_notes, &mut played)?;
+            match restart(kids, &snapshots, agent, t0, stop, rt_notes, &mut played) {
+                // Asked to stop while the agent was coming back: stop below.
+                Ok(()) | Err(RunError::Stopped) => {}
+                Err(e) => played.failure = Some(e),
+            }
         }
-        played.failure = kids.first_failure(now_tick)?;
+        if played.failure.is_none() {
+            played.failure = kids.first_failure(now_tick)?;
+        }
         let mut all_done = true;
         for p in kids.procs.iter_mut() {
             if p.child.try_wait()?.is_none() {
