@@ -166,3 +166,34 @@ fn a_killed_process_is_cleaned_up_and_its_stream_reusable() -> Result<(), Box<dy
     );
     Ok(())
 }
+
+/// A segment its creator left empty and write-only (killed between creating
+/// and sizing it) is removed before the dead nodes are cleaned: opening it
+/// would wait forever. An empty segment that is readable is not one.
+#[test]
+fn an_abandoned_empty_segment_is_removed_before_the_cleanup()
+-> Result<(), Box<dyn std::error::Error>> {
+    use std::os::unix::fs::PermissionsExt;
+    let pid = std::process::id();
+    let abandoned =
+        std::path::PathBuf::from(format!("/dev/shm/iox2_armada_test_abandoned_{pid}.dynamic"));
+    let readable =
+        std::path::PathBuf::from(format!("/dev/shm/iox2_armada_test_readable_{pid}.dynamic"));
+    for (path, mode) in [(&abandoned, 0o200), (&readable, 0o600)] {
+        std::fs::File::create(path)?;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))?;
+    }
+    // In a thread: a cleanup that waited on the segment would hang the test.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(cleanup_dead_nodes());
+    });
+    let report = rx.recv_timeout(Duration::from_secs(30))??;
+    println!("cleanup with an abandoned segment: {report:?}");
+    let readable_kept = readable.exists();
+    let _ = std::fs::remove_file(&readable);
+    assert!(!abandoned.exists(), "{} left", abandoned.display());
+    assert!(readable_kept, "{} removed", readable.display());
+    assert!(report.abandoned_segments >= 1, "{report:?}");
+    Ok(())
+}

@@ -379,13 +379,27 @@ pub struct CleanupReport {
     pub last_failure: Option<NodeCleanupFailure>,
     /// Nodes that could not be inspected.
     pub inaccessible: u32,
+    /// Abandoned segments removed first (see [`cleanup_dead_nodes`]).
+    pub abandoned_segments: u32,
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process died
-/// (e.g. after `kill -9`), so a new run starts clean. Call at start.
+/// (e.g. after `kill -9`), so a new run starts clean. Call at start, and
+/// when a run ends after processes of it died.
+///
+/// iceoryx2 0.10 creates a segment write-only and empty, then sizes and
+/// initialises it and makes it readable. A process killed in between (say
+/// during start-up) leaves an empty write-only segment, and opening it, as
+/// removing the dead node's resources does, waits for its size forever.
+/// Such segments of this user that are still empty and write-only after
+/// [`ABANDONED_AFTER`] (a live creator sizes its segment within
+/// microseconds) are removed first.
 pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     quiet_iceoryx2_logs();
-    let mut report = CleanupReport::default();
+    let mut report = CleanupReport {
+        abandoned_segments: remove_abandoned_segments(),
+        ..CleanupReport::default()
+    };
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
@@ -406,6 +420,46 @@ pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     })
     .map_err(|e| BusError::Cleanup(format!("{e:?}")))?;
     Ok(report)
+}
+
+/// How long an empty, write-only iceoryx2 segment must stay so to count as
+/// abandoned by a creator that died.
+pub const ABANDONED_AFTER: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Removes this user's iceoryx2 segments under `/dev/shm` that are empty and
+/// write-only now and still after [`ABANDONED_AFTER`] (see
+/// [`cleanup_dead_nodes`]); how many. Waits only when there is one.
+fn remove_abandoned_segments() -> u32 {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let abandoned = |m: &std::fs::Metadata| m.uid() == me && m.len() == 0 && m.mode() & 0o400 == 0;
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let candidates: Vec<(std::path::PathBuf, u64)> = dir
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("iox2_"))
+        .filter_map(|e| {
+            let m = e.metadata().ok()?;
+            abandoned(&m).then(|| (e.path(), m.ino()))
+        })
+        .collect();
+    if candidates.is_empty() {
+        return 0;
+    }
+    std::thread::sleep(ABANDONED_AFTER);
+    let mut removed = 0;
+    for (path, ino) in candidates {
+        if let Ok(m) = std::fs::symlink_metadata(&path)
+            && m.ino() == ino
+            && abandoned(&m)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// iceoryx2 0.10 creates its per-domain node counter in `/dev/shm` with mode
