@@ -380,7 +380,15 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     // released.
     kids.reap(Instant::now() + STOP_GRACE);
     kids.stop_keeper();
-    let _ = cleanup_dead_nodes();
+    // What a child that died held in shared memory is released now, not
+    // only at the next start.
+    let lost = match &played {
+        Ok(p) => p.failure.is_some(),
+        Err(e) => !matches!(e, RunError::Stopped),
+    };
+    if lost {
+        let _ = cleanup_dead_nodes();
+    }
     let played = played?;
     let failed = played.failure.as_ref().map(ToString::to_string);
     let merged = merge(

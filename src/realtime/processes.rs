@@ -248,9 +248,13 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         let _ = child.kill();
         let _ = child.wait();
     }
-    // What a task process that died (or was killed) held in shared memory
-    // is released now, not only at the next start.
-    let _ = cleanup_dead_nodes();
+    // What a task process that died held in shared memory is released now,
+    // not only at the next start. (Task processes killed during a start-up
+    // that was called off are left to the next start: cleaning a few dozen
+    // nodes takes longer than a stop may.)
+    if let Ok((_, Some(_))) = &result {
+        let _ = cleanup_dead_nodes();
+    }
     let (groups, died) = result?;
     let baseline = baseline
         .ok_or_else(|| RunError::Process("the run never started".into()))?
