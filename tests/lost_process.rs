@@ -4,9 +4,9 @@
 //! `--placement per-agent`) and `hil` lose one task process 3 s in: the run
 //! ends with a non-zero exit and an error naming the process, its other
 //! processes are gone, `summary.json` says why it failed and keeps what was
-//! recorded, and the next run on this machine works. A supervisor that is
-//! lost instead leaves task processes that stop by themselves: exit status
-//! 3, one line each on stderr, no panic.
+//! recorded, no shared memory of it is left, and the next run on this
+//! machine works. A supervisor that is lost instead leaves task processes
+//! that stop by themselves: exit status 3, one line each on stderr, no panic.
 //!
 //! Task processes are found in `/proc` (children of the supervisor, their
 //! command line names the role). These tests share the machine's cores, so
@@ -16,10 +16,11 @@
 
 mod common;
 
+use std::collections::HashSet;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use serde_json::Value;
 
@@ -159,15 +160,32 @@ fn rows(path: &Path) -> u64 {
     text.lines().count() as u64 - 1
 }
 
-/// iceoryx2 entries under /dev/shm.
-fn shm_entries() -> usize {
+/// iceoryx2 segments under /dev/shm made since `since` that no live process
+/// maps: what a lost process left behind. (A count of all entries would
+/// count the segments of other runs on this machine as well.)
+fn stale_segments_since(since: SystemTime) -> Vec<String> {
+    let mut mapped = HashSet::new();
+    for e in std::fs::read_dir("/proc").expect("/proc").flatten() {
+        if let Ok(maps) = std::fs::read_to_string(e.path().join("maps")) {
+            for l in maps.lines() {
+                if let Some(i) = l.find("/dev/shm/iox2_") {
+                    mapped.insert(l[i + "/dev/shm/".len()..].trim_end().to_owned());
+                }
+            }
+        }
+    }
     std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with("iox2_"))
-                .count()
+        .expect("/dev/shm")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("iox2_"))
+        .filter(|e| {
+            e.metadata()
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t >= since)
         })
-        .unwrap_or(0)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| !mapped.contains(n))
+        .collect()
 }
 
 /// The `armada: error:` line of a stderr, which must show no panic.
@@ -201,7 +219,7 @@ fn next_run_works(label: &str, dir: &Path, args: &[&str], ticks: u64) {
 /// --processes` with `extra` arguments, 3 s in.
 fn lost_task_process(label: &str, extra: &[&str], victim: &str) {
     let _m = machine();
-    let before = shm_entries();
+    let started = SystemTime::now();
     let dir = common::temp_dir(label);
     let mut args = vec!["run", "--processes", "--duration", "20"];
     args.extend_from_slice(extra);
@@ -234,6 +252,8 @@ fn lost_task_process(label: &str, extra: &[&str], victim: &str) {
     for p in &kids {
         assert!(ended(p.pid), "[{label}] {} still running", p.pid);
     }
+    let stale = stale_segments_since(started);
+    assert!(stale.is_empty(), "[{label}] shared memory left: {stale:?}");
     // The run directory keeps what was recorded, and says why it failed.
     let s = summary(&dir);
     assert_eq!(
@@ -261,9 +281,6 @@ fn lost_task_process(label: &str, extra: &[&str], victim: &str) {
         &["run", "--processes", "--duration", "1"],
         1000,
     );
-    let after = shm_entries();
-    println!("[{label}] iceoryx2 entries in /dev/shm: {before} before, {after} after");
-    assert!(after <= before, "[{label}] {before} -> {after}");
 }
 
 #[test]
@@ -386,7 +403,7 @@ fn hil_children_of_a_lost_supervisor_stop_by_themselves() {
 #[test]
 fn hil_that_loses_its_plant_host_fails_naming_it() {
     let _m = machine();
-    let before = shm_entries();
+    let started = SystemTime::now();
     let dir = common::temp_dir("lost-plant-host");
     let mut sup = start(&["hil", "--duration", "8"], &dir);
     let kids = wait_for_children(sup.id() as i32, 4, "--role");
@@ -411,6 +428,8 @@ fn hil_that_loses_its_plant_host_fails_naming_it() {
     for p in &kids {
         assert!(ended(p.pid), "{p:?} still running");
     }
+    let stale = stale_segments_since(started);
+    assert!(stale.is_empty(), "shared memory left: {stale:?}");
     let s = summary(&dir);
     assert_eq!(s["failed"].as_str(), line.strip_prefix("armada: error: "));
     let recorded = rows(&dir.join("trajectory.csv"));
@@ -435,9 +454,6 @@ fn hil_that_loses_its_plant_host_fails_naming_it() {
         &["hil", "--duration", "1", "--json"],
         1000,
     );
-    let after = shm_entries();
-    println!("[lost-plant-host] iceoryx2 entries in /dev/shm: {before} before, {after} after");
-    assert!(after <= before, "{before} -> {after}");
 }
 
 /// SIGTERM of `armada hil` during start-up and while running ends it well

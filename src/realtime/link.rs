@@ -32,9 +32,12 @@ pub fn tell(line: std::fmt::Arguments<'_>) -> bool {
     writeln!(out, "{line}").and_then(|()| out.flush()).is_ok()
 }
 
-/// Writes one line to stderr, ignoring a closed stderr. Never panics.
+/// Writes one line to stderr, ignoring a closed stderr. Never panics. The
+/// line goes out in one write: children that share the supervisor's stderr
+/// do not interleave their lines.
 pub fn complain(line: std::fmt::Arguments<'_>) {
-    let _ = writeln!(std::io::stderr().lock(), "{line}");
+    let line = format!("{line}\n");
+    let _ = std::io::stderr().lock().write_all(line.as_bytes());
 }
 
 /// The child's end of the supervisor protocol.

@@ -33,8 +33,10 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // A closed stderr must not turn the error into a panic.
-            let _ = writeln!(std::io::stderr(), "armada: error: {e:#}");
+            // One write (task processes share this stderr), and a closed
+            // stderr must not turn the error into a panic.
+            let line = format!("armada: error: {e:#}\n");
+            let _ = std::io::stderr().write_all(line.as_bytes());
             ExitCode::FAILURE
         }
     }
