@@ -46,6 +46,10 @@ pub struct Summary {
     /// The safety layer: limits, safe stops, saturation, frozen adaptation.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub safety: Option<crate::safety::SafetySummary>,
+    /// Why the run failed, when it did: the summary then covers the ticks
+    /// recorded up to the failure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failed: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -162,6 +166,7 @@ impl Metrics {
             deadline: None,
             hil: None,
             safety: None,
+            failed: None,
         }
     }
 }

@@ -11,7 +11,6 @@
 //! none is missing.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -157,8 +156,7 @@ pub fn run<const N: usize>(
                     .iter()
                     .map(|x| x.load(Ordering::Relaxed).to_string())
                     .collect();
-                println!("HILSTATUS {}", v.join(" "));
-                let _ = std::io::stdout().flush();
+                crate::realtime::link::tell(format_args!("HILSTATUS {}", v.join(" ")));
             }
         });
     }

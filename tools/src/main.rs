@@ -1,6 +1,7 @@
 #![forbid(unsafe_code)]
 //! The `armada` binary.
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use armada_tools::cli::{Cli, Command};
@@ -34,7 +35,10 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("armada: error: {e:#}");
+            // One write (task processes share this stderr), and a closed
+            // stderr must not turn the error into a panic.
+            let line = format!("armada: error: {e:#}\n");
+            let _ = std::io::stderr().write_all(line.as_bytes());
             ExitCode::FAILURE
         }
     }
