@@ -216,3 +216,46 @@ fn a_100ms_leader_loss_freezes_agent_2s_adaptation_exactly_while_stale() {
     let a2 = &s.agents[1];
     assert!(a2.final_tracking_error_rad < 1e-2, "{a2:?}");
 }
+
+#[test]
+fn a_50ms_drop_window_on_2_to_1_freezes_agent_1s_adaptation_and_restarts_its_filters() {
+    let mut f = nominal();
+    // Every message 2->1 of ticks 3000..3050 lost: agent 1 holds agent 2's
+    // state of tick 2999, 1..=50 ticks old.
+    for k in 3000..3050 {
+        age(&mut f, k, agent(1), (k - 2999) as u16);
+    }
+    let (s, csv) = follow(f);
+    // Older than 10 ticks from tick 3010; fresh again at 3050.
+    assert_eq!(
+        events(&s, "agent/1"),
+        [
+            (
+                3010,
+                "adaptation frozen: an input is older than safety.stale_input_ticks"
+            ),
+            (3050, "adaptation resumed, filters restarted")
+        ]
+    );
+    let frozen = s.safety.as_ref().expect("safety").agents[0].frozen_ticks;
+    assert_eq!(frozen, 40);
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).expect("column");
+    for c in [col("theta1_1"), col("theta1_2")] {
+        // Frozen over 3010..3050; the resume tick restarts the filters
+        // without a step; Θ̂ moves again after.
+        assert!((3010..=3050).all(|k| rows[k][c] == rows[3010][c]));
+        assert!((3051..3100).any(|k| rows[k][c] != rows[3010][c]));
+    }
+    assert_masses_within_2pct_before_1_5s("drop window 2->1 50 ms", &s);
+    assert!(
+        s.agents[0].final_tracking_error_rad < 1e-2,
+        "{:?}",
+        s.agents[0]
+    );
+}

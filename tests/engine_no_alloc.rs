@@ -78,8 +78,8 @@ fn a_frame_over_shared_memory_allocates_nothing_after_set_up() {
     );
     // Every tick's commands came over shared memory: no input was held.
     assert_eq!(held, 0);
-    // 3 plant rows and 2 agent rows a tick.
-    assert_eq!(sink.0.get(), 250 * 5);
+    // 3 plant rows, 2 agent rows and 3 controllers' data flow a tick.
+    assert_eq!(sink.0.get(), 250 * 8);
     // iceoryx2 0.10's loan heap-allocates its sample's shared state (a
     // 48-byte Arc) once per loaned sample: one per frame sent, two a tick
     // (before the engine, nine a tick: two per controller and one per
