@@ -313,7 +313,7 @@ impl<const N: usize> PlantJob<N> {
         records: &impl Sink,
     ) -> Result<(), PlantError> {
         let m = self.task.measure(k);
-        let applied = self.task.apply(k, fresh, &self.held)?;
+        let applied = self.task.apply(k, fresh, &self.held);
         records.record(Record::Plant {
             tick: k,
             arm: self.task.id,
@@ -322,6 +322,7 @@ impl<const N: usize> PlantJob<N> {
             tau: pack(&applied.tau),
             flags: applied.flags,
         });
+        self.task.check_finite(k)?;
         self.task.check_safe_stop(k)
     }
 }

@@ -129,16 +129,12 @@ impl<const N: usize> PlantTask<N> {
 
     /// Holds the command's torque over [t_k, t_{k+1}) through the safety
     /// layer ([`PlantGuard::apply`]; `fresh`: the command is this tick's),
-    /// advancing the arm; returns what was applied. An arm whose state is
-    /// no longer finite is an error: a simulated plant that diverged cannot
-    /// stand in for hardware, so the run stops and says so. So is a safe
-    /// stop longer than allowed, once the tick is applied (its record kept).
-    pub fn apply(
-        &mut self,
-        tick: u64,
-        fresh: bool,
-        command: &Command,
-    ) -> Result<Guarded<N>, Diverged> {
+    /// advancing the arm; returns what was applied. Then an arm whose state
+    /// is no longer finite is an error ([`PlantTask::check_finite`]): a
+    /// simulated plant that diverged cannot stand in for hardware, so the
+    /// run stops and says so. So is a safe stop longer than allowed
+    /// ([`PlantTask::check_safe_stop`]). Either way the tick is recorded.
+    pub fn apply(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
         let s = *self.arm.state();
         let mut g = self.guard.apply(
             tick,
@@ -150,9 +146,15 @@ impl<const N: usize> PlantTask<N> {
         );
         g.tau = self.arm.step(&g.tau, self.period);
         self.applied = g.tau;
+        g
+    }
+
+    /// An error if the arm's state, after tick `tick` was applied, is no
+    /// longer finite.
+    pub fn check_finite(&self, tick: u64) -> Result<(), Diverged> {
         let s = self.arm.state();
         if s.q.iter().chain(s.dq.iter()).all(|x| x.is_finite()) {
-            Ok(g)
+            Ok(())
         } else {
             Err(Diverged {
                 arm: self.id,

@@ -527,8 +527,9 @@ fn every_mode_fails(label: &str, text: &str, tick_after: &str, check: impl Fn(&s
     ];
     for args in modes {
         let out_dir = dir.join(args.join("-").replace(['/', '.'], "_"));
+        let bin = common::armada_bin();
         let started = Instant::now();
-        let out = Command::new(common::armada_bin())
+        let out = Command::new(bin)
             .args(args)
             .arg("--out")
             .arg(&out_dir)
@@ -561,6 +562,11 @@ fn every_mode_fails(label: &str, text: &str, tick_after: &str, check: impl Fn(&s
                 replay.contains("the replay ends as the run did"),
                 "{replay}"
             );
+            // The summary covers the ticks recorded and says why it failed.
+            let text = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
+            let s: Value = serde_json::from_str(&text).expect("summary.json parses");
+            let failed = s["failed"].as_str().unwrap_or_default();
+            assert!(failed.contains("plant 1"), "{args:?}: failed = {failed:?}");
         }
         let rows = lines(&out_dir.join("trajectory.csv"));
         let kept = rows.len() as u64 - 1;

@@ -216,40 +216,35 @@ pub fn run<const N: usize>(
                     live[1].fetch_add(1, Ordering::Relaxed);
                 }
             }
-            match a.task.apply(j, fresh.is_some(), &a.held) {
-                Ok(applied) => {
-                    if let Some(ev) = applied.event
-                        && out.events.len() < MAX_EVENTS
-                    {
-                        let event = match ev {
-                            WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
-                            WatchdogEvent::Resumed { .. } => {
-                                "watchdog resumed: commands fresh again"
-                            }
-                        };
-                        out.events.push(PlantEvent {
-                            tick: j,
-                            plant: a.task.id,
-                            event: event.into(),
-                        });
-                    }
-                    if applied.flags.safe_stop() {
-                        a.stats.safe_stop_ticks += 1;
-                        live[2].fetch_add(1, Ordering::Relaxed);
-                    }
-                    writer.tx.try_send(ChildRecord::Row(Record::Plant {
-                        tick: j,
-                        arm: a.task.id,
-                        q: truth.q,
-                        dq: truth.dq,
-                        tau: pack(&applied.tau),
-                        flags: applied.flags,
-                    }));
-                }
-                Err(e) => {
-                    failure = Some(e.to_string());
-                    return ControlFlow::Break(());
-                }
+            let applied = a.task.apply(j, fresh.is_some(), &a.held);
+            if let Some(ev) = applied.event
+                && out.events.len() < MAX_EVENTS
+            {
+                let event = match ev {
+                    WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
+                    WatchdogEvent::Resumed { .. } => "watchdog resumed: commands fresh again",
+                };
+                out.events.push(PlantEvent {
+                    tick: j,
+                    plant: a.task.id,
+                    event: event.into(),
+                });
+            }
+            if applied.flags.safe_stop() {
+                a.stats.safe_stop_ticks += 1;
+                live[2].fetch_add(1, Ordering::Relaxed);
+            }
+            writer.tx.try_send(ChildRecord::Row(Record::Plant {
+                tick: j,
+                arm: a.task.id,
+                q: truth.q,
+                dq: truth.dq,
+                tau: pack(&applied.tau),
+                flags: applied.flags,
+            }));
+            if let Err(e) = a.task.check_finite(j) {
+                failure = Some(e.to_string());
+                return ControlFlow::Break(());
             }
             if let Err(e) = a.task.check_safe_stop(j) {
                 failure = Some(e.to_string());

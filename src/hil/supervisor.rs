@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
-use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes, cleanup_dead_nodes_until};
 use armada_runtime::bus::{Checked, Expect};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::RtMode;
@@ -343,7 +343,7 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     let s = &cfg.scenario;
     let plan =
         FaultPlan::parse(&cfg.faults, cfg.seed, s).map_err(|e| RunError::Process(e.to_string()))?;
-    let _ = cleanup_dead_nodes();
+    let _ = cleanup_dead_nodes_until(stop);
     output::create_dir(&cfg.out)?;
     let hdir = hil_dir(&cfg.out);
     if hdir.exists() {

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use armada_runtime::baseline::HostBaseline;
-use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes_until};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::ledger::CoreLedger;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
@@ -243,7 +243,7 @@ impl DofVisitor for Threads<'_> {
         let topo = Topology::new(s, &cfg.placement)?;
         let topo = &topo;
         let system = System::<N>::new(s)?;
-        let _ = cleanup_dead_nodes();
+        let _ = cleanup_dead_nodes_until(self.stop);
         let mut rt_notes = Vec::new();
         let locked = lock_memory(cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("memory locked: {locked}"));
@@ -357,15 +357,26 @@ impl DofVisitor for Threads<'_> {
         let baseline = baseline?.stop().map_err(|e| RunError::Rt(e.to_string()))?;
         rt_notes.push(format!("host baseline: {}", baseline.granted));
         let mut groups = Vec::new();
+        // An executor that failed (a plant's error) ends the run; the others
+        // then stopped. The records up to then are kept and summary.json
+        // says why it failed.
+        let mut failure = None;
         for o in outcomes {
-            let (g, granted) = o?;
-            rt_notes.push(format!("{}: {granted}", g.name));
-            groups.push(g);
+            match o {
+                Ok((g, granted)) => {
+                    rt_notes.push(format!("{}: {granted}", g.name));
+                    groups.push(g);
+                }
+                Err(e) => {
+                    failure.get_or_insert(e);
+                }
+            }
         }
         let recorder = writer
             .join()
             .map_err(|_| RunError::Process("writer thread panicked".into()))??;
-        finish(
+        let why = failure.as_ref().map(ToString::to_string);
+        let summary = finish(
             cfg,
             topo,
             recorder,
@@ -373,8 +384,12 @@ impl DofVisitor for Threads<'_> {
             &baseline,
             gate.t0(),
             &rt_notes,
-            None,
-        )
+            why,
+        )?;
+        match failure {
+            Some(e) => Err(e),
+            None => Ok(summary),
+        }
     }
 }
 

@@ -27,7 +27,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use armada_runtime::baseline::HostBaseline;
-use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes};
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes, cleanup_dead_nodes_until};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::rt::{RtMode, lock_memory};
@@ -85,7 +85,7 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
 pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunError> {
     let s = &cfg.scenario;
     cfg.placement.validate(s)?;
-    let _ = cleanup_dead_nodes();
+    let _ = cleanup_dead_nodes_until(stop);
     output::create_dir(&cfg.out)?;
     let gdir = groups_dir(&cfg.out);
     output::create_dir(&gdir)?;

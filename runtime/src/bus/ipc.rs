@@ -395,6 +395,15 @@ pub struct CleanupReport {
 /// [`ABANDONED_AFTER`] (a live creator sizes its segment within
 /// microseconds) are removed first.
 pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
+    cleanup_dead_nodes_until(&std::sync::atomic::AtomicBool::new(false))
+}
+
+/// [`cleanup_dead_nodes`], giving up between two nodes once `stop` is set
+/// (a run asked to stop during start-up ends within its second; what is
+/// left is cleaned at the next start).
+pub fn cleanup_dead_nodes_until(
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<CleanupReport, BusError> {
     quiet_iceoryx2_logs();
     let mut report = CleanupReport {
         abandoned_segments: remove_abandoned_segments(),
@@ -416,7 +425,11 @@ pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
             },
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.inaccessible += 1,
         }
-        CallbackProgression::Continue
+        if stop.load(Ordering::Relaxed) {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
     })
     .map_err(|e| BusError::Cleanup(format!("{e:?}")))?;
     Ok(report)
