@@ -80,6 +80,30 @@ fn events(s: &Summary, task: &str) -> Vec<(u64, &'static str)> {
         .collect()
 }
 
+/// Agent `i`'s Θ̂ in `csv` holds its value over `ticks` and moves within 50
+/// ticks after.
+fn assert_theta_frozen(csv: &str, i: u32, ticks: std::ops::RangeInclusive<usize>) {
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
+    let (from, to) = (*ticks.start(), *ticks.end());
+    for j in 1..=2 {
+        let name = format!("theta{i}_{j}");
+        let c = header.iter().position(|h| *h == name).expect("column");
+        assert!(
+            ticks.clone().all(|k| rows[k][c] == rows[from][c]),
+            "{name} moved while frozen"
+        );
+        assert!(
+            (to + 1..to + 50).any(|k| rows[k][c] != rows[from][c]),
+            "{name} never moved after tick {to}"
+        );
+    }
+}
+
 fn assert_masses_within_2pct_before_1_5s(label: &str, s: &Summary) {
     common::print_summary(label, s);
     for a in &s.agents {
@@ -200,18 +224,9 @@ fn a_100ms_leader_loss_freezes_agent_2s_adaptation_exactly_while_stale() {
             (2600, "adaptation resumed, filters restarted")
         ]
     );
-    // Θ̂ of agent 2 holds still while frozen, and moves again after.
-    let rows: Vec<Vec<&str>> = csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
-    let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).expect("column");
-    for c in [col("theta2_1"), col("theta2_2")] {
-        assert!((2510..2600).all(|k| rows[k][c] == rows[2510][c]));
-        assert!((2601..2650).any(|k| rows[k][c] != rows[2510][c]));
-    }
+    // Θ̂ of agent 2 holds still while frozen (the resume tick restarts the
+    // filters without a step), and moves again after.
+    assert_theta_frozen(&csv, 2, 2510..=2600);
     assert_masses_within_2pct_before_1_5s("leader loss 100 ms", &s);
     let a2 = &s.agents[1];
     assert!(a2.final_tracking_error_rad < 1e-2, "{a2:?}");
@@ -239,19 +254,7 @@ fn a_50ms_drop_window_on_2_to_1_freezes_agent_1s_adaptation_and_restarts_its_fil
     );
     let frozen = s.safety.as_ref().expect("safety").agents[0].frozen_ticks;
     assert_eq!(frozen, 40);
-    let rows: Vec<Vec<&str>> = csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
-    let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).expect("column");
-    for c in [col("theta1_1"), col("theta1_2")] {
-        // Frozen over 3010..3050; the resume tick restarts the filters
-        // without a step; Θ̂ moves again after.
-        assert!((3010..=3050).all(|k| rows[k][c] == rows[3010][c]));
-        assert!((3051..3100).any(|k| rows[k][c] != rows[3010][c]));
-    }
+    assert_theta_frozen(&csv, 1, 3010..=3050);
     assert_masses_within_2pct_before_1_5s("drop window 2->1 50 ms", &s);
     assert!(
         s.agents[0].final_tracking_error_rad < 1e-2,
