@@ -106,3 +106,34 @@ fn the_embedded_safety_limits_never_bind_in_the_paper_example() {
     assert!(safety.agents.iter().all(|a| a.frozen_ticks == 0));
     assert!(safety.events.is_empty(), "{:?}", safety.events);
 }
+
+#[test]
+fn the_paper_example_uses_one_switching_gain_per_agent_and_per_joint_gains_still_work() {
+    // Eq. (42) and (46): K = diag(k_1, k_2), k_1 = 60 and k_2 = 30 N·m.
+    let paper = common::parse(PAPER_TOML);
+    let k: Vec<&[f64]> = paper.agents.iter().map(|a| &a.gains.k[..]).collect();
+    assert_eq!(k, [&[60.0, 60.0][..], &[30.0, 30.0][..]]);
+
+    // Armada's generalisation: a gain per joint, as a default for every
+    // agent or per agent.
+    let per_joint = common::replace_once(
+        &common::replace_once(PAPER_TOML, "gains = { k = 60.0 }\n", ""),
+        "gains = { k = 30.0 }\n",
+        "gains = { k = [45.0, 35.0] }\n",
+    );
+    let per_joint = common::replace_once(&per_joint, "eta = 1.0", "eta = 1.0\nk = [60.0, 30.0]");
+    let scenario = common::parse(&per_joint);
+    let k: Vec<&[f64]> = scenario.agents.iter().map(|a| &a.gains.k[..]).collect();
+    assert_eq!(k, [&[60.0, 30.0][..], &[45.0, 35.0][..]]);
+    let run = common::run(&scenario, false);
+    assert_tracks_and_identifies("paper/per-joint k", &run.summary);
+
+    // Without any k the scenario is refused, naming the field.
+    let none = common::replace_once(
+        &common::replace_once(PAPER_TOML, "gains = { k = 60.0 }\n", ""),
+        "gains = { k = 30.0 }\n",
+        "",
+    );
+    let err = Scenario::from_toml(&none).expect_err("no k").to_string();
+    assert!(err.contains("k"), "{err}");
+}

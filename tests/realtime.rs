@@ -608,8 +608,8 @@ fn a_diverging_plant_stops_every_mode_with_an_error() {
     // overflow before they turn into NaN.
     let mut text = diverging_estimator();
     for line in [
-        "torque_limit = [200.0, 100.0]\n",
-        "slew_rate = [300000.0, 200000.0]\n",
+        "torque_limit = [160.0, 135.0]\n",
+        "slew_rate = [250000.0, 250000.0]\n",
     ] {
         text = common::replace_once(&text, line, "");
     }
@@ -907,7 +907,7 @@ fn a_stalled_control_executor_puts_every_plant_in_safe_stop_and_the_run_recovers
     let dir = common::temp_dir("rt-stall");
     // Agent 2 computes for 50 ms in tick 2000: the control frame of tick
     // 2000 and the next ~50 go out late, and no plant has a fresh command.
-    let limits = [200.0, 100.0];
+    let limits = [160.0, 135.0];
     for (label, extra) in [("threads", &[][..]), ("processes", &["--processes"][..])] {
         let out = dir.join(label);
         let mut args = vec![
