@@ -10,6 +10,7 @@
 pub mod admission;
 pub mod check;
 pub mod dataflow;
+pub mod decimal;
 pub mod engine;
 pub mod hil;
 pub mod messages;

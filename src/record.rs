@@ -13,6 +13,7 @@ use armada_plant::math::MAX_DOF;
 use armada_runtime::Miss;
 use armada_runtime::codec::{cause_code, cause_from_code as cause_from};
 
+use crate::decimal::Decimal;
 use crate::messages::Joints;
 use crate::safety::{PlantFlags, SafetyTally};
 use crate::scenario::Scenario;
@@ -366,6 +367,7 @@ pub struct Recorder {
     next: u64,
     out: Option<Box<dyn Write + Send>>,
     line: String,
+    decimal: Decimal,
     metrics: Metrics,
     safety: SafetyTally,
     misses: Vec<(TaskName, Miss)>,
@@ -397,6 +399,7 @@ impl Recorder {
             next: 0,
             out,
             line: String::with_capacity(64 * (agents + 1) * dof),
+            decimal: Decimal::new(),
             metrics: Metrics::new(scenario),
             safety: SafetyTally::new(scenario),
             misses: Vec::new(),
@@ -491,18 +494,15 @@ impl Recorder {
         let Some(out) = self.out.as_mut() else {
             return Ok(());
         };
-        use std::fmt::Write as _;
-        let line = &mut self.line;
+        let (line, d) = (&mut self.line, &mut self.decimal);
         line.clear();
-        let _ = write!(line, "{}", tick as f64 * self.period);
-        for p in &plants {
+        d.push(line, tick as f64 * self.period);
+        for p in plants.iter().chain(&agents) {
             for j in 0..self.dof {
-                let _ = write!(line, ",{},{},{}", p[0][j], p[1][j], p[2][j]);
-            }
-        }
-        for a in &agents {
-            for j in 0..self.dof {
-                let _ = write!(line, ",{},{},{}", a[0][j], a[1][j], a[2][j]);
+                for v in p.iter() {
+                    line.push(',');
+                    d.push(line, v[j]);
+                }
             }
         }
         line.push('\n');
