@@ -15,7 +15,7 @@ use armada_agents::{ExchangePolicy, Graph, SignMode};
 
 pub use crate::hil::hardware::HilSpec;
 pub use crate::safety::SafetySpec;
-pub(crate) use generate::SplitMix64;
+pub use generate::SplitMix64;
 pub use raw::RawScenario;
 
 /// The paper's Section VII example, embedded as the default scenario.
@@ -130,6 +130,14 @@ impl Scenario {
         let raw: RawScenario =
             toml::from_str(text).map_err(|e| ScenarioError::Parse(e.to_string()))?;
         validate::validate(raw)
+    }
+
+    /// Checks the agents again with the rules of [`Scenario::from_toml`]
+    /// (lengths, ranges, gains, estimator), for a scenario whose agents were
+    /// changed after validation, as `armada sweep` perturbs initial states,
+    /// estimates and gains. The error names the field, as parsing would.
+    pub fn check_agents(&self) -> Result<(), ScenarioError> {
+        validate::check_agents(self)
     }
 
     /// The embedded paper scenario.

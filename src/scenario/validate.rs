@@ -398,6 +398,56 @@ fn safety(r: &RawSafety, dof: usize) -> Result<SafetySpec> {
     })
 }
 
+/// The agents of a validated scenario, checked again field by field with
+/// the rules `validate` applies to the TOML agents.
+pub fn check_agents(s: &Scenario) -> Result<()> {
+    let dof = s.dof;
+    if s.agents.len() != s.graph.agents() {
+        return err(
+            "agents",
+            format!(
+                "has {} entries but the graph has {} agents",
+                s.agents.len(),
+                s.graph.agents()
+            ),
+        );
+    }
+    for (i, a) in s.agents.iter().enumerate() {
+        let f = format!("agents[{i}]");
+        joints(&format!("{f}.masses"), &a.masses, dof, positive)?;
+        joints(&format!("{f}.q0"), &a.q0, dof, finite)?;
+        joints(&format!("{f}.dq0"), &a.dq0, dof, finite)?;
+        let g = &a.gains;
+        let raw = RawGains {
+            rho: Some(g.rho),
+            lambda: Some(PerJoint::Each(g.lambda.clone())),
+            k: Some(PerJoint::Each(g.k.clone())),
+            eta: Some(g.eta),
+            torque_limit: g.torque_limit.clone().map(PerJoint::Each),
+        };
+        gains(&f, &raw, dof)?;
+        let e = &a.estimator;
+        let raw = RawEstimator {
+            kappa: Some(e.kappa),
+            kff: Some(e.kff),
+            w: Some(e.w),
+            gamma: Some(PerJoint::Each(e.gamma.clone())),
+            omega1: Some(e.omega1),
+            omega2: Some(e.omega2),
+            theta0: Some(PerJoint::Each(e.theta0.clone())),
+            discretisation: Some(
+                match e.discretisation {
+                    Discretisation::Explicit => "explicit",
+                    Discretisation::SemiImplicit => "semi-implicit",
+                }
+                .into(),
+            ),
+        };
+        estimator(&f, &raw, dof)?;
+    }
+    Ok(())
+}
+
 fn gains(agent: &str, g: &RawGains, dof: usize) -> Result<GainSpec> {
     let f = |name: &str| format!("{agent}.gains.{name}");
     let rho = *required(&f("rho"), &g.rho)?;

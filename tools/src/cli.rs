@@ -24,6 +24,9 @@ pub struct Cli {
 pub enum Command {
     /// Lockstep simulation on the simulated clock (deterministic, fast).
     Sim(SimArgs),
+    /// Many lockstep runs of seeded perturbations of a scenario on every
+    /// core: settle times and whether the paper's claims held, per case.
+    Sweep(SweepArgs),
     /// The scenario in real time (1 kHz frames over iceoryx2, deadline monitoring).
     Run(RunArgs),
     /// One executor of a `run --processes` (started by the supervisor).
@@ -86,6 +89,33 @@ pub struct SimArgs {
     pub duration: Option<f64>,
     #[command(flatten)]
     pub output: OutputArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Number of cases (perturbed copies of the scenario).
+    #[arg(long, value_name = "N")]
+    pub cases: u64,
+    /// Seed of the perturbations: case i's values depend only on (seed, i).
+    #[arg(long, value_name = "S")]
+    pub seed: u64,
+    /// A varied quantity, repeatable: q0=±A (or q0=+-A: every initial joint
+    /// angle plus uniform in [-A, A] rad) | theta0=LO..HI (every component
+    /// of every Θ̂(0) uniform in [LO, HI]) | k=LO..HI (one switching gain
+    /// per agent, on all its joints, uniform in [LO, HI]).
+    #[arg(long = "vary", value_name = "SPEC")]
+    pub vary: Vec<String>,
+    /// Worker threads (default: the number of available cores).
+    #[arg(long, value_name = "J")]
+    pub jobs: Option<usize>,
+    /// Run length of each case in seconds (default: the scenario's duration_s).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Output directory (default: out/<scenario>-sweep).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// Where a run's files go and what is printed.

@@ -23,6 +23,7 @@ fn main() -> ExitCode {
         .init();
     let result = match &cli.command {
         Command::Sim(a) => command::sim::run(a),
+        Command::Sweep(a) => command::sweep::run(a),
         Command::Run(a) => command::run::run(a),
         Command::Task(a) => command::task::run(a),
         Command::Hil(a) => command::hil::run(a),

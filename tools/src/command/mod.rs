@@ -7,6 +7,7 @@ pub mod report;
 pub mod run;
 pub mod sim;
 pub mod soak;
+pub mod sweep;
 pub mod task;
 
 use std::path::Path;

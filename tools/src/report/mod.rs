@@ -22,6 +22,7 @@ mod csv;
 mod decimate;
 mod error;
 mod hgrm;
+mod histogram;
 mod jitter;
 mod markdown;
 mod motion;
@@ -32,6 +33,7 @@ mod trajectory;
 use std::path::{Path, PathBuf};
 
 pub use error::ReportError;
+pub(crate) use histogram::settle_histogram;
 
 use hgrm::Distributions;
 use staleness::Staleness;
