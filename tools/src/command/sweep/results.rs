@@ -92,6 +92,13 @@ pub struct Claims {
     pub both: usize,
 }
 
+/// A case that could not be run or stopped early.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Failure {
+    pub case: u64,
+    pub error: String,
+}
+
 /// `sweep.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SweepStats {
@@ -107,7 +114,7 @@ pub struct SweepStats {
     pub failed: usize,
     /// The first failed case and its error.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub first_failure: Option<(u64, String)>,
+    pub first_failure: Option<Failure>,
     /// Tracking settle time to 1e-2 rad, s.
     pub track_settle_s_1e2: SettleStats,
     /// Mass-estimate settle time to 2 %, s.
@@ -225,9 +232,10 @@ impl Sweep<'_> {
                 both: count(|c| c.tracking_claim() && c.mass_claim()),
             },
             failed: failed.len(),
-            first_failure: failed
-                .first()
-                .map(|c| (c.case, c.error.clone().unwrap_or_default())),
+            first_failure: failed.first().map(|c| Failure {
+                case: c.case,
+                error: c.error.clone().unwrap_or_default(),
+            }),
             track_settle_s_1e2: settle_stats(&track, n),
             mass_settle_s_2pct: settle_stats(&mass, n),
         }
@@ -296,8 +304,8 @@ pub fn table(s: &SweepStats, dir: &str) -> String {
         s.failed,
         n = s.cases
     );
-    if let Some((case, why)) = &s.first_failure {
-        let _ = writeln!(t, "first failure: case {case}: {why}");
+    if let Some(f) = &s.first_failure {
+        let _ = writeln!(t, "first failure: case {}: {}", f.case, f.error);
     }
     let _ = writeln!(
         t,

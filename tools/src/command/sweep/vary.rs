@@ -284,4 +284,18 @@ mod tests {
         assert_eq!(s.agents[0].gains.k, vec![v[0]; 2]);
         assert!(v.iter().all(|k| (30.0..=90.0).contains(k)));
     }
+
+    #[test]
+    fn perturbed_agents_are_validated_again() {
+        let base = Scenario::paper();
+        let ok = Vary::parse_all(&["q0=±1".into(), "theta0=0.2..3".into(), "k=30..90".into()]);
+        let (s, _) = perturb(&base, &ok.unwrap(), 1, 0);
+        assert_eq!(s.check_agents(), Ok(()));
+        let zero = Vary::parse_all(&["k=0..0".into()]).unwrap();
+        let err = perturb(&base, &zero, 1, 0).0.check_agents().unwrap_err();
+        assert!(err.to_string().contains("agents[0].gains.k[0]"), "{err}");
+        // A generated network's agents pass as generated.
+        let chain = Scenario::from_toml(include_str!("../../../../scenarios/chain8.toml")).unwrap();
+        assert_eq!(chain.check_agents(), Ok(()));
+    }
 }
