@@ -342,6 +342,27 @@ struct Row {
     missing: usize,
 }
 
+impl Row {
+    fn new(agents: usize) -> Self {
+        Self {
+            plants: vec![None; agents + 1],
+            agents: vec![None; agents],
+            plant_flags: vec![PlantFlags::default(); agents + 1],
+            frozen: vec![false; agents],
+            missing: 2 * agents + 1,
+        }
+    }
+
+    /// Empties a written row for the next tick (its buffers are kept).
+    fn clear(&mut self) {
+        self.plants.fill(None);
+        self.agents.fill(None);
+        self.plant_flags.fill(PlantFlags::default());
+        self.frozen.fill(false);
+        self.missing = self.plants.len() + self.agents.len();
+    }
+}
+
 /// The `trajectory.csv` header for N agents of `dof` joints.
 pub fn csv_header(agents: usize, dof: usize) -> String {
     let mut h = String::from("t");
@@ -364,6 +385,11 @@ pub struct Recorder {
     dof: usize,
     period: f64,
     pending: BTreeMap<u64, Row>,
+    /// Written rows, kept for reuse.
+    spare: Vec<Row>,
+    /// The current row's plant and agent values, in order (reused).
+    plants: Vec<[Joints; 3]>,
+    agent_rows: Vec<[Joints; 3]>,
     next: u64,
     out: Option<Box<dyn Write + Send>>,
     line: String,
@@ -396,6 +422,9 @@ impl Recorder {
             dof,
             period: scenario.period,
             pending: BTreeMap::new(),
+            spare: Vec::new(),
+            plants: Vec::with_capacity(agents + 1),
+            agent_rows: Vec::with_capacity(agents),
             next: 0,
             out,
             line: String::with_capacity(64 * (agents + 1) * dof),
@@ -430,14 +459,11 @@ impl Recorder {
         if tick < self.next {
             return Ok(()); // a row already written; cannot happen with one record per task and tick
         }
-        let agents = self.agents;
-        let row = self.pending.entry(tick).or_insert_with(|| Row {
-            plants: vec![None; agents + 1],
-            agents: vec![None; agents],
-            plant_flags: vec![PlantFlags::default(); agents + 1],
-            frozen: vec![false; agents],
-            missing: 2 * agents + 1,
-        });
+        let (agents, spare) = (self.agents, &mut self.spare);
+        let row = self
+            .pending
+            .entry(tick)
+            .or_insert_with(|| spare.pop().unwrap_or_else(|| Row::new(agents)));
         let slot = match r {
             Record::Plant {
                 arm,
@@ -478,18 +504,23 @@ impl Recorder {
             .first_key_value()
             .is_some_and(|(&k, r)| k == self.next && r.missing == 0)
         {
-            if let Some((k, row)) = self.pending.pop_first() {
+            if let Some((k, mut row)) = self.pending.pop_first() {
                 self.write_row(k, &row)?;
                 self.next += 1;
+                row.clear();
+                self.spare.push(row);
             }
         }
         Ok(())
     }
 
     fn write_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
-        let plants: Vec<&[Joints; 3]> = row.plants.iter().flatten().collect();
-        let agents: Vec<&[Joints; 3]> = row.agents.iter().flatten().collect();
-        self.metrics.add(tick, &plants, &agents);
+        let (plants, agents) = (&mut self.plants, &mut self.agent_rows);
+        plants.clear();
+        plants.extend(row.plants.iter().flatten());
+        agents.clear();
+        agents.extend(row.agents.iter().flatten());
+        self.metrics.add(tick, plants, agents);
         self.safety.add(tick, &row.plant_flags, &row.frozen);
         let Some(out) = self.out.as_mut() else {
             return Ok(());
@@ -497,7 +528,7 @@ impl Recorder {
         let (line, d) = (&mut self.line, &mut self.decimal);
         line.clear();
         d.push(line, tick as f64 * self.period);
-        for p in plants.iter().chain(&agents) {
+        for p in plants.iter().chain(agents.iter()) {
             for j in 0..self.dof {
                 for v in p.iter() {
                     line.push(',');

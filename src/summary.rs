@@ -93,7 +93,7 @@ impl Metrics {
     }
 
     /// One row: `plants[i]` = (q, q̇, τ) of arm i, `agents[i]` = (τ_c, Θ̂, e_A) of agent i+1.
-    pub fn add(&mut self, tick: u64, plants: &[&[Joints; 3]], agents: &[&[Joints; 3]]) {
+    pub fn add(&mut self, tick: u64, plants: &[[Joints; 3]], agents: &[[Joints; 3]]) {
         let n = self.dof;
         let q0 = &plants[0][0];
         for (i, m) in self.agents.iter_mut().enumerate() {

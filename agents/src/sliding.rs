@@ -37,12 +37,23 @@ impl<const N: usize> SlidingGains<N> {
     pub fn evaluate(&self, e_a: &Vector<N>, e_b: &Vector<N>, mode: SignMode) -> Sliding<N> {
         let mut r = Vector::<N>::zeros();
         let mut r_tilde = Vector::<N>::zeros();
+        // |e_B|^ρ = |e_B|·|e_B|^{ρ−1}: one power per joint, a square root
+        // for the paper's ρ = 1.5.
+        let half = self.rho == 1.5;
         for m in 0..N {
             let mag = e_b[m].abs();
-            let eb_rho = mag.powf(self.rho).copysign(e_b[m]);
-            let eb_rho = if mag == 0.0 { 0.0 } else { eb_rho };
+            let ee = if half {
+                mag.sqrt()
+            } else {
+                mag.powf(self.rho - 1.0)
+            };
+            let eb_rho = if mag == 0.0 {
+                0.0
+            } else {
+                (mag * ee).copysign(e_b[m])
+            };
             r[m] = eb_rho + self.lambda[m] * e_a[m];
-            r_tilde[m] = mag.powf(self.rho - 1.0) * r[m];
+            r_tilde[m] = ee * r[m];
         }
         let norm = r_tilde.norm();
         let mut sign = if norm > 0.0 {
@@ -95,6 +106,37 @@ mod tests {
             Vector::<2>::new(0.25f64.sqrt() * r0, 0.04f64.sqrt() * r1)
         );
         assert!((s.sign.norm() - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_square_root_path_agrees_with_powf_and_other_exponents_use_powf() {
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut unit = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for _ in 0..10_000 {
+            let e_a = Vector::<2>::new(unit(), unit());
+            let e_b = Vector::<2>::new(unit() * 3.0, unit() * 1e-3);
+            let s = gains().evaluate(&e_a, &e_b, SignMode::Sign);
+            for m in 0..2 {
+                let mag = e_b[m].abs();
+                let r = mag.powf(1.5).copysign(e_b[m]) + 10.0 * e_a[m];
+                let rt = mag.powf(0.5) * r;
+                let tol = |v: f64| 4.0 * f64::EPSILON * (v.abs() + 10.0 * e_a[m].abs() + 1e-300);
+                assert!((s.r[m] - r).abs() <= tol(r), "r {} vs {r}", s.r[m]);
+                assert!((s.r_tilde[m] - rt).abs() <= tol(rt), "r̃ {} vs {rt}", s.r_tilde[m]);
+            }
+        }
+        let g = SlidingGains {
+            rho: 1.25,
+            lambda: Vector::<2>::new(10.0, 10.0),
+        };
+        let s = g.evaluate(&Vector::<2>::zeros(), &Vector::<2>::new(0.5, 0.0), SignMode::Sign);
+        assert_eq!(s.r[0], 0.5 * 0.5f64.powf(0.25));
+        assert_eq!(s.r_tilde[0], 0.5f64.powf(0.25) * s.r[0]);
     }
 
     #[test]
