@@ -2,8 +2,9 @@
 //! given link masses, with `Ṁ` for the estimator's eq. (22).
 
 use crate::geometry::Geometry;
-use crate::kinematics::Kinematics;
-use crate::math::{Matrix, Vector, cross};
+use crate::kinematics::{Bias, Kinematics};
+use crate::math::{Matrix, Vec2, Vector, cross};
+use crate::planar2;
 
 /// The model's terms at one state for one set of masses.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,7 +30,30 @@ impl<const N: usize> Geometry<N> {
     /// `Ṁ_j = J̇_vjᵀJ_vj + J_vjᵀJ̇_vj`. Since `J_vj`'s column i is
     /// `perp(p_j − o_i)`, `M_ab = Σ_{j ≥ b} m_j ((p_j − o_a)·(p_j − o_b) + β_j l_j²)`
     /// for a ≤ b; summing the links about joint b first makes this O(N²).
+    ///
+    /// For `N == 2` this is the closed form of `docs/model.md` (one
+    /// `sin_cos` per joint), otherwise the n-link sums above.
     pub fn dynamics(&self, masses: &Vector<N>, q: &Vector<N>, dq: &Vector<N>) -> Dynamics<N> {
+        if N == 2 {
+            let shape = planar2::Shape::new(self);
+            let t = shape.dynamics(planar2::pair(masses), planar2::pair(q), planar2::pair(dq));
+            return Dynamics {
+                mass_matrix: planar2::matrix(t.mass),
+                mass_matrix_dot: planar2::matrix(t.mass_dot),
+                coriolis: planar2::vector(t.coriolis),
+                gravity: planar2::vector(t.gravity),
+            };
+        }
+        self.dynamics_n_link(masses, q, dq)
+    }
+
+    /// [`Geometry::dynamics`] by the n-link sums, for every `N`.
+    pub(crate) fn dynamics_n_link(
+        &self,
+        masses: &Vector<N>,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+    ) -> Dynamics<N> {
         let k = Kinematics::new(self, q, dq, &Vector::zeros());
         let mut out = Dynamics {
             mass_matrix: Matrix::zeros(),
@@ -40,8 +64,7 @@ impl<const N: usize> Geometry<N> {
         for b in 0..N {
             let (o_b, v_b) = (k.origin[b], k.origin_vel[b]);
             // Moments of the links beyond joint b, about joint b.
-            let (mut first, mut first_vel) =
-                (crate::math::Vec2::zeros(), crate::math::Vec2::zeros());
+            let (mut first, mut first_vel) = (Vec2::zeros(), Vec2::zeros());
             let (mut second, mut second_dot_half, mut coriolis) = (0.0, 0.0, 0.0);
             for j in b..N {
                 let m = masses[j];
@@ -68,6 +91,40 @@ impl<const N: usize> Geometry<N> {
             }
         }
         out
+    }
+
+    /// `(M, C q̇, G)` by the n-link sums of [`Geometry::dynamics`] without
+    /// `Ṁ` and the velocities it needs: what the forward dynamics uses.
+    #[inline]
+    pub(crate) fn mass_coriolis_gravity_n_link(
+        &self,
+        masses: &Vector<N>,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+    ) -> (Matrix<N>, Vector<N>, Vector<N>) {
+        let k = Bias::new(self, q, dq);
+        let mut mass = Matrix::<N>::zeros();
+        let mut coriolis = Vector::<N>::zeros();
+        let mut gravity = Vector::<N>::zeros();
+        for b in 0..N {
+            let o_b = k.origin[b];
+            let (mut first, mut second, mut c) = (Vec2::zeros(), 0.0, 0.0);
+            for j in b..N {
+                let m = masses[j];
+                let r = k.com[j] - o_b;
+                first += r * m;
+                second += m * (r.norm_squared() + self.rotational(j));
+                c += m * cross(&r, &k.com_acc[j]);
+            }
+            coriolis[b] = c;
+            gravity[b] = self.gravity() * first.x;
+            for a in 0..=b {
+                let m_ab = second + (o_b - k.origin[a]).dot(&first);
+                mass[(a, b)] = m_ab;
+                mass[(b, a)] = m_ab;
+            }
+        }
+        (mass, coriolis, gravity)
     }
 }
 

@@ -2,6 +2,7 @@
 
 use crate::math::{Real, Vector};
 use crate::model::ArmModel;
+use crate::planar2;
 
 /// The arm's state: joint angles `q` (rad) and velocities `dq` (rad/s).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -24,6 +25,9 @@ impl<const N: usize> ArmState<N> {
 
 /// Advances `state` by `dt` (s) with classical RK4, the torque `tau` (N·m)
 /// held constant (zero-order hold) and viscous `damping` (N·m·s/rad).
+///
+/// The four accelerations are [`ArmModel::forward_dynamics`]'s; for `N == 2`
+/// its closed-form coefficients are computed once per step.
 pub fn rk4_step<const N: usize>(
     model: &ArmModel<N>,
     state: &ArmState<N>,
@@ -31,7 +35,34 @@ pub fn rk4_step<const N: usize>(
     damping: &Vector<N>,
     dt: Real,
 ) -> ArmState<N> {
-    let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics(q, dq, tau, damping);
+    if N == 2 {
+        let two = planar2::Model::new(&model.geometry, model.masses());
+        let accel =
+            |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics_2(&two, q, dq, tau, damping);
+        return rk4(accel, state, dt);
+    }
+    rk4_step_n_link(model, state, tau, damping, dt)
+}
+
+/// [`rk4_step`] with the n-link forward dynamics, for every `N`.
+pub(crate) fn rk4_step_n_link<const N: usize>(
+    model: &ArmModel<N>,
+    state: &ArmState<N>,
+    tau: &Vector<N>,
+    damping: &Vector<N>,
+    dt: Real,
+) -> ArmState<N> {
+    let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics_n_link(q, dq, tau, damping);
+    rk4(accel, state, dt)
+}
+
+/// Classical RK4 of `q̈ = accel(q, q̇)` over `dt` (s).
+#[inline(always)]
+fn rk4<const N: usize>(
+    accel: impl Fn(&Vector<N>, &Vector<N>) -> Vector<N>,
+    state: &ArmState<N>,
+    dt: Real,
+) -> ArmState<N> {
     let (q, dq) = (&state.q, &state.dq);
     let h = 0.5 * dt;
 

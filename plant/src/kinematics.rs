@@ -2,7 +2,7 @@
 //! mass with their velocities and accelerations, trig evaluated once per call.
 
 use crate::geometry::Geometry;
-use crate::math::{Real, Vec2, Vector};
+use crate::math::{Real, Vec2, Vector, sin_cos};
 
 /// Kinematic quantities of every link at one state, in the base frame.
 ///
@@ -50,7 +50,7 @@ impl<const N: usize> Kinematics<N> {
             theta += q[j];
             omega += dq[j];
             alpha += ddq[j];
-            let (s, c) = theta.sin_cos();
+            let (s, c) = sin_cos(theta);
             let e = Vec2::new(c, s);
             let e_perp = Vec2::new(-s, c);
             // d/dt (r e) = r θ̇ e⊥;  d²/dt² (r e) = r (θ̈ e⊥ − θ̇² e).
@@ -67,6 +67,48 @@ impl<const N: usize> Kinematics<N> {
             k.alpha[j] = alpha;
             o += e * l;
             v += vel_dir * l;
+            a += acc_dir * l;
+        }
+        k
+    }
+}
+
+/// What the forward dynamics needs of the chain at one state: joint origins,
+/// link centres of mass and the velocity-product accelerations `J̇_v q̇` of
+/// the centres of mass (as in [`Kinematics`] with q̈ = 0), one [`sin_cos`]
+/// of the cumulative angle per link and no velocities.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Bias<const N: usize> {
+    pub origin: [Vec2; N],
+    pub com: [Vec2; N],
+    pub com_acc: [Vec2; N],
+}
+
+impl<const N: usize> Bias<N> {
+    /// Evaluates the chain at `q` (rad), `dq` (rad/s).
+    #[inline]
+    pub fn new(geometry: &Geometry<N>, q: &Vector<N>, dq: &Vector<N>) -> Self {
+        let zero = Vec2::zeros();
+        let mut k = Self {
+            origin: [zero; N],
+            com: [zero; N],
+            com_acc: [zero; N],
+        };
+        let (mut theta, mut omega) = (0.0, 0.0);
+        let (mut o, mut a) = (zero, zero);
+        for j in 0..N {
+            theta += q[j];
+            omega += dq[j];
+            let (s, c) = sin_cos(theta);
+            let e = Vec2::new(c, s);
+            // d²/dt² (r e) with θ̈ = 0: −r θ̇² e.
+            let acc_dir = e * -(omega * omega);
+            let l = geometry.length()[j];
+            let r = geometry.com()[j] * l;
+            k.origin[j] = o;
+            k.com[j] = o + e * r;
+            k.com_acc[j] = a + acc_dir * r;
+            o += e * l;
             a += acc_dir * l;
         }
         k

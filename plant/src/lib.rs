@@ -17,8 +17,10 @@ mod geometry;
 mod integrate;
 mod kinematics;
 mod model;
+mod planar2;
 mod regressor;
 mod sim_arm;
+mod trig;
 
 pub use dynamics::Dynamics;
 pub use geometry::{Geometry, GeometryError};

@@ -1,4 +1,7 @@
-//! Scalar and fixed-size linear-algebra aliases shared by the crate.
+//! Scalar and fixed-size linear-algebra aliases shared by the crate, and
+//! the crate's deterministic [`sin_cos`].
+
+pub use crate::trig::sin_cos;
 
 /// The scalar type of every physical quantity.
 pub type Real = f64;

@@ -4,6 +4,7 @@ use crate::dynamics::Dynamics;
 use crate::geometry::Geometry;
 use crate::kinematics::Kinematics;
 use crate::math::{Real, Vector};
+use crate::planar2;
 
 /// Why an [`ArmModel`] or a [`crate::SimulatedArm`] could not be built.
 /// Every variant names the field and, where it applies, the joint/link index.
@@ -71,17 +72,26 @@ impl<const N: usize> ArmModel<N> {
     }
 
     /// Inverse dynamics `τ = M q̈ + C q̇ + G` (N·m, eq. 2) at `q` (rad),
-    /// `dq` (rad/s), `ddq` (rad/s²); computed as `φ(q, q̇, q̈) Θ`.
+    /// `dq` (rad/s), `ddq` (rad/s²); computed as `φ(q, q̇, q̈) Θ`, or for
+    /// `N == 2` from the closed form of M, C q̇ and G.
     pub fn inverse_dynamics(&self, q: &Vector<N>, dq: &Vector<N>, ddq: &Vector<N>) -> Vector<N> {
-        self.geometry.regressor_full(q, dq, ddq) * self.masses
+        if N == 2 {
+            let model = planar2::Model::new(&self.geometry, &self.masses);
+            let (q, dq, ddq) = (planar2::pair(q), planar2::pair(dq), planar2::pair(ddq));
+            return planar2::vector(model.inverse(q, dq, ddq));
+        }
+        self.geometry.regressor_full_n_link(q, dq, ddq) * self.masses
     }
 
     /// Forward dynamics `q̈ = M⁻¹(τ − C q̇ − G − d ⊙ q̇)` (rad/s²) for torque
     /// `tau` (N·m) and viscous `damping` d (N·m·s/rad) at `q` (rad), `dq` (rad/s).
     ///
-    /// Solved by Cholesky on the fixed-size matrix (no allocation), falling
-    /// back to a pivoted LU inverse; if both fail (impossible for a valid model at a finite
-    /// state) every component is NaN. Never panics.
+    /// For `N == 2`: the closed form of M, C q̇ and G and the explicit 2×2
+    /// inverse while M is positive definite. Otherwise (and for a degenerate
+    /// two-link geometry whose M is singular) M, C q̇ and G by the n-link
+    /// sums, solved by Cholesky on the fixed-size matrix (no allocation),
+    /// falling back to a pivoted LU inverse; if both fail (impossible for a
+    /// valid model at a finite state) every component is NaN. Never panics.
     pub fn forward_dynamics(
         &self,
         q: &Vector<N>,
@@ -89,15 +99,55 @@ impl<const N: usize> ArmModel<N> {
         tau: &Vector<N>,
         damping: &Vector<N>,
     ) -> Vector<N> {
-        let d = self.dynamics(q, dq);
-        let rhs = tau - d.coriolis - d.gravity - damping.component_mul(dq);
-        if let Some(chol) = d.mass_matrix.cholesky() {
+        if N == 2 {
+            let model = planar2::Model::new(&self.geometry, &self.masses);
+            return self.forward_dynamics_2(&model, q, dq, tau, damping);
+        }
+        self.forward_dynamics_n_link(q, dq, tau, damping)
+    }
+
+    /// The two-link forward dynamics with `model`'s coefficients (of this
+    /// arm): closed form, or the n-link path where M is not positive definite.
+    /// Only called with `N == 2`.
+    #[inline(always)]
+    pub(crate) fn forward_dynamics_2(
+        &self,
+        model: &planar2::Model,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        tau: &Vector<N>,
+        damping: &Vector<N>,
+    ) -> Vector<N> {
+        let ddq = model.forward(
+            planar2::pair(q),
+            planar2::pair(dq),
+            planar2::pair(tau),
+            planar2::pair(damping),
+        );
+        match ddq {
+            Some(ddq) => planar2::vector(ddq),
+            None => self.forward_dynamics_n_link(q, dq, tau, damping),
+        }
+    }
+
+    /// [`ArmModel::forward_dynamics`] by the n-link sums, for every `N`.
+    pub(crate) fn forward_dynamics_n_link(
+        &self,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        tau: &Vector<N>,
+        damping: &Vector<N>,
+    ) -> Vector<N> {
+        let (mass, coriolis, gravity) =
+            self.geometry
+                .mass_coriolis_gravity_n_link(&self.masses, q, dq);
+        let rhs = tau - coriolis - gravity - damping.component_mul(dq);
+        if let Some(chol) = mass.cholesky() {
             return chol.solve(&rhs);
         }
         // nalgebra's `LU::solve` needs typenum bounds a generic `N` lacks;
         // `try_inverse` is the same partially pivoted LU, allocation-free.
-        d.mass_matrix
-            .try_inverse()
+        mass.try_inverse()
             .map_or_else(|| Vector::from_element(Real::NAN), |inv| inv * rhs)
     }
 

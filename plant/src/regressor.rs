@@ -12,6 +12,7 @@
 use crate::geometry::Geometry;
 use crate::kinematics::Kinematics;
 use crate::math::{Matrix, Vector, cross};
+use crate::planar2;
 
 /// The three regressors of the estimator at one state (n×n, column j
 /// multiplies m_j in kg). Rows are in N·m·s (`m1`) or N·m (`m2`, `vg`) per kg.
@@ -34,8 +35,23 @@ impl<const N: usize> Regressors<N> {
 
 impl<const N: usize> Geometry<N> {
     /// `φ_m1`, `φ_m2` and `φ_vg` (eq. 21–23) at `q` (rad), `dq` (rad/s), in
-    /// one kinematics pass. Column j multiplies m_j.
+    /// one kinematics pass (for `N == 2` the closed form). Column j
+    /// multiplies m_j.
     pub fn regressors(&self, q: &Vector<N>, dq: &Vector<N>) -> Regressors<N> {
+        if N == 2 {
+            let shape = planar2::Shape::new(self);
+            let [m1, m2, vg] = shape.regressors(planar2::pair(q), planar2::pair(dq));
+            return Regressors {
+                m1: planar2::matrix(m1),
+                m2: planar2::matrix(m2),
+                vg: planar2::matrix(vg),
+            };
+        }
+        self.regressors_n_link(q, dq)
+    }
+
+    /// [`Geometry::regressors`] by the n-link sums, for every `N`.
+    pub(crate) fn regressors_n_link(&self, q: &Vector<N>, dq: &Vector<N>) -> Regressors<N> {
         let k = Kinematics::new(self, q, dq, &Vector::zeros());
         let g = self.gravity();
         let mut out = Regressors {
@@ -64,7 +80,23 @@ impl<const N: usize> Geometry<N> {
 
     /// `φ(q, q̇, q̈)` with `φ Θ = M q̈ + C q̇ + G` (eq. 2), at `q` (rad),
     /// `dq` (rad/s), `ddq` (rad/s²). `φ Θ` is the inverse dynamics in N·m.
+    /// For `N == 2` the closed form.
     pub fn regressor_full(&self, q: &Vector<N>, dq: &Vector<N>, ddq: &Vector<N>) -> Matrix<N> {
+        if N == 2 {
+            let shape = planar2::Shape::new(self);
+            let (q, dq, ddq) = (planar2::pair(q), planar2::pair(dq), planar2::pair(ddq));
+            return planar2::matrix(shape.regressor_full(q, dq, ddq));
+        }
+        self.regressor_full_n_link(q, dq, ddq)
+    }
+
+    /// [`Geometry::regressor_full`] by the n-link sums, for every `N`.
+    pub(crate) fn regressor_full_n_link(
+        &self,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        ddq: &Vector<N>,
+    ) -> Matrix<N> {
         let k = Kinematics::new(self, q, dq, ddq);
         let g = self.gravity();
         let mut out = Matrix::zeros();

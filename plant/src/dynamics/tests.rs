@@ -1,7 +1,10 @@
-//! The n = 2 model against the closed form of docs/model.md, typed in by hand.
+//! The n = 2 model, both the closed-form path and the n-link path, against
+//! the closed form of docs/model.md, typed in by hand.
 
+use crate::dynamics::Dynamics;
 use crate::geometry::Geometry;
 use crate::math::{Matrix, Real, Vector};
+use crate::regressor::Regressors;
 
 struct ClosedForm {
     m: Matrix<2>,
@@ -73,33 +76,52 @@ fn close(a: Real, b: Real) -> bool {
 fn assert_matches_closed_form(geo: &Geometry<2>) {
     for (q, dq, masses) in states() {
         let want = closed_form(geo, &masses, &q, &dq);
-        let got = geo.dynamics(&masses, &q, &dq);
-        let pairs = [
-            (got.mass_matrix.as_slice(), want.m.as_slice(), "M"),
-            (
-                got.mass_matrix_dot.as_slice(),
-                want.m_dot.as_slice(),
-                "Mdot",
-            ),
-            (got.coriolis.as_slice(), want.coriolis.as_slice(), "Cqdot"),
-            (got.gravity.as_slice(), want.gravity.as_slice(), "G"),
-        ];
-        for (g, w, name) in pairs {
-            for (x, y) in g.iter().zip(w) {
-                assert!(close(*x, *y), "{name} at q={q:?} dq={dq:?}: {g:?} != {w:?}");
-            }
+        for got in [
+            geo.dynamics(&masses, &q, &dq),
+            geo.dynamics_n_link(&masses, &q, &dq),
+        ] {
+            assert_dynamics(&got, &want, &q, &dq);
         }
-        // The regressors against the same closed form.
-        let reg = geo.regressors(&q, &dq);
-        let checks = [
-            (reg.m1 * masses, want.m * dq, "m1"),
-            (reg.m2 * masses, -(want.m_dot * dq), "m2"),
-            (reg.vg * masses, want.coriolis + want.gravity, "vg"),
-        ];
-        for (g, w, name) in checks {
-            for (x, y) in g.iter().zip(w.iter()) {
-                assert!(close(*x, *y), "{name} at q={q:?} dq={dq:?}: {g:?} != {w:?}");
-            }
+        for reg in [geo.regressors(&q, &dq), geo.regressors_n_link(&q, &dq)] {
+            assert_regressors(&reg, &want, &masses, &q, &dq);
+        }
+    }
+}
+
+fn assert_dynamics(got: &Dynamics<2>, want: &ClosedForm, q: &Vector<2>, dq: &Vector<2>) {
+    let pairs = [
+        (got.mass_matrix.as_slice(), want.m.as_slice(), "M"),
+        (
+            got.mass_matrix_dot.as_slice(),
+            want.m_dot.as_slice(),
+            "Mdot",
+        ),
+        (got.coriolis.as_slice(), want.coriolis.as_slice(), "Cqdot"),
+        (got.gravity.as_slice(), want.gravity.as_slice(), "G"),
+    ];
+    for (g, w, name) in pairs {
+        for (x, y) in g.iter().zip(w) {
+            assert!(close(*x, *y), "{name} at q={q:?} dq={dq:?}: {g:?} != {w:?}");
+        }
+    }
+}
+
+/// The regressors against the same closed form.
+fn assert_regressors(
+    reg: &Regressors<2>,
+    want: &ClosedForm,
+    masses: &Vector<2>,
+    q: &Vector<2>,
+    dq: &Vector<2>,
+) {
+    let checks = [
+        (reg.m1 * masses, want.m * dq, "m1"),
+        (reg.m2 * masses, -(want.m_dot * dq), "m2"),
+        (reg.vg * masses, want.coriolis + want.gravity, "vg"),
+    ];
+    for (g, w, name) in checks {
+        for (x, y) in g.iter().zip(w.iter()) {
+            assert!(close(*x, *y), "{name} at q={q:?} dq={dq:?}: {g:?} != {w:?}");
         }
     }
 }

@@ -1,0 +1,286 @@
+//! The two-link arm in closed form (`docs/model.md`, "The arm (plant)").
+//!
+//! With `c_1 = cos q_1`, `s_2 = sin q_2`, `c_2 = cos q_2`,
+//! `c_12 = cos(q_1 + q_2) = c_1 c_2 − s_1 s_2` (angle-sum identity, so one
+//! [`sin_cos`] per joint), `k_1 = (α_1² + β_1) l_1²`, `k_2 = (α_2² + β_2) l_2²`
+//! and `k_3 = α_2 l_1 l_2`:
+//!
+//! ```text
+//! M  = m_1 [k_1 0; 0 0] + m_2 [l_1² + k_2 + 2 k_3 c_2,  k_2 + k_3 c_2;  k_2 + k_3 c_2,  k_2]
+//! Cq̇ = m_2 k_3 s_2 [−(2 q̇_1 q̇_2 + q̇_2²);  q̇_1²]
+//! G  = m_1 [α_1 l_1 g c_1; 0] + m_2 [g (l_1 c_1 + α_2 l_2 c_12);  g α_2 l_2 c_12]
+//! Ṁ  = m_2 k_3 s_2 q̇_2 [−2, −1; −1, 0]
+//! ```
+//!
+//! The generic code (dynamics, forward and inverse dynamics, regressors,
+//! RK4) calls into this module when its const generic `N` is 2; the branch
+//! is resolved at compile time. The n-link code stays the reference the
+//! tests compare this module against.
+
+use crate::geometry::Geometry;
+use crate::math::{Matrix, Real, Vector, sin_cos};
+
+/// `[v_1, v_2]` of a joint-space vector; only called with `N == 2`.
+#[inline(always)]
+pub(crate) fn pair<const N: usize>(v: &Vector<N>) -> [Real; 2] {
+    [v[0], v[1]]
+}
+
+/// The joint-space vector `[a_1, a_2]`; only called with `N == 2`.
+#[inline(always)]
+pub(crate) fn vector<const N: usize>(a: [Real; 2]) -> Vector<N> {
+    let mut v = Vector::<N>::zeros();
+    v[0] = a[0];
+    v[1] = a[1];
+    v
+}
+
+/// The joint-space matrix `[a_11 a_12; a_21 a_22]`; only called with `N == 2`.
+#[inline(always)]
+pub(crate) fn matrix<const N: usize>(a: [[Real; 2]; 2]) -> Matrix<N> {
+    let mut m = Matrix::<N>::zeros();
+    m[(0, 0)] = a[0][0];
+    m[(0, 1)] = a[0][1];
+    m[(1, 0)] = a[1][0];
+    m[(1, 1)] = a[1][1];
+    m
+}
+
+/// The trigonometric terms of one configuration.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Trig {
+    pub c1: Real,
+    pub s2: Real,
+    pub c2: Real,
+    pub c12: Real,
+}
+
+impl Trig {
+    #[inline(always)]
+    pub fn new(q: [Real; 2]) -> Self {
+        let (s1, c1) = sin_cos(q[0]);
+        let (s2, c2) = sin_cos(q[1]);
+        Self {
+            c1,
+            s2,
+            c2,
+            c12: c1 * c2 - s1 * s2,
+        }
+    }
+}
+
+/// `M`, `Ṁ`, `C q̇` and `G` of a two-link arm.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Terms {
+    pub mass: [[Real; 2]; 2],
+    pub mass_dot: [[Real; 2]; 2],
+    pub coriolis: [Real; 2],
+    pub gravity: [Real; 2],
+}
+
+/// The mass-free constants of a two-link geometry.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Shape {
+    /// `k_1 = (α_1² + β_1) l_1²` (m²).
+    pub k1: Real,
+    /// `k_2 = (α_2² + β_2) l_2²` (m²).
+    pub k2: Real,
+    /// `k_3 = α_2 l_1 l_2` (m²).
+    pub k3: Real,
+    /// `l_1²` (m²).
+    pub l1_sq: Real,
+    /// `g α_1 l_1` (m²/s²).
+    pub g_a1_l1: Real,
+    /// `g l_1` (m²/s²).
+    pub g_l1: Real,
+    /// `g α_2 l_2` (m²/s²).
+    pub g_a2_l2: Real,
+}
+
+impl Shape {
+    /// Only called with `N == 2`.
+    #[inline(always)]
+    pub fn new<const N: usize>(geometry: &Geometry<N>) -> Self {
+        let (l, a, b) = (geometry.length(), geometry.com(), geometry.inertia());
+        let g = geometry.gravity();
+        let (l1, l2) = (l[0], l[1]);
+        Self {
+            k1: (a[0] * a[0] + b[0]) * (l1 * l1),
+            k2: (a[1] * a[1] + b[1]) * (l2 * l2),
+            k3: a[1] * l1 * l2,
+            l1_sq: l1 * l1,
+            g_a1_l1: g * a[0] * l1,
+            g_l1: g * l1,
+            g_a2_l2: g * a[1] * l2,
+        }
+    }
+
+    /// `[M_11, M_12, M_22]` per unit `m_2` at `c_2`.
+    #[inline(always)]
+    fn link2_mass(&self, c2: Real) -> [Real; 3] {
+        let m12 = self.k2 + self.k3 * c2;
+        [self.l1_sq + self.k2 + 2.0 * self.k3 * c2, m12, self.k2]
+    }
+
+    /// `C q̇` per unit `m_2`.
+    #[inline(always)]
+    fn link2_coriolis(&self, t: &Trig, dq: [Real; 2]) -> [Real; 2] {
+        let h = self.k3 * t.s2;
+        [
+            -(h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1])),
+            h * (dq[0] * dq[0]),
+        ]
+    }
+
+    /// `G` per unit `m_2`.
+    #[inline(always)]
+    fn link2_gravity(&self, t: &Trig) -> [Real; 2] {
+        let g12 = self.g_a2_l2 * t.c12;
+        [self.g_l1 * t.c1 + g12, g12]
+    }
+
+    /// `M`, `Ṁ`, `C q̇` and `G` for `masses` (any values).
+    #[inline]
+    pub fn dynamics(&self, masses: [Real; 2], q: [Real; 2], dq: [Real; 2]) -> Terms {
+        let t = Trig::new(q);
+        let [m1, m2] = masses;
+        let [a11, a12, a22] = self.link2_mass(t.c2);
+        let m11 = m1 * self.k1 + m2 * a11;
+        let m12 = m2 * a12;
+        let m22 = m2 * a22;
+        let d = m2 * (self.k3 * t.s2 * dq[1]);
+        let c = self.link2_coriolis(&t, dq);
+        let g = self.link2_gravity(&t);
+        Terms {
+            mass: [[m11, m12], [m12, m22]],
+            mass_dot: [[-2.0 * d, -d], [-d, 0.0]],
+            coriolis: [m2 * c[0], m2 * c[1]],
+            gravity: [m1 * (self.g_a1_l1 * t.c1) + m2 * g[0], m2 * g[1]],
+        }
+    }
+
+    /// `φ_m1`, `φ_m2`, `φ_vg` (eq. 21–23) at `q`, `dq`; column j multiplies m_j.
+    #[inline]
+    pub fn regressors(&self, q: [Real; 2], dq: [Real; 2]) -> [[[Real; 2]; 2]; 3] {
+        let t = Trig::new(q);
+        let [a11, a12, a22] = self.link2_mass(t.c2);
+        let c = self.link2_coriolis(&t, dq);
+        let g = self.link2_gravity(&t);
+        let d = self.k3 * t.s2 * dq[1];
+        let m1 = [
+            [self.k1 * dq[0], a11 * dq[0] + a12 * dq[1]],
+            [0.0, a12 * dq[0] + a22 * dq[1]],
+        ];
+        let m2 = [[0.0, d * (2.0 * dq[0] + dq[1])], [0.0, d * dq[0]]];
+        let vg = [[self.g_a1_l1 * t.c1, c[0] + g[0]], [0.0, c[1] + g[1]]];
+        [m1, m2, vg]
+    }
+
+    /// `φ(q, q̇, q̈)` with `φ Θ = M q̈ + C q̇ + G` (eq. 2).
+    #[inline]
+    pub fn regressor_full(&self, q: [Real; 2], dq: [Real; 2], ddq: [Real; 2]) -> [[Real; 2]; 2] {
+        let t = Trig::new(q);
+        let [a11, a12, a22] = self.link2_mass(t.c2);
+        let c = self.link2_coriolis(&t, dq);
+        let g = self.link2_gravity(&t);
+        [
+            [
+                self.k1 * ddq[0] + self.g_a1_l1 * t.c1,
+                a11 * ddq[0] + a12 * ddq[1] + c[0] + g[0],
+            ],
+            [0.0, a12 * ddq[0] + a22 * ddq[1] + c[1] + g[1]],
+        ]
+    }
+}
+
+/// The model's coefficients for one geometry and set of masses: what the
+/// per-evaluation code needs besides the trigonometry.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Model {
+    /// `M_11 = m11_0 + m11_c2 c_2`.
+    m11_0: Real,
+    m11_c2: Real,
+    /// `M_12 = m12_0 + m12_c2 c_2`.
+    m12_0: Real,
+    m12_c2: Real,
+    /// `M_22`, constant.
+    m22: Real,
+    /// `m_2 k_3`: `C q̇ = m_2 k_3 s_2 [−(2 q̇_1 q̇_2 + q̇_2²); q̇_1²]`.
+    h: Real,
+    /// `G_1 = g1 c_1 + g12 c_12`, `G_2 = g12 c_12`.
+    g1: Real,
+    g12: Real,
+}
+
+impl Model {
+    /// Only called with `N == 2`.
+    #[inline(always)]
+    pub fn new<const N: usize>(geometry: &Geometry<N>, masses: &Vector<N>) -> Self {
+        let s = Shape::new(geometry);
+        let [m1, m2] = pair(masses);
+        Self {
+            m11_0: m1 * s.k1 + m2 * (s.l1_sq + s.k2),
+            m11_c2: m2 * (2.0 * s.k3),
+            m12_0: m2 * s.k2,
+            m12_c2: m2 * s.k3,
+            m22: m2 * s.k2,
+            h: m2 * s.k3,
+            g1: m1 * s.g_a1_l1 + m2 * s.g_l1,
+            g12: m2 * s.g_a2_l2,
+        }
+    }
+
+    /// `M q̈ + C q̇ + G` (N·m).
+    #[inline]
+    pub fn inverse(&self, q: [Real; 2], dq: [Real; 2], ddq: [Real; 2]) -> [Real; 2] {
+        let t = Trig::new(q);
+        let m11 = self.m11_0 + self.m11_c2 * t.c2;
+        let m12 = self.m12_0 + self.m12_c2 * t.c2;
+        let (c, g) = self.bias(&t, dq);
+        [
+            m11 * ddq[0] + m12 * ddq[1] + c[0] + g[0],
+            m12 * ddq[0] + self.m22 * ddq[1] + c[1] + g[1],
+        ]
+    }
+
+    /// `q̈ = M⁻¹(τ − C q̇ − G − d ⊙ q̇)` by the explicit 2×2 inverse, or
+    /// `None` when M is not positive definite (a degenerate geometry: both
+    /// `det M` and `M_11` must be > 0).
+    #[inline(always)]
+    pub fn forward(
+        &self,
+        q: [Real; 2],
+        dq: [Real; 2],
+        tau: [Real; 2],
+        damping: [Real; 2],
+    ) -> Option<[Real; 2]> {
+        let t = Trig::new(q);
+        let m11 = self.m11_0 + self.m11_c2 * t.c2;
+        let m12 = self.m12_0 + self.m12_c2 * t.c2;
+        let m22 = self.m22;
+        let (c, g) = self.bias(&t, dq);
+        let r1 = tau[0] - c[0] - g[0] - damping[0] * dq[0];
+        let r2 = tau[1] - c[1] - g[1] - damping[1] * dq[1];
+        let det = m11 * m22 - m12 * m12;
+        if !(det > 0.0 && m11 > 0.0) {
+            return None;
+        }
+        let inv = 1.0 / det;
+        Some([(m22 * r1 - m12 * r2) * inv, (m11 * r2 - m12 * r1) * inv])
+    }
+
+    /// `(C q̇, G)`.
+    #[inline(always)]
+    fn bias(&self, t: &Trig, dq: [Real; 2]) -> ([Real; 2], [Real; 2]) {
+        let h = self.h * t.s2;
+        let c = [
+            -(h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1])),
+            h * (dq[0] * dq[0]),
+        ];
+        let g12 = self.g12 * t.c12;
+        (c, [self.g1 * t.c1 + g12, g12])
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,317 @@
+//! The closed-form two-link path against the n-link path for random arms
+//! and states.
+//!
+//! Every comparison is `‖fast − n-link‖∞ ≤ 1e-12 · S`, the ∞-norm (largest
+//! absolute entry) of the difference against the ∞-norm scale S of the
+//! quantity's terms, with `‖·‖` the largest absolute entry:
+//! * M: `‖M‖`; Ṁ: `‖M‖ ‖q̇‖`; C q̇: `‖M‖ ‖q̇‖²`; G: `g (m_1 + m_2)(l_1 + l_2)`;
+//! * τ = M q̈ + C q̇ + G: `‖M‖ ‖q̈‖ + ‖M‖ ‖q̇‖² + S_G`;
+//! * q̈ = M⁻¹(τ − C q̇ − G − d ⊙ q̇): `‖M⁻¹‖ (‖M‖ ‖q̈‖ + ‖τ‖ + ‖M‖ ‖q̇‖² + S_G + ‖d ⊙ q̇‖)`
+//!   (the first-order bound of M⁻¹'s and the right-hand side's perturbations);
+//! * the regressors (unit masses): as M q̇, Ṁ q̇, C q̇ + G and τ with Θ = 1;
+//! * one RK4 step of 1 ms: `‖q‖ + dt ‖q̇‖` for q, `‖q̇‖ + dt S_q̈` for q̇.
+
+use crate::geometry::Geometry;
+use crate::integrate::{ArmState, rk4_step, rk4_step_n_link};
+use crate::math::{Matrix, Real, Vector};
+use crate::model::ArmModel;
+use proptest::prelude::*;
+
+const TOLERANCE: Real = 1e-12;
+
+#[derive(Clone, Debug)]
+struct Case {
+    geometry: Geometry<2>,
+    masses: Vector<2>,
+    q: Vector<2>,
+    dq: Vector<2>,
+    ddq: Vector<2>,
+    tau: Vector<2>,
+    damping: Vector<2>,
+}
+
+fn norm(x: &[Real]) -> Real {
+    x.iter().fold(0.0, |m, v| m.max(v.abs()))
+}
+
+/// `‖got − want‖∞ / scale`.
+fn ratio(got: &[Real], want: &[Real], scale: Real) -> Real {
+    let err = got
+        .iter()
+        .zip(want)
+        .fold(0.0, |m: Real, (a, b)| m.max((a - b).abs()));
+    err / scale
+}
+
+/// The largest `‖fast − n-link‖∞ / S` over every quantity of `c`, with its name.
+fn worst_ratio(c: &Case) -> (Real, &'static str) {
+    let geo = &c.geometry;
+    let model = ArmModel::new(*geo, c.masses).expect("valid masses");
+    let (q, dq, ddq, tau, damping) = (&c.q, &c.dq, &c.ddq, &c.tau, &c.damping);
+    let [l1, l2] = *geo.length();
+    let mut worst = (0.0, "");
+    let mut take = |r: Real, name: &'static str| {
+        assert!(!r.is_nan(), "{name}: NaN");
+        if r > worst.0 {
+            worst = (r, name);
+        }
+    };
+
+    let fast = geo.dynamics(&c.masses, q, dq);
+    let slow = geo.dynamics_n_link(&c.masses, q, dq);
+    let m = slow.mass_matrix;
+    let (nm, nq, ndq) = (
+        norm(m.as_slice()),
+        norm(dq.as_slice()),
+        norm(ddq.as_slice()),
+    );
+    let s_g = geo.gravity() * (c.masses[0] + c.masses[1]) * (l1 + l2);
+    let s_c = nm * nq * nq;
+    take(ratio(fast.mass_matrix.as_slice(), m.as_slice(), nm), "M");
+    take(
+        ratio(
+            fast.mass_matrix_dot.as_slice(),
+            slow.mass_matrix_dot.as_slice(),
+            nm * nq,
+        ),
+        "Mdot",
+    );
+    take(
+        ratio(fast.coriolis.as_slice(), slow.coriolis.as_slice(), s_c),
+        "Cqdot",
+    );
+    take(
+        ratio(fast.gravity.as_slice(), slow.gravity.as_slice(), s_g),
+        "G",
+    );
+
+    // The lean n-link terms of the forward dynamics are the full ones.
+    let (lean_m, lean_c, lean_g) = geo.mass_coriolis_gravity_n_link(&c.masses, q, dq);
+    take(ratio(lean_m.as_slice(), m.as_slice(), nm), "lean M");
+    take(
+        ratio(lean_c.as_slice(), slow.coriolis.as_slice(), s_c),
+        "lean Cqdot",
+    );
+    take(
+        ratio(lean_g.as_slice(), slow.gravity.as_slice(), s_g),
+        "lean G",
+    );
+
+    // Inverse dynamics.
+    let s_tau = nm * ndq + s_c + s_g;
+    let want_tau = geo.regressor_full_n_link(q, dq, ddq) * c.masses;
+    take(
+        ratio(
+            model.inverse_dynamics(q, dq, ddq).as_slice(),
+            want_tau.as_slice(),
+            s_tau,
+        ),
+        "tau",
+    );
+
+    // Forward dynamics.
+    let inv: Matrix<2> = m.try_inverse().expect("M invertible");
+    let want = model.forward_dynamics_n_link(q, dq, tau, damping);
+    let s_ddq = norm(inv.as_slice())
+        * (nm * norm(want.as_slice())
+            + norm(tau.as_slice())
+            + s_c
+            + s_g
+            + norm(damping.component_mul(dq).as_slice()));
+    take(
+        ratio(
+            model.forward_dynamics(q, dq, tau, damping).as_slice(),
+            want.as_slice(),
+            s_ddq,
+        ),
+        "ddq",
+    );
+
+    // Regressors, per unit mass.
+    let unit = geo.dynamics_n_link(&Vector::repeat(1.0), q, dq);
+    let nu = norm(unit.mass_matrix.as_slice());
+    let s_gu = geo.gravity() * (l1 + l2);
+    let (rf, rs) = (geo.regressors(q, dq), geo.regressors_n_link(q, dq));
+    take(ratio(rf.m1.as_slice(), rs.m1.as_slice(), nu * nq), "phi_m1");
+    take(
+        ratio(rf.m2.as_slice(), rs.m2.as_slice(), nu * nq * nq),
+        "phi_m2",
+    );
+    take(
+        ratio(rf.vg.as_slice(), rs.vg.as_slice(), nu * nq * nq + s_gu),
+        "phi_vg",
+    );
+    take(
+        ratio(
+            rf.h().as_slice(),
+            rs.h().as_slice(),
+            2.0 * nu * nq * nq + s_gu,
+        ),
+        "phi_h",
+    );
+    take(
+        ratio(
+            geo.regressor_vg(q, dq).as_slice(),
+            rs.vg.as_slice(),
+            nu * nq * nq + s_gu,
+        ),
+        "phi_vg alone",
+    );
+    take(
+        ratio(
+            geo.regressor_full(q, dq, ddq).as_slice(),
+            geo.regressor_full_n_link(q, dq, ddq).as_slice(),
+            nu * ndq + nu * nq * nq + s_gu,
+        ),
+        "phi",
+    );
+
+    // One RK4 step of 1 ms.
+    let dt = 1e-3;
+    let state = ArmState { q: *q, dq: *dq };
+    let a = rk4_step(&model, &state, tau, damping, dt);
+    let b = rk4_step_n_link(&model, &state, tau, damping, dt);
+    take(
+        ratio(a.q.as_slice(), b.q.as_slice(), norm(q.as_slice()) + dt * nq),
+        "rk4 q",
+    );
+    take(
+        ratio(a.dq.as_slice(), b.dq.as_slice(), nq + dt * s_ddq),
+        "rk4 dq",
+    );
+    worst
+}
+
+prop_compose! {
+    fn case()(
+        l in proptest::array::uniform2(0.3..1.5f64),
+        alpha in proptest::array::uniform2(0.2..=1.0f64),
+        beta in proptest::array::uniform2(0.0..=0.2f64),
+        gravity in 0.0..=20.0f64,
+        m in proptest::array::uniform2(0.2..5.0f64),
+        q in proptest::array::uniform2(-10.0..=10.0f64),
+        dq in proptest::array::uniform2(-5.0..=5.0f64),
+        ddq in proptest::array::uniform2(-10.0..=10.0f64),
+        tau in proptest::array::uniform2(-50.0..=50.0f64),
+        damping in proptest::array::uniform2(0.0..=2.0f64),
+    ) -> Case {
+        Case {
+            geometry: Geometry::new(l, alpha, beta, gravity).expect("valid geometry"),
+            masses: Vector::from(m),
+            q: Vector::from(q),
+            dq: Vector::from(dq),
+            ddq: Vector::from(ddq),
+            tau: Vector::from(tau),
+            damping: Vector::from(damping),
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+    #[test]
+    fn closed_form_matches_n_link(c in case()) {
+        let (r, name) = worst_ratio(&c);
+        prop_assert!(r <= TOLERANCE, "{name}: ratio {r:e}");
+    }
+}
+
+/// SplitMix64 over [lo, hi): a reproducible sweep whose worst ratio is printed.
+fn uniform(state: &mut u64, lo: Real, hi: Real) -> Real {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    lo + (hi - lo) * ((z >> 11) as Real / (1u64 << 53) as Real)
+}
+
+#[test]
+fn closed_form_matches_n_link_sweep() {
+    let mut s = 7;
+    let mut worst = (0.0, "", 0);
+    for i in 0..100_000 {
+        let mut u2 = |lo, hi| [uniform(&mut s, lo, hi), uniform(&mut s, lo, hi)];
+        let (l, alpha, beta) = (u2(0.3, 1.5), u2(0.2, 1.0), u2(0.0, 0.2));
+        let gravity = u2(0.0, 20.0)[0];
+        let c = Case {
+            geometry: Geometry::new(l, alpha, beta, gravity).expect("valid geometry"),
+            masses: Vector::from(u2(0.2, 5.0)),
+            q: Vector::from(u2(-10.0, 10.0)),
+            dq: Vector::from(u2(-5.0, 5.0)),
+            ddq: Vector::from(u2(-10.0, 10.0)),
+            tau: Vector::from(u2(-50.0, 50.0)),
+            damping: Vector::from(u2(0.0, 2.0)),
+        };
+        let (r, name) = worst_ratio(&c);
+        if r > worst.0 {
+            worst = (r, name, i);
+        }
+    }
+    println!(
+        "closed form vs n-link, 1e5 random arms and states: worst ‖Δ‖∞/S = {:e} ({}, case {})",
+        worst.0, worst.1, worst.2
+    );
+    assert!(worst.0 <= TOLERANCE, "{worst:?}");
+}
+
+#[test]
+fn the_paper_arms_match_n_link() {
+    // The embedded scenario's arms: point masses on unit links.
+    let geo = Geometry::point_masses([1.0, 1.0]).expect("valid geometry");
+    for masses in [[1.0, 1.35], [0.5, 1.0], [2.0, 2.5]] {
+        for (q, dq) in [([0.0, 1.2], [1.0, 1.5]), ([-0.5, 1.0], [0.3, -2.0])] {
+            let c = Case {
+                geometry: geo,
+                masses: Vector::from(masses),
+                q: Vector::from(q),
+                dq: Vector::from(dq),
+                ddq: Vector::<2>::new(3.0, -1.0),
+                tau: Vector::<2>::new(36.7, 3.0),
+                damping: Vector::zeros(),
+            };
+            let (r, name) = worst_ratio(&c);
+            assert!(r <= TOLERANCE, "{name}: {r:e}");
+        }
+    }
+}
+
+#[test]
+fn singular_mass_matrix_falls_back_to_the_n_link_path() {
+    // α = β = 0 on both links: M = [m_2 l_1², 0; 0, 0] is singular, so the
+    // closed form declines and the n-link path decides (NaN here).
+    let geo = Geometry::new([1.0, 1.0], [0.0, 0.0], [0.0, 0.0], 9.81).expect("valid geometry");
+    let model = ArmModel::new(geo, Vector::<2>::new(1.0, 1.0)).expect("valid masses");
+    let (q, dq, tau) = (
+        Vector::<2>::new(0.3, -0.2),
+        Vector::<2>::new(1.0, 2.0),
+        Vector::<2>::new(1.0, 0.5),
+    );
+    let d = Vector::zeros();
+    let fast = model.forward_dynamics(&q, &dq, &tau, &d);
+    let slow = model.forward_dynamics_n_link(&q, &dq, &tau, &d);
+    let bits = |v: &Vector<2>| v.map(Real::to_bits);
+    assert_eq!(bits(&fast), bits(&slow));
+    let state = ArmState { q, dq };
+    let a = rk4_step(&model, &state, &tau, &d, 1e-3);
+    let b = rk4_step_n_link(&model, &state, &tau, &d, 1e-3);
+    assert_eq!(bits(&a.q), bits(&b.q));
+    assert_eq!(bits(&a.dq), bits(&b.dq));
+}
+
+#[test]
+fn nan_state_gives_nan_without_panicking() {
+    let geo = Geometry::point_masses([1.0, 1.0]).expect("valid geometry");
+    let model = ArmModel::new(geo, Vector::<2>::new(1.0, 1.35)).expect("valid masses");
+    let nan = Vector::<2>::from_element(Real::NAN);
+    let ddq = model.forward_dynamics(&nan, &nan, &nan, &Vector::zeros());
+    assert!(ddq.iter().all(|x| x.is_nan()));
+    let s = rk4_step(
+        &model,
+        &ArmState { q: nan, dq: nan },
+        &nan,
+        &Vector::zeros(),
+        1e-3,
+    );
+    assert!(s.q.iter().chain(s.dq.iter()).all(|x| x.is_nan()));
+}
