@@ -26,8 +26,10 @@ impl<const N: usize> ArmState<N> {
 /// Advances `state` by `dt` (s) with classical RK4, the torque `tau` (N·m)
 /// held constant (zero-order hold) and viscous `damping` (N·m·s/rad).
 ///
-/// The four accelerations are [`ArmModel::forward_dynamics`]'s; for `N == 2`
-/// its closed-form coefficients are computed once per step.
+/// The four accelerations are [`ArmModel::forward_dynamics`]'s. For `N == 2`
+/// the step runs on scalars with the closed form's coefficients computed
+/// once; where M is not positive definite at a stage (a degenerate
+/// geometry, or a NaN state) the whole step is the n-link one.
 pub fn rk4_step<const N: usize>(
     model: &ArmModel<N>,
     state: &ArmState<N>,
@@ -37,9 +39,14 @@ pub fn rk4_step<const N: usize>(
 ) -> ArmState<N> {
     if N == 2 {
         let two = planar2::Model::new(&model.geometry, model.masses());
-        let accel =
-            |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics_2(&two, q, dq, tau, damping);
-        return rk4(accel, state, dt);
+        let (q, dq) = (planar2::pair(&state.q), planar2::pair(&state.dq));
+        let (tau2, d2) = (planar2::pair(tau), planar2::pair(damping));
+        if let Some((q, dq)) = two.rk4(q, dq, tau2, d2, dt) {
+            return ArmState {
+                q: planar2::vector(q),
+                dq: planar2::vector(dq),
+            };
+        }
     }
     rk4_step_n_link(model, state, tau, damping, dt)
 }
@@ -53,16 +60,6 @@ pub(crate) fn rk4_step_n_link<const N: usize>(
     dt: Real,
 ) -> ArmState<N> {
     let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics_n_link(q, dq, tau, damping);
-    rk4(accel, state, dt)
-}
-
-/// Classical RK4 of `q̈ = accel(q, q̇)` over `dt` (s).
-#[inline(always)]
-fn rk4<const N: usize>(
-    accel: impl Fn(&Vector<N>, &Vector<N>) -> Vector<N>,
-    state: &ArmState<N>,
-    dt: Real,
-) -> ArmState<N> {
     let (q, dq) = (&state.q, &state.dq);
     let h = 0.5 * dt;
 

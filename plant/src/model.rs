@@ -101,33 +101,17 @@ impl<const N: usize> ArmModel<N> {
     ) -> Vector<N> {
         if N == 2 {
             let model = planar2::Model::new(&self.geometry, &self.masses);
-            return self.forward_dynamics_2(&model, q, dq, tau, damping);
+            let ddq = model.forward(
+                planar2::pair(q),
+                planar2::pair(dq),
+                planar2::pair(tau),
+                planar2::pair(damping),
+            );
+            if let Some(ddq) = ddq {
+                return planar2::vector(ddq);
+            }
         }
         self.forward_dynamics_n_link(q, dq, tau, damping)
-    }
-
-    /// The two-link forward dynamics with `model`'s coefficients (of this
-    /// arm): closed form, or the n-link path where M is not positive definite.
-    /// Only called with `N == 2`.
-    #[inline(always)]
-    pub(crate) fn forward_dynamics_2(
-        &self,
-        model: &planar2::Model,
-        q: &Vector<N>,
-        dq: &Vector<N>,
-        tau: &Vector<N>,
-        damping: &Vector<N>,
-    ) -> Vector<N> {
-        let ddq = model.forward(
-            planar2::pair(q),
-            planar2::pair(dq),
-            planar2::pair(tau),
-            planar2::pair(damping),
-        );
-        match ddq {
-            Some(ddq) => planar2::vector(ddq),
-            None => self.forward_dynamics_n_link(q, dq, tau, damping),
-        }
     }
 
     /// [`ArmModel::forward_dynamics`] by the n-link sums, for every `N`.

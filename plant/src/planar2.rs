@@ -269,6 +269,39 @@ impl Model {
         Some([(m22 * r1 - m12 * r2) * inv, (m11 * r2 - m12 * r1) * inv])
     }
 
+    /// One classical RK4 step of `dt` (s) under the held torque `tau` (N·m)
+    /// and viscous `damping`, the same arithmetic as the generic RK4 on
+    /// scalars; `None` when M is not positive definite at some stage.
+    #[inline]
+    pub fn rk4(
+        &self,
+        q: [Real; 2],
+        dq: [Real; 2],
+        tau: [Real; 2],
+        damping: [Real; 2],
+        dt: Real,
+    ) -> Option<([Real; 2], [Real; 2])> {
+        let h = 0.5 * dt;
+        let step = |x: [Real; 2], k: [Real; 2], s: Real| [x[0] + k[0] * s, x[1] + k[1] * s];
+        let k1_q = dq;
+        let k1_v = self.forward(q, dq, tau, damping)?;
+        let k2_q = step(dq, k1_v, h);
+        let k2_v = self.forward(step(q, k1_q, h), k2_q, tau, damping)?;
+        let k3_q = step(dq, k2_v, h);
+        let k3_v = self.forward(step(q, k2_q, h), k3_q, tau, damping)?;
+        let k4_q = step(dq, k3_v, dt);
+        let k4_v = self.forward(step(q, k3_q, dt), k4_q, tau, damping)?;
+        let sixth = dt / 6.0;
+        let combine = |x: [Real; 2], k1: [Real; 2], k2: [Real; 2], k3: [Real; 2], k4: [Real; 2]| {
+            let at = |i: usize| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
+            [at(0), at(1)]
+        };
+        Some((
+            combine(q, k1_q, k2_q, k3_q, k4_q),
+            combine(dq, k1_v, k2_v, k3_v, k4_v),
+        ))
+    }
+
     /// `(C q̇, G)`.
     #[inline(always)]
     fn bias(&self, t: &Trig, dq: [Real; 2]) -> ([Real; 2], [Real; 2]) {

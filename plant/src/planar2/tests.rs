@@ -315,3 +315,40 @@ fn nan_state_gives_nan_without_panicking() {
     );
     assert!(s.q.iter().chain(s.dq.iter()).all(|x| x.is_nan()));
 }
+
+#[test]
+fn the_scalar_rk4_is_rk4_of_the_closed_form_forward_dynamics() {
+    // The two-link RK4 runs on scalars; it is the same arithmetic as the
+    // generic RK4 over `forward_dynamics`, bit for bit.
+    let mut s = 11;
+    for _ in 0..20_000 {
+        let mut u2 = |lo, hi| [uniform(&mut s, lo, hi), uniform(&mut s, lo, hi)];
+        let geo =
+            Geometry::new(u2(0.3, 1.5), u2(0.2, 1.0), u2(0.0, 0.2), 9.81).expect("valid geometry");
+        let model = ArmModel::new(geo, Vector::from(u2(0.2, 5.0))).expect("valid masses");
+        let state = ArmState {
+            q: Vector::from(u2(-4.0, 4.0)),
+            dq: Vector::from(u2(-5.0, 5.0)),
+        };
+        let (tau, damping) = (Vector::from(u2(-50.0, 50.0)), Vector::from(u2(0.0, 2.0)));
+        let dt = 1e-3;
+        let accel = |q: &Vector<2>, dq: &Vector<2>| model.forward_dynamics(q, dq, &tau, &damping);
+        let (q, dq) = (&state.q, &state.dq);
+        let h = 0.5 * dt;
+        let k1_q = *dq;
+        let k1_v = accel(q, dq);
+        let k2_q = dq + k1_v * h;
+        let k2_v = accel(&(q + k1_q * h), &k2_q);
+        let k3_q = dq + k2_v * h;
+        let k3_v = accel(&(q + k2_q * h), &k3_q);
+        let k4_q = dq + k3_v * dt;
+        let k4_v = accel(&(q + k3_q * dt), &k4_q);
+        let sixth = dt / 6.0;
+        let want_q = q + (k1_q + (k2_q + k3_q) * 2.0 + k4_q) * sixth;
+        let want_dq = dq + (k1_v + (k2_v + k3_v) * 2.0 + k4_v) * sixth;
+        let got = rk4_step(&model, &state, &tau, &damping, dt);
+        let bits = |v: &Vector<2>| v.map(Real::to_bits);
+        assert_eq!(bits(&got.q), bits(&want_q));
+        assert_eq!(bits(&got.dq), bits(&want_dq));
+    }
+}

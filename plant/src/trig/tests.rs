@@ -49,7 +49,9 @@ fn worst(xs: impl IntoIterator<Item = f64>) -> (u64, f64) {
             worst = (d, x);
         }
     }
-    println!("  {differ} of {count} arguments differ in sin or cos");
+    if count > 100_000 {
+        println!("  {differ} of {count} arguments differ in sin or cos");
+    }
     worst
 }
 
