@@ -28,8 +28,10 @@ impl<const N: usize> ArmState<N> {
 ///
 /// The four accelerations are [`ArmModel::forward_dynamics`]'s. For `N == 2`
 /// the step runs on scalars with the closed form's coefficients computed
-/// once; where M is not positive definite at a stage (a degenerate
-/// geometry, or a NaN state) the whole step is the n-link one.
+/// once and the later stages' sines and cosines from the first stage's by
+/// the angle-sum identity (equal to rounding); where M is not positive
+/// definite at a stage (a degenerate geometry, or a NaN state) the whole
+/// step is the n-link one.
 pub fn rk4_step<const N: usize>(
     model: &ArmModel<N>,
     state: &ArmState<N>,

@@ -58,16 +58,74 @@ pub(crate) struct Trig {
 impl Trig {
     #[inline(always)]
     pub fn new(q: [Real; 2]) -> Self {
+        Angles::new(q).trig()
+    }
+}
+
+/// Sines and cosines of both joint angles.
+#[derive(Clone, Copy, Debug)]
+struct Angles {
+    s: [Real; 2],
+    c: [Real; 2],
+}
+
+/// Largest stage offset taken by the angle-sum identity (rad).
+const SHIFT_MAX: Real = 0.0625;
+
+impl Angles {
+    #[inline(always)]
+    fn new(q: [Real; 2]) -> Self {
         let (s1, c1) = sin_cos(q[0]);
         let (s2, c2) = sin_cos(q[1]);
         Self {
-            c1,
-            s2,
-            c2,
-            c12: c1 * c2 - s1 * s2,
+            s: [s1, s2],
+            c: [c1, c2],
         }
     }
+
+    #[inline(always)]
+    fn trig(&self) -> Trig {
+        Trig {
+            c1: self.c[0],
+            s2: self.s[1],
+            c2: self.c[1],
+            c12: self.c[0] * self.c[1] - self.s[0] * self.s[1],
+        }
+    }
+
+    /// The angles `q + delta` (this being `q`'s), see [`Model::rk4`].
+    #[inline(always)]
+    fn advanced(&self, q: [Real; 2], delta: [Real; 2]) -> Self {
+        let mut out = *self;
+        for j in 0..2 {
+            let d = delta[j];
+            if d.abs() <= SHIFT_MAX {
+                let d2 = d * d;
+                // sin δ − δ and cos δ − 1, truncated after δ⁹ and δ⁸: the
+                // first terms dropped are < 1.5e-21 and < 2.6e-19 at 1/16.
+                let sin_m = d * d2 * (-SIN3 + d2 * (SIN5 + d2 * (-SIN7 + d2 * SIN9)));
+                let cos_m = d2 * (-0.5 + d2 * (COS4 + d2 * (-COS6 + d2 * COS8)));
+                let sd = d + sin_m;
+                let (s, c) = (self.s[j], self.c[j]);
+                out.s[j] = s + (s * cos_m + c * sd);
+                out.c[j] = c + (c * cos_m - s * sd);
+            } else {
+                let (s, c) = sin_cos(q[j] + d);
+                out.s[j] = s;
+                out.c[j] = c;
+            }
+        }
+        out
+    }
 }
+
+const SIN3: Real = 1.0 / 6.0;
+const SIN5: Real = 1.0 / 120.0;
+const SIN7: Real = 1.0 / 5040.0;
+const SIN9: Real = 1.0 / 362_880.0;
+const COS4: Real = 1.0 / 24.0;
+const COS6: Real = 1.0 / 720.0;
+const COS8: Real = 1.0 / 40_320.0;
 
 /// `M`, `Ṁ`, `C q̇` and `G` of a two-link arm.
 #[derive(Clone, Copy, Debug)]
@@ -254,11 +312,22 @@ impl Model {
         tau: [Real; 2],
         damping: [Real; 2],
     ) -> Option<[Real; 2]> {
-        let t = Trig::new(q);
+        self.forward_at(&Trig::new(q), dq, tau, damping)
+    }
+
+    /// [`Model::forward`] with the configuration's trigonometry given.
+    #[inline(always)]
+    fn forward_at(
+        &self,
+        t: &Trig,
+        dq: [Real; 2],
+        tau: [Real; 2],
+        damping: [Real; 2],
+    ) -> Option<[Real; 2]> {
         let m11 = self.m11_0 + self.m11_c2 * t.c2;
         let m12 = self.m12_0 + self.m12_c2 * t.c2;
         let m22 = self.m22;
-        let (c, g) = self.bias(&t, dq);
+        let (c, g) = self.bias(t, dq);
         let r1 = tau[0] - c[0] - g[0] - damping[0] * dq[0];
         let r2 = tau[1] - c[1] - g[1] - damping[1] * dq[1];
         let det = m11 * m22 - m12 * m12;
@@ -270,8 +339,16 @@ impl Model {
     }
 
     /// One classical RK4 step of `dt` (s) under the held torque `tau` (N·m)
-    /// and viscous `damping`, the same arithmetic as the generic RK4 on
-    /// scalars; `None` when M is not positive definite at some stage.
+    /// and viscous `damping`; `None` when M is not positive definite at
+    /// some stage.
+    ///
+    /// The stages' sines and cosines come from the first stage's by the
+    /// angle-sum identity, `sin(q + δ) = sin q + (sin q (cos δ − 1) + cos q sin δ)`
+    /// with short Taylor series of `sin δ` and `cos δ − 1` for the stage
+    /// offsets |δ| ≤ 1/16 (truncation < 3e-19), and [`sin_cos`] of `q + δ` for
+    /// larger offsets. The stage angles are thus the exact `q + δ` rather
+    /// than its rounding; the result agrees with the generic RK4 over
+    /// [`Model::forward`] to rounding (the tests bound the difference).
     #[inline]
     pub fn rk4(
         &self,
@@ -283,14 +360,19 @@ impl Model {
     ) -> Option<([Real; 2], [Real; 2])> {
         let h = 0.5 * dt;
         let step = |x: [Real; 2], k: [Real; 2], s: Real| [x[0] + k[0] * s, x[1] + k[1] * s];
+        let scaled = |k: [Real; 2], s: Real| [k[0] * s, k[1] * s];
+        let a1 = Angles::new(q);
         let k1_q = dq;
-        let k1_v = self.forward(q, dq, tau, damping)?;
+        let k1_v = self.forward_at(&a1.trig(), dq, tau, damping)?;
         let k2_q = step(dq, k1_v, h);
-        let k2_v = self.forward(step(q, k1_q, h), k2_q, tau, damping)?;
+        let a2 = a1.advanced(q, scaled(k1_q, h));
+        let k2_v = self.forward_at(&a2.trig(), k2_q, tau, damping)?;
         let k3_q = step(dq, k2_v, h);
-        let k3_v = self.forward(step(q, k2_q, h), k3_q, tau, damping)?;
+        let a3 = a1.advanced(q, scaled(k2_q, h));
+        let k3_v = self.forward_at(&a3.trig(), k3_q, tau, damping)?;
         let k4_q = step(dq, k3_v, dt);
-        let k4_v = self.forward(step(q, k3_q, dt), k4_q, tau, damping)?;
+        let a4 = a1.advanced(q, scaled(k3_q, dt));
+        let k4_v = self.forward_at(&a4.trig(), k4_q, tau, damping)?;
         let sixth = dt / 6.0;
         let combine = |x: [Real; 2], k1: [Real; 2], k2: [Real; 2], k3: [Real; 2], k4: [Real; 2]| {
             let at = |i: usize| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;

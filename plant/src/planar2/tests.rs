@@ -317,18 +317,23 @@ fn nan_state_gives_nan_without_panicking() {
 }
 
 #[test]
-fn the_scalar_rk4_is_rk4_of_the_closed_form_forward_dynamics() {
-    // The two-link RK4 runs on scalars; it is the same arithmetic as the
-    // generic RK4 over `forward_dynamics`, bit for bit.
+fn the_two_link_rk4_is_rk4_of_the_closed_form_forward_dynamics() {
+    // The two-link RK4 takes the stage angles' sines and cosines by the
+    // angle-sum identity (for stage offsets ≤ 1/16 rad) instead of sin_cos
+    // of the rounded stage angles: against the generic RK4 over
+    // `forward_dynamics` it differs by rounding only. Slow arms use the
+    // identity on every stage, fast ones (up to 200 rad/s) the fallback.
     let mut s = 11;
-    for _ in 0..20_000 {
+    let (mut worst_q, mut worst_dq): (Real, Real) = (0.0, 0.0);
+    for i in 0..40_000 {
         let mut u2 = |lo, hi| [uniform(&mut s, lo, hi), uniform(&mut s, lo, hi)];
         let geo =
             Geometry::new(u2(0.3, 1.5), u2(0.2, 1.0), u2(0.0, 0.2), 9.81).expect("valid geometry");
         let model = ArmModel::new(geo, Vector::from(u2(0.2, 5.0))).expect("valid masses");
+        let speed = if i % 4 == 0 { 200.0 } else { 5.0 };
         let state = ArmState {
             q: Vector::from(u2(-4.0, 4.0)),
-            dq: Vector::from(u2(-5.0, 5.0)),
+            dq: Vector::from(u2(-speed, speed)),
         };
         let (tau, damping) = (Vector::from(u2(-50.0, 50.0)), Vector::from(u2(0.0, 2.0)));
         let dt = 1e-3;
@@ -347,8 +352,16 @@ fn the_scalar_rk4_is_rk4_of_the_closed_form_forward_dynamics() {
         let want_q = q + (k1_q + (k2_q + k3_q) * 2.0 + k4_q) * sixth;
         let want_dq = dq + (k1_v + (k2_v + k3_v) * 2.0 + k4_v) * sixth;
         let got = rk4_step(&model, &state, &tau, &damping, dt);
-        let bits = |v: &Vector<2>| v.map(Real::to_bits);
-        assert_eq!(bits(&got.q), bits(&want_q));
-        assert_eq!(bits(&got.dq), bits(&want_dq));
+        // ‖Δ‖∞ relative to the state's size and what one step adds to it.
+        let scale_q = norm(q.as_slice()) + dt * norm(dq.as_slice());
+        let kv = [k1_v, k2_v, k3_v, k4_v].map(|k| norm(k.as_slice()));
+        let scale_dq = norm(dq.as_slice()) + dt * kv.iter().fold(0.0, |m: Real, &v| m.max(v));
+        worst_q = worst_q.max(ratio(got.q.as_slice(), want_q.as_slice(), scale_q));
+        worst_dq = worst_dq.max(ratio(got.dq.as_slice(), want_dq.as_slice(), scale_dq));
     }
+    println!("two-link RK4 vs RK4 of forward_dynamics: q {worst_q:e}, dq {worst_dq:e}");
+    assert!(
+        worst_q <= 1e-14 && worst_dq <= 1e-14,
+        "{worst_q:e} {worst_dq:e}"
+    );
 }
