@@ -2,6 +2,7 @@
 
 use crate::math::{Real, Vector};
 use crate::model::ArmModel;
+use crate::planar2;
 
 /// The arm's state: joint angles `q` (rad) and velocities `dq` (rad/s).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -24,6 +25,13 @@ impl<const N: usize> ArmState<N> {
 
 /// Advances `state` by `dt` (s) with classical RK4, the torque `tau` (N·m)
 /// held constant (zero-order hold) and viscous `damping` (N·m·s/rad).
+///
+/// The four accelerations are [`ArmModel::forward_dynamics`]'s. For `N == 2`
+/// the step runs on scalars with the closed form's coefficients computed
+/// once and the later stages' sines and cosines from the first stage's by
+/// the angle-sum identity (equal to rounding); where M is not positive
+/// definite at a stage (a degenerate geometry, or a NaN state) the whole
+/// step is the n-link one.
 pub fn rk4_step<const N: usize>(
     model: &ArmModel<N>,
     state: &ArmState<N>,
@@ -31,7 +39,29 @@ pub fn rk4_step<const N: usize>(
     damping: &Vector<N>,
     dt: Real,
 ) -> ArmState<N> {
-    let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics(q, dq, tau, damping);
+    if N == 2 {
+        let two = planar2::Model::new(&model.geometry, model.masses());
+        let (q, dq) = (planar2::pair(&state.q), planar2::pair(&state.dq));
+        let (tau2, d2) = (planar2::pair(tau), planar2::pair(damping));
+        if let Some((q, dq)) = two.rk4(q, dq, tau2, d2, dt) {
+            return ArmState {
+                q: planar2::vector(q),
+                dq: planar2::vector(dq),
+            };
+        }
+    }
+    rk4_step_n_link(model, state, tau, damping, dt)
+}
+
+/// [`rk4_step`] with the n-link forward dynamics, for every `N`.
+pub(crate) fn rk4_step_n_link<const N: usize>(
+    model: &ArmModel<N>,
+    state: &ArmState<N>,
+    tau: &Vector<N>,
+    damping: &Vector<N>,
+    dt: Real,
+) -> ArmState<N> {
+    let accel = |q: &Vector<N>, dq: &Vector<N>| model.forward_dynamics_n_link(q, dq, tau, damping);
     let (q, dq) = (&state.q, &state.dq);
     let h = 0.5 * dt;
 
