@@ -93,7 +93,10 @@ mod tests {
             x ^= x >> 7;
             x ^= x << 17;
             same(&mut d, f64::from_bits(x));
-            same(&mut d, (x >> 11) as f64 / (1u64 << 53) as f64 * 200.0 - 100.0);
+            same(
+                &mut d,
+                (x >> 11) as f64 / (1u64 << 53) as f64 * 200.0 - 100.0,
+            );
             same(&mut d, (x >> 20) as f64 * 1e-3);
             same(&mut d, 1.0 / ((x >> 40) as f64 + 1.0));
         }
@@ -129,7 +132,7 @@ mod tests {
             f64::NAN,
             f64::INFINITY,
             f64::NEG_INFINITY,
-            1.5707963267948966,
+            std::f64::consts::FRAC_PI_2,
         ] {
             same(&mut d, v);
         }

@@ -314,14 +314,16 @@ impl<const N: usize> PlantJob<N> {
     ) -> Result<(), PlantError> {
         let m = self.task.measure(k);
         let applied = self.task.apply(k, fresh, &self.held);
-        records.record(Record::Plant {
-            tick: k,
-            arm: self.task.id,
-            q: m.q,
-            dq: m.dq,
-            tau: pack(&applied.tau),
-            flags: applied.flags,
-        });
+        if records.enabled() {
+            records.record(Record::Plant {
+                tick: k,
+                arm: self.task.id,
+                q: m.q,
+                dq: m.dq,
+                tau: pack(&applied.tau),
+                flags: applied.flags,
+            });
+        }
         self.task.check_finite(k)?;
         self.task.check_safe_stop(k)
     }
@@ -682,6 +684,9 @@ impl FlowOut {
     }
 
     fn send(&mut self, records: &impl Sink) {
+        if !records.enabled() {
+            return;
+        }
         records.record(Record::Flow {
             tick: self.tick,
             task: self.task,
@@ -704,6 +709,12 @@ impl FlowOut {
 pub trait Sink {
     /// Hands over one record; never blocks.
     fn record(&self, r: Record);
+
+    /// Whether records are kept at all (a lockstep run without a recorder
+    /// builds none).
+    fn enabled(&self) -> bool {
+        true
+    }
 }
 
 impl Sink for TelemetrySender<Record> {
@@ -981,7 +992,9 @@ impl<const N: usize> Frames<N> {
                 e_a: pack(&out.e_a),
                 frozen: stale,
             };
-            t.records.record(job.last);
+            if t.records.enabled() {
+                t.records.record(job.last);
+            }
         }
         if let Some(out) = self.control_out.as_mut() {
             let now = wall(t.gc);

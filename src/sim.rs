@@ -53,9 +53,14 @@ pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 struct RecorderSink<'r> {
     recorder: RefCell<Option<&'r mut Recorder>>,
     error: RefCell<Option<io::Error>>,
+    enabled: bool,
 }
 
 impl Sink for RecorderSink<'_> {
+    fn enabled(&self) -> bool {
+        self.enabled
+    }
+
     fn record(&self, r: Record) {
         if let Some(rec) = self.recorder.borrow_mut().as_deref_mut()
             && let Err(e) = rec.push(r)
@@ -106,6 +111,7 @@ impl<const N: usize> System<N> {
             frames.follow(feed);
         }
         let sink = RecorderSink {
+            enabled: recorder.is_some(),
             recorder: RefCell::new(recorder),
             error: RefCell::new(None),
         };

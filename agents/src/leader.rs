@@ -3,6 +3,7 @@
 //! τ_0 = M_0(q̈_d + K_d(q̇_d − q̇_0) + K_p(q_d − q_0)) + C_0 q̇_0 + G_0.
 
 use armada_plant::ArmModel;
+use armada_plant::math::sin_cos;
 
 use crate::math::{Real, Vector};
 
@@ -77,7 +78,7 @@ impl<const N: usize> Reference<N> {
         for (j, r) in self.joints.iter().enumerate() {
             q[j] = r.offset;
             for s in &r.terms {
-                let (sin, cos) = (s.omega * t + s.phase).sin_cos();
+                let (sin, cos) = sin_cos(s.omega * t + s.phase);
                 q[j] += s.amplitude * sin;
                 dq[j] += s.amplitude * s.omega * cos;
                 ddq[j] -= s.amplitude * s.omega * s.omega * sin;
@@ -153,7 +154,6 @@ impl<const N: usize> Leader<N> {
     pub fn command(&self, t: Real, q: &Vector<N>, dq: &Vector<N>) -> Vector<N> {
         let (qd, dqd, ddqd) = self.reference.sample(t);
         let v = ddqd + (dqd - dq) * self.gains.kd + (qd - q) * self.gains.kp;
-        let d = self.model.dynamics(q, dq);
-        d.mass_matrix * v + d.coriolis + d.gravity
+        self.model.inverse_dynamics(q, dq, &v)
     }
 }

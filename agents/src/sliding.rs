@@ -127,14 +127,22 @@ mod tests {
                 let rt = mag.powf(0.5) * r;
                 let tol = |v: f64| 4.0 * f64::EPSILON * (v.abs() + 10.0 * e_a[m].abs() + 1e-300);
                 assert!((s.r[m] - r).abs() <= tol(r), "r {} vs {r}", s.r[m]);
-                assert!((s.r_tilde[m] - rt).abs() <= tol(rt), "r̃ {} vs {rt}", s.r_tilde[m]);
+                assert!(
+                    (s.r_tilde[m] - rt).abs() <= tol(rt),
+                    "r̃ {} vs {rt}",
+                    s.r_tilde[m]
+                );
             }
         }
         let g = SlidingGains {
             rho: 1.25,
             lambda: Vector::<2>::new(10.0, 10.0),
         };
-        let s = g.evaluate(&Vector::<2>::zeros(), &Vector::<2>::new(0.5, 0.0), SignMode::Sign);
+        let s = g.evaluate(
+            &Vector::<2>::zeros(),
+            &Vector::<2>::new(0.5, 0.0),
+            SignMode::Sign,
+        );
         assert_eq!(s.r[0], 0.5 * 0.5f64.powf(0.25));
         assert_eq!(s.r_tilde[0], 0.5f64.powf(0.25) * s.r[0]);
     }
