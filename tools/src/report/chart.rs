@@ -242,16 +242,26 @@ impl Panel {
             }
         }
         if labelled {
-            chart
-                .configure_series_labels()
-                .position(self.legend.clone())
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(160, 160, 160))
-                .label_font((FONT, 14))
-                .draw()?;
+            legend(&mut chart, self.legend.clone())?;
         }
         Ok(())
     }
+}
+
+/// Draws the chart's series labels in the report's legend box (light
+/// background, grey border, 14 px labels) at `position`.
+pub(crate) fn legend<'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    position: SeriesLabelPosition,
+) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .label_font((FONT, 14))
+        .draw()?;
+    Ok(())
 }
 
 /// Range of the finite values (positive ones on a log axis), widened by

@@ -6,7 +6,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::ReportError;
-use super::chart::{Area, DrawResult, FONT, palette, render, tick};
+use super::chart::{Area, DrawResult, FONT, legend, palette, render, tick};
 
 /// Draws `sets` (label, settle times in s) into `path`, binned alike, with
 /// a dashed line at `claim` s.
@@ -86,12 +86,5 @@ fn draw(area: &Area<'_>, sets: &[(String, Vec<f64>)], claim: f64) -> DrawResult 
         ))?
         .label(format!("claim: {claim} s"))
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], line));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .label_font((FONT, 14))
-        .draw()?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::UpperRight)
 }

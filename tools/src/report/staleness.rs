@@ -61,7 +61,7 @@ impl Staleness {
 pub(crate) fn draw(path: &Path, staleness: &Staleness) -> Result<(), ReportError> {
     use plotters::prelude::*;
 
-    use super::chart::{FONT, log_tick, palette, render, tick};
+    use super::chart::{FONT, legend, log_tick, palette, render, tick};
 
     let max_age = staleness
         .edges
@@ -119,13 +119,6 @@ pub(crate) fn draw(path: &Path, staleness: &Staleness) -> Result<(), ReportError
                     Rectangle::new([(x, y - 6), (x + 16, y + 6)], color.filled())
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(160, 160, 160))
-            .label_font((FONT, 14))
-            .draw()?;
-        Ok(())
+        legend(&mut chart, SeriesLabelPosition::UpperRight)
     })
 }
