@@ -614,13 +614,6 @@ mod tests {
         with_safety(table).unwrap().safety
     }
 
-    fn field_of(e: &ScenarioError) -> &str {
-        match e {
-            ScenarioError::Field { field, .. } => field,
-            ScenarioError::Parse(_) => "",
-        }
-    }
-
     #[test]
     fn absent_fields_take_their_defaults() {
         let d = spec("");
@@ -687,7 +680,7 @@ mod tests {
         ];
         for (table, field) in cases {
             let e = with_safety(table).unwrap_err();
-            assert_eq!(field_of(&e), field, "{table}: {e}");
+            assert_eq!(e.field_name(), field, "{table}: {e}");
             assert!(e.to_string().contains(&format!("`{field}`")), "{e}");
         }
     }

@@ -134,6 +134,6 @@ fn the_paper_example_uses_one_switching_gain_per_agent_and_per_joint_gains_still
         "gains = { k = 30.0 }\n",
         "",
     );
-    let err = Scenario::from_toml(&none).expect_err("no k").to_string();
-    assert!(err.contains("k"), "{err}");
+    let err = Scenario::from_toml(&none).expect_err("no k");
+    assert_eq!(err.field_name(), "agents[0].gains.k", "{err}");
 }

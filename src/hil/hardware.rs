@@ -133,13 +133,6 @@ mod tests {
         with_hil(table).unwrap().hil
     }
 
-    fn field_of(e: &ScenarioError) -> &str {
-        match e {
-            ScenarioError::Field { field, .. } => field,
-            ScenarioError::Parse(_) => "",
-        }
-    }
-
     #[test]
     fn absent_section_takes_every_default() {
         let paper = Scenario::paper();
@@ -180,7 +173,7 @@ mod tests {
         ];
         for (table, field) in cases {
             let e = with_hil(table).unwrap_err();
-            assert_eq!(field_of(&e), field, "{table}: {e}");
+            assert_eq!(e.field_name(), field, "{table}: {e}");
             assert!(e.to_string().contains(&format!("`{field}`")), "{e}");
         }
     }
@@ -196,7 +189,7 @@ mod tests {
         ] {
             let name = key.split(' ').next().unwrap_or_default();
             let e = with_hil(key).unwrap_err();
-            assert_eq!(field_of(&e), format!("hil.{name}"), "{e}");
+            assert_eq!(e.field_name(), format!("hil.{name}"), "{e}");
             assert!(e.to_string().contains(&format!("safety.{name}")), "{e}");
         }
     }

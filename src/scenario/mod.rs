@@ -31,6 +31,14 @@ pub enum ScenarioError {
 }
 
 impl ScenarioError {
+    /// The field an error names (`""` for a TOML parse error).
+    pub fn field_name(&self) -> &str {
+        match self {
+            Self::Field { field, .. } => field,
+            Self::Parse(_) => "",
+        }
+    }
+
     pub(crate) fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
         Self::Field {
             field: field.into(),
