@@ -20,6 +20,8 @@
 //!
 //! [`Executor`]: armada_runtime::Executor
 
+mod hardware;
+
 use std::time::Duration;
 
 use armada_agents::NeighbourSample;
@@ -35,8 +37,12 @@ use crate::realtime::placement::TaskRef;
 use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
 use crate::record::{Record, TaskName};
 use crate::replay::Feed;
+use crate::safety::Guarded;
 use crate::system::{AgentTask, PlantError, PlantTask, System};
 use crate::topology::{ExecutorId, FrameId, Port, Topology};
+
+pub use hardware::{CommandStats, Hardware, HardwareReport, Live, PlantEvent};
+use hardware::{Fate, Faults, Taken};
 
 /// A deliberate overrun: `task` computes for `busy` extra in tick `tick`
 /// (and every `every` ticks after it, if set).
@@ -173,6 +179,8 @@ pub(crate) struct Table {
     /// Per consumer edge (`<consumer> <- <producer>`): rejected or missing.
     pub(crate) edges: Vec<(String, ViolationCounts)>,
     dof: u32,
+    /// The fault plan on the receiving side (`armada hil`).
+    faults: Option<Box<Faults>>,
 }
 
 impl Table {
@@ -184,37 +192,81 @@ impl Table {
             let Some(s) = slots.get(at) else {
                 continue;
             };
-            let h = &self.held[entry];
-            let verdict = if s.frame != frame_tick || s.tick > frame_tick {
-                Err(Violation::Other("slot does not belong to its frame"))
-            } else if s.tick < frame_tick {
+            if s.frame != frame_tick || s.tick > frame_tick {
+                self.reject(
+                    entry,
+                    s,
+                    Violation::Other("slot does not belong to its frame"),
+                );
+                continue;
+            }
+            if s.tick < frame_tick {
                 // The writer computed nothing in this frame: nothing new.
                 continue;
-            } else if h.good && s.tick == h.slot.tick {
-                Err(Violation::RepeatedTick(s.tick))
-            } else if h.good && s.tick < h.slot.tick {
-                Err(Violation::StaleTick {
-                    expected_at_least: h.slot.tick + 1,
-                    got: s.tick,
-                })
-            } else {
-                s.check(h.code, self.dof)
-            };
-            match verdict {
-                Ok(()) => {
-                    self.held[entry].slot = *s;
-                    self.held[entry].good = true;
-                }
-                Err(v) => {
-                    if matches!(v, Violation::NonFinite { .. }) {
-                        self.held[entry].refused = Some(*s);
-                    }
-                    for &e in &self.feeds[entry] {
-                        self.edges[e].1.count(&v);
-                    }
-                }
             }
+            if let Some(f) = self.faults.as_mut()
+                && f.arrive(entry, s) != Fate::Deliver
+            {
+                continue;
+            }
+            self.accept(entry, s);
         }
+    }
+
+    /// Applies the slots of `entry` that a planned delay held back and
+    /// that are due by the receiver's tick `now`, oldest first.
+    fn release(&mut self, entry: usize, now: u64) {
+        while let Some(s) = self.faults.as_mut().and_then(|f| f.due(entry, now)) {
+            self.accept(entry, &s);
+        }
+    }
+
+    /// Validates one new slot of `entry`: a good slot becomes the held
+    /// value; a bad one is counted on every edge the entry feeds and the
+    /// last good value stays.
+    fn accept(&mut self, entry: usize, s: &Slot) {
+        let h = &self.held[entry];
+        let verdict = if h.good && s.tick == h.slot.tick {
+            Err(Violation::RepeatedTick(s.tick))
+        } else if h.good && s.tick < h.slot.tick {
+            Err(Violation::StaleTick {
+                expected_at_least: h.slot.tick + 1,
+                got: s.tick,
+            })
+        } else {
+            s.check(h.code, self.dof)
+        };
+        match verdict {
+            Ok(()) => {
+                self.held[entry].slot = *s;
+                self.held[entry].good = true;
+            }
+            Err(v) => self.reject(entry, s, v),
+        }
+    }
+
+    fn reject(&mut self, entry: usize, s: &Slot, v: Violation) {
+        if matches!(v, Violation::NonFinite { .. }) {
+            self.held[entry].refused = Some(*s);
+        }
+        for &e in &self.feeds[entry] {
+            self.edges[e].1.count(&v);
+        }
+    }
+
+    /// Messages the fault plan dropped on consumer edge `edge`.
+    pub(crate) fn dropped(&self, edge: usize) -> u64 {
+        let Some(f) = &self.faults else { return 0 };
+        (0..self.held.len())
+            .filter(|&h| self.feeds[h].contains(&edge))
+            .map(|h| f.dropped[h])
+            .sum()
+    }
+
+    /// Rejected (not missing) inputs counted on consumer edge `edge`.
+    pub(crate) fn rejected(&self, edge: usize) -> u64 {
+        let c = &self.edges[edge].1;
+        c.wrong_sender + c.stale_tick + c.repeated_tick + c.non_finite + c.wrong_dof + c.other
     }
 }
 
@@ -311,7 +363,7 @@ impl<const N: usize> PlantJob<N> {
         k: u64,
         fresh: bool,
         records: &impl Sink,
-    ) -> Result<(), PlantError> {
+    ) -> Result<Guarded<N>, PlantError> {
         let m = self.task.measure(k);
         let applied = self.task.apply(k, fresh, &self.held);
         if records.enabled() {
@@ -325,7 +377,8 @@ impl<const N: usize> PlantJob<N> {
             });
         }
         self.task.check_finite(k)?;
-        self.task.check_safe_stop(k)
+        self.task.check_safe_stop(k)?;
+        Ok(applied)
     }
 }
 
@@ -386,6 +439,8 @@ pub struct Frames<const N: usize> {
     pub(crate) names: Vec<TaskName>,
     /// The recorded data flow this executor follows (a replay), if any.
     replay: Option<Feed>,
+    /// The plant host's hardware emulation (`armada hil`), if any.
+    hardware: Option<Box<Hardware<N>>>,
 }
 
 impl<const N: usize> std::fmt::Debug for Frames<N> {
@@ -414,6 +469,110 @@ impl<const N: usize> Frames<N> {
     /// The number of control slots (tasks computing a control output).
     pub fn control_slots(&self) -> usize {
         self.controls.len()
+    }
+
+    /// Runs this executor's plants as emulated hardware (the `armada hil`
+    /// plant host): sensors on the samples, and commands taken at the
+    /// start of each tick without waiting.
+    pub fn emulate_hardware(&mut self, hardware: Hardware<N>) {
+        self.hardware = Some(Box::new(hardware));
+    }
+
+    /// The hardware's report, with each plant's rejected commands.
+    pub fn hardware_report(&mut self) -> Option<HardwareReport> {
+        let h = self.hardware.take()?;
+        let rejected: Vec<u64> = self
+            .plants
+            .iter()
+            .map(|p| self.table.rejected(p.edge))
+            .collect();
+        Some(h.report(&rejected))
+    }
+
+    /// Applies `plan`'s drops, delays and leader loss to what this
+    /// executor receives (`armada hil`; its controller is agent `to`, 0
+    /// for the leader).
+    pub fn receive_through(&mut self, plan: crate::hil::fault::FaultPlan, to: u32) {
+        let from = self
+            .table
+            .held
+            .iter()
+            .map(|h| match h.code >> 24 {
+                2 => Some(0),
+                3 => Some(h.code & 0x00ff_ffff),
+                _ => None,
+            })
+            .collect();
+        self.table.faults = Some(Box::new(Faults::new(plan, to, from)));
+    }
+
+    /// Per consumer edge: its name, what it rejected or missed, and what
+    /// the fault plan dropped on it.
+    pub fn edge_counts(&self) -> impl Iterator<Item = (&str, &ViolationCounts, u64)> + '_ {
+        self.table
+            .edges
+            .iter()
+            .enumerate()
+            .map(|(i, (name, c))| (name.as_str(), c, self.table.dropped(i)))
+    }
+
+    /// The agents of this executor.
+    pub fn agents(&self) -> impl Iterator<Item = &AgentTask<N>> + '_ {
+        self.controls.iter().filter_map(|c| match &c.role {
+            Role::Agent(a) => Some(a.as_ref()),
+            Role::Leader => None,
+        })
+    }
+
+    /// The agents of this executor, to change (e.g. resume one from a snapshot).
+    pub fn agents_mut(&mut self) -> impl Iterator<Item = &mut AgentTask<N>> + '_ {
+        self.controls.iter_mut().filter_map(|c| match &mut c.role {
+            Role::Agent(a) => Some(a.as_mut()),
+            Role::Leader => None,
+        })
+    }
+
+    /// The tick controller `c`'s slot was last computed in, if ever.
+    pub fn computed_tick(&self, c: usize) -> Option<u64> {
+        self.control.get(c).filter(|s| s.dof != 0).map(|s| s.tick)
+    }
+
+    /// Waits (bounded by `until`, executor clock ns) until the sample of
+    /// controller 0's plant of a tick ≥ `want` has come, then takes every
+    /// frame that has come with it. Returns the tick of the newest valid
+    /// sample if it is ≥ `want`: the tick to compute. A controller that
+    /// follows its plant's samples (`armada hil`) starts its frames so.
+    pub fn await_sample(
+        &mut self,
+        want: u64,
+        until: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<Option<u64>, BusError> {
+        let Some(&ControlJob { meas: (src, _), .. }) = self.controls.first() else {
+            return Ok(None);
+        };
+        let Src::Remote { up, held } = src else {
+            return Ok(None);
+        };
+        let start = gc.now();
+        loop {
+            if self.upstream[up].poll(&mut self.table, want)? {
+                break;
+            }
+            let now = gc.now();
+            if now >= until {
+                break;
+            }
+            if now - start < WAIT_SPIN_NS {
+                std::hint::spin_loop();
+            } else {
+                gc.pause((until - now).min(WAIT_NAP_NS));
+            }
+        }
+        // After a stall several samples may wait: the newest counts.
+        self.upstream[up].poll(&mut self.table, u64::MAX)?;
+        let h = &self.table.held[held];
+        Ok((h.good && h.slot.tick >= want).then_some(h.slot.tick))
     }
 
     /// Puts the tasks' state back into `system` (after a lockstep run).
@@ -510,6 +669,7 @@ pub fn build<const N: usize>(
             feeds: Vec::new(),
             edges: Vec::new(),
             dof,
+            faults: None,
         },
     };
     let mut names = Vec::new();
@@ -629,6 +789,7 @@ pub fn build<const N: usize>(
         table: w.table,
         names,
         replay: None,
+        hardware: None,
     })
 }
 
@@ -734,6 +895,9 @@ pub struct Tick<'a, 'c, C, S> {
     pub records: &'a S,
     /// Ticks on which an input was not fresh (held value used).
     pub held_inputs: &'a mut u64,
+    /// Inputs are waited for until this (executor clock ns) at the latest;
+    /// `None`: until the task's deadline.
+    pub inputs_until: Option<u64>,
 }
 
 impl<const N: usize> Frames<N> {
@@ -781,7 +945,10 @@ impl<const N: usize> Frames<N> {
         gc: &GapClock<'_, impl Clock>,
     ) -> Result<Got, BusError> {
         let mut sent_ns = 0;
-        if let Src::Remote { up, .. } = src {
+        if let Src::Remote { up, held } = src {
+            if self.table.faults.is_some() {
+                self.table.release(held, k);
+            }
             let start = gc.now();
             loop {
                 if self.upstream[up].poll(&mut self.table, t)? {
@@ -812,11 +979,14 @@ impl<const N: usize> Frames<N> {
         ctx: &mut impl Stamps,
         t: &Tick<'_, '_, C, S>,
     ) -> Result<(), BusError> {
-        for p in &mut self.plants {
+        for (i, p) in self.plants.iter_mut().enumerate() {
             ctx.begin(p.monitor);
             ctx.begin(p.sample_monitor);
-            self.samples[p.slot] =
-                Slot::sample(TaskRef::Plant(p.task.id).code(), &p.task.measure(t.k));
+            let mut m = p.task.measure(t.k);
+            if let Some(h) = self.hardware.as_mut() {
+                m = h.read(i, p.task.id, t.k, &m);
+            }
+            self.samples[p.slot] = Slot::sample(TaskRef::Plant(p.task.id).code(), &m);
         }
         if let Some(out) = self.samples_out.as_mut() {
             let now = wall(t.gc);
@@ -854,7 +1024,9 @@ impl<const N: usize> Frames<N> {
             };
             ctx.begin(monitor);
             let looked_from = wall(t.gc);
-            let until = ctx.deadline(monitor);
+            let until = t
+                .inputs_until
+                .map_or(ctx.deadline(monitor), |u| u.min(ctx.deadline(monitor)));
             let stalled_from = t.gc.stalled();
             let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
             let arm = match self.controls[c].role {
@@ -1087,6 +1259,9 @@ impl<const N: usize> Frames<N> {
         ctx: &mut impl Stamps,
         t: &mut Tick<'_, '_, C, S>,
     ) -> Result<u64, FrameError> {
+        if self.hardware.is_some() {
+            return self.hardware_command_phase(ctx, t);
+        }
         let k = t.k;
         let mut last = 0;
         let phase_start = t.gc.now();
@@ -1171,6 +1346,53 @@ impl<const N: usize> Frames<N> {
         match failed {
             Some(e) => Err(e.into()),
             None => Ok(last),
+        }
+    }
+
+    /// Phase 3 on emulated hardware: each plant takes the newest command
+    /// that has come (any tick after the last one taken), without waiting,
+    /// or holds the last one, and advances over the tick.
+    fn hardware_command_phase<C: Clock, S: Sink>(
+        &mut self,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+    ) -> Result<u64, FrameError> {
+        let k = t.k;
+        let mut failed = None;
+        for p in 0..self.plants.len() {
+            let Src::Remote { up, held } = self.plants[p].command else {
+                return Err(FrameError::Setup(
+                    "an emulated plant's controller runs in its own executor".into(),
+                ));
+            };
+            self.upstream[up].poll(&mut self.table, u64::MAX)?;
+            let Some(h) = self.hardware.as_mut() else {
+                break;
+            };
+            let after = h.wants_after(p);
+            let e = &self.table.held[held];
+            let fresh = e.good && after.is_none_or(|a| e.slot.tick > a);
+            let job = &mut self.plants[p];
+            if fresh {
+                job.held = e.slot.command(job.sender);
+                h.took(p, k, Taken::Fresh(e.slot.tick));
+            } else {
+                *t.held_inputs += 1;
+                self.table.edges[job.edge].1.missing += 1;
+                h.took(p, k, Taken::Missing);
+            }
+            ctx.inputs_ready(job.monitor);
+            ctx.end(job.monitor);
+            match job.apply_and_record(k, fresh, t.records) {
+                Ok(g) => h.applied(p, job.task.id, k, g.flags.safe_stop(), g.event),
+                Err(e) => {
+                    failed.get_or_insert(e);
+                }
+            }
+        }
+        match failed {
+            Some(e) => Err(e.into()),
+            None => Ok(t.gc.now()),
         }
     }
 }

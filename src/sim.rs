@@ -128,6 +128,7 @@ impl<const N: usize> System<N> {
                 inject: None,
                 records: &sink,
                 held_inputs: &mut held_inputs,
+                inputs_until: None,
             };
             let step = frames
                 .sample_phase(&mut stamps, &t)

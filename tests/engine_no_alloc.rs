@@ -56,6 +56,7 @@ fn a_frame_over_shared_memory_allocates_nothing_after_set_up() {
             inject: None,
             records: &sink,
             held_inputs: &mut held,
+            inputs_until: None,
         };
         let mut stamps = NoStamps;
         plants.sample_phase(&mut stamps, &t).expect("samples");

@@ -376,84 +376,167 @@ impl<'l, C: Clock> Executor<'l, C> {
                 }
                 _ => (0, 0),
             };
-            let cpu0 = if self.evidence || self.ledger.is_some() {
-                thread_cpu_time()
-            } else {
-                0
+            let frame = Frame {
+                tick,
+                start,
+                woke_at,
+                core_busy,
+                ahead_cpu_at_wake,
             };
+            let (flow, cpu0) = self.frame(&frame, &mut body, &mut on_miss, &mut summary);
             frame_cpu0 = cpu0;
-            let sw0 = if self.evidence {
-                involuntary_context_switches()
-            } else {
-                0
-            };
-            for s in &mut self.stamps {
-                s.begun = false;
-                s.ended = false;
-                s.stalled = 0;
-            }
-            let flow = {
-                let mut ctx = FrameCtx {
-                    tick,
-                    frame_start: start,
-                    woke_at,
-                    clock: &self.clock,
-                    deadlines: &self.deadlines,
-                    stamps: &mut self.stamps,
-                    evidence: self.evidence,
-                };
-                body(&mut ctx)
-            };
-            // Executors ahead that ran (more) of this tick while this one ran.
-            let ahead_cpu_after_wake = match &self.ledger {
-                Some((ledger, seat)) if !seat.ahead.is_empty() => ledger
-                    .ran(&seat.ahead, tick)
-                    .1
-                    .saturating_sub(ahead_cpu_at_wake),
-                _ => 0,
-            };
-            for (i, s) in self.stamps.iter_mut().enumerate() {
-                if !s.ended {
-                    continue;
-                }
-                let wall = s.finished_at.saturating_sub(woke_at);
-                let timing = TickTiming {
-                    tick,
-                    frame_start: start,
-                    planned_start: start,
-                    woke_at,
-                    inputs_ready_at: s.inputs_ready_at.max(woke_at),
-                    finished_at: s.finished_at,
-                    deadline: start.saturating_add(self.deadlines[i]),
-                    cpu_time: if self.evidence {
-                        s.cpu_at_end.saturating_sub(cpu0)
-                    } else {
-                        wall
-                    },
-                    involuntary_switches: s.switches_at_end.saturating_sub(sw0),
-                    stalled_ns: s.stalled,
-                    core_busy_ns: core_busy,
-                    core_busy_after_wake_ns: ahead_cpu_after_wake,
-                };
-                let miss = self.monitors[i].record(&timing);
-                s.missed_previous = miss.is_some();
-                if let Some(m) = miss {
-                    on_miss(i, &m);
-                    summary.missed += 1;
-                    match m.class {
-                        crate::deadline::MissClass::Preempted => summary.preempted += 1,
-                        crate::deadline::MissClass::Overrun => summary.overruns += 1,
-                    }
-                }
-            }
-            summary.ticks += 1;
-            self.next_tick += 1;
             if flow.is_break() {
                 break;
             }
         }
         summary
     }
+
+    /// Runs frames that start when `next` says, not on the clock's
+    /// schedule: an executor that follows an upstream producer (e.g. the
+    /// samples of hardware with a clock of its own). `next` waits for the
+    /// next frame (moving the clock on) and returns its tick and its start
+    /// (clock ns: when its trigger came); `None` ends the run. Deadlines count from that
+    /// start; the wake-up is the moment `next` returned. `state` is what
+    /// both closures work on.
+    pub fn run_triggered<S, W, F, M>(
+        &mut self,
+        state: &mut S,
+        mut next: W,
+        mut body: F,
+        mut on_miss: M,
+    ) -> RunSummary
+    where
+        W: FnMut(&mut S, &mut C) -> Option<(u64, Nanos)>,
+        F: FnMut(&mut S, &mut FrameCtx<'_, C>) -> ControlFlow<()>,
+        M: FnMut(TaskId, &crate::deadline::Miss),
+    {
+        let mut summary = RunSummary::default();
+        while let Some((tick, start)) = next(state, &mut self.clock) {
+            let woke_at = self.clock.now().max(start);
+            self.next_tick = tick;
+            let frame = Frame {
+                tick,
+                start,
+                woke_at,
+                core_busy: 0,
+                ahead_cpu_at_wake: 0,
+            };
+            let mut b = |ctx: &mut FrameCtx<'_, C>| body(state, ctx);
+            let (flow, _) = self.frame(&frame, &mut b, &mut on_miss, &mut summary);
+            if flow.is_break() {
+                break;
+            }
+        }
+        summary
+    }
+
+    /// One frame: the body, then every task that ended is timed against
+    /// its deadline and its monitor records it. Returns the body's verdict
+    /// and the thread CPU time at the wake-up.
+    fn frame<F, M>(
+        &mut self,
+        f: &Frame,
+        body: &mut F,
+        on_miss: &mut M,
+        summary: &mut RunSummary,
+    ) -> (ControlFlow<()>, Nanos)
+    where
+        F: FnMut(&mut FrameCtx<'_, C>) -> ControlFlow<()>,
+        M: FnMut(TaskId, &crate::deadline::Miss),
+    {
+        let Frame {
+            tick,
+            start,
+            woke_at,
+            core_busy,
+            ahead_cpu_at_wake,
+        } = *f;
+        let cpu0 = if self.evidence || self.ledger.is_some() {
+            thread_cpu_time()
+        } else {
+            0
+        };
+        let sw0 = if self.evidence {
+            involuntary_context_switches()
+        } else {
+            0
+        };
+        for s in &mut self.stamps {
+            s.begun = false;
+            s.ended = false;
+            s.stalled = 0;
+        }
+        let flow = {
+            let mut ctx = FrameCtx {
+                tick,
+                frame_start: start,
+                woke_at,
+                clock: &self.clock,
+                deadlines: &self.deadlines,
+                stamps: &mut self.stamps,
+                evidence: self.evidence,
+            };
+            body(&mut ctx)
+        };
+        // Executors ahead that ran (more) of this tick while this one ran.
+        let ahead_cpu_after_wake = match &self.ledger {
+            Some((ledger, seat)) if !seat.ahead.is_empty() => ledger
+                .ran(&seat.ahead, tick)
+                .1
+                .saturating_sub(ahead_cpu_at_wake),
+            _ => 0,
+        };
+        for (i, s) in self.stamps.iter_mut().enumerate() {
+            if !s.ended {
+                continue;
+            }
+            let wall = s.finished_at.saturating_sub(woke_at);
+            let timing = TickTiming {
+                tick,
+                frame_start: start,
+                planned_start: start,
+                woke_at,
+                inputs_ready_at: s.inputs_ready_at.max(woke_at),
+                finished_at: s.finished_at,
+                deadline: start.saturating_add(self.deadlines[i]),
+                cpu_time: if self.evidence {
+                    s.cpu_at_end.saturating_sub(cpu0)
+                } else {
+                    wall
+                },
+                involuntary_switches: s.switches_at_end.saturating_sub(sw0),
+                stalled_ns: s.stalled,
+                core_busy_ns: core_busy,
+                core_busy_after_wake_ns: ahead_cpu_after_wake,
+            };
+            let miss = self.monitors[i].record(&timing);
+            s.missed_previous = miss.is_some();
+            if let Some(m) = miss {
+                on_miss(i, &m);
+                summary.missed += 1;
+                match m.class {
+                    crate::deadline::MissClass::Preempted => summary.preempted += 1,
+                    crate::deadline::MissClass::Overrun => summary.overruns += 1,
+                }
+            }
+        }
+        summary.ticks += 1;
+        self.next_tick = tick + 1;
+        (flow, cpu0)
+    }
+}
+
+/// When one frame started and how its thread got there.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    tick: u64,
+    start: Nanos,
+    woke_at: Nanos,
+    /// Wake-up latency spent behind executors ahead on the core, ns.
+    core_busy: Nanos,
+    /// Their CPU time in this tick at the wake-up, ns.
+    ahead_cpu_at_wake: Nanos,
 }
 
 #[cfg(test)]
@@ -491,6 +574,49 @@ mod tests {
         assert_eq!(ex.monitors()[a].ticks(), 10);
         assert_eq!(ex.monitors()[b].ticks(), 5);
         assert_eq!(ex.next_tick(), 10);
+    }
+
+    #[test]
+    fn triggered_frames_start_at_their_trigger_and_keep_its_tick() {
+        // Frames of ticks 0, 1 and 4 (2 and 3 never came), each starting at
+        // its trigger. The thread takes tick 4's trigger 200 µs after it
+        // came, against a 100 µs deadline counted from the trigger.
+        let clock = crate::clock::SimClock::new(0);
+        let mut ex = Executor::new(clock, 0, Duration::from_millis(1)).with_cpu_evidence(false);
+        let t = ex.add_task("follower", Duration::from_micros(100));
+        let mut triggers = vec![
+            (4u64, 5_300_000u64, 200_000),
+            (1, 1_250_000, 10_000),
+            (0, 400_000, 10_000),
+        ];
+        let mut seen = Vec::new();
+        let s = ex.run_triggered(
+            &mut seen,
+            |_, c| {
+                let (k, start, lag) = triggers.pop()?;
+                c.sleep_until(start + lag);
+                Some((k, start))
+            },
+            |seen: &mut Vec<(u64, u64, u64)>, ctx| {
+                seen.push((ctx.tick(), ctx.frame_start(), ctx.woke_at()));
+                ctx.begin(t);
+                ctx.end(t);
+                ControlFlow::Continue(())
+            },
+            |_, _| {},
+        );
+        assert_eq!(
+            seen,
+            vec![
+                (0, 400_000, 410_000),
+                (1, 1_250_000, 1_260_000),
+                (4, 5_300_000, 5_500_000)
+            ]
+        );
+        assert_eq!(s.ticks, 3);
+        assert_eq!(s.missed, 1);
+        assert_eq!(ex.next_tick(), 5);
+        assert_eq!(ex.monitors()[t].first_misses()[0].tick, 4);
     }
 
     #[test]

@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 
 use armada_runtime::telemetry::{TelemetrySender, telemetry};
 
+use crate::engine::Sink;
 pub use crate::realtime::link::Link;
-use crate::record::Record;
+use crate::record::{AGE_NEVER, Record};
 
 /// The run directory's HIL subfolder: per-process records and outcomes.
 pub fn hil_dir(dir: &Path) -> PathBuf {
@@ -61,6 +62,58 @@ impl EdgeAge {
 pub enum ChildRecord {
     Row(Record),
     Edge(EdgeAge),
+}
+
+/// Where a child's frame engine hands its records: rows to the writer,
+/// the ages of the inputs its agent used as [`EdgeAge`]s.
+#[derive(Debug)]
+pub struct ChildSink<'a> {
+    tx: &'a TelemetrySender<ChildRecord>,
+    /// The receiving agent (0: none).
+    to: u32,
+    /// The sender of each input, in the engine's input order.
+    from: Vec<u32>,
+}
+
+impl<'a> ChildSink<'a> {
+    pub fn new(tx: &'a TelemetrySender<ChildRecord>, to: u32, from: Vec<u32>) -> Self {
+        Self { tx, to, from }
+    }
+}
+
+impl Sink for ChildSink<'_> {
+    fn record(&self, r: Record) {
+        match r {
+            Record::Flow {
+                tick,
+                computed: true,
+                offset,
+                n,
+                ages,
+                ..
+            } => {
+                for (i, &age) in ages.iter().take(usize::from(n)).enumerate() {
+                    let Some(&from) = self.from.get(usize::from(offset) + i) else {
+                        continue;
+                    };
+                    self.tx.try_send(ChildRecord::Edge(EdgeAge {
+                        tick,
+                        from,
+                        to: self.to,
+                        age: if age == AGE_NEVER {
+                            MISSING_AGE
+                        } else {
+                            u32::from(age)
+                        },
+                    }));
+                }
+            }
+            Record::Flow { .. } | Record::Miss { .. } => {}
+            r => {
+                self.tx.try_send(ChildRecord::Row(r));
+            }
+        }
+    }
 }
 
 /// The writer thread of a child: rows to `<stem>.records`, edge ages to

@@ -8,3 +8,13 @@ pub mod fault;
 pub mod hardware;
 pub mod plant_host;
 pub mod supervisor;
+
+use crate::realtime::placement::Placement;
+use crate::scenario::Scenario;
+use crate::topology::Topology;
+
+/// The frame topology of a rehearsal: the plant host runs every plant,
+/// the leader and each agent are executors (processes) of their own.
+pub fn topology(s: &Scenario) -> Result<Topology, String> {
+    Topology::new(s, &Placement::per_agent_on(s, |_| 1)).map_err(|e| format!("hil: {e}"))
+}

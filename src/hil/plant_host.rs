@@ -1,60 +1,30 @@
 //! The plant host (`armada hil-child --role plant-host`): every arm of the
 //! scenario, emulated as hardware on the host's own 1 kHz clock (offset and
-//! drift from `[hil]` and the fault plan). It never waits for a controller:
-//! at the start of its tick j it reads the newest command of each arm,
-//! publishes the (quantised, noisy) sample at s_j, and holds the command over
-//! [s_j, s_{j+1}) through the plant's safety layer ([`crate::safety`]: the
-//! actuator's slew and torque limits, and the watchdog that puts an arm into
-//! a damped, gravity-compensated hold after `watchdog_ms` without a fresh
-//! command), the same as every plant of `sim` and `run`. A command
-//! answering sample j−1 is on time; an older one is late and counted by age;
-//! none is missing.
+//! drift from `[hil]` and the fault plan). It is an executor of the frame
+//! engine ([`crate::engine`]) whose plants never wait for a controller: at
+//! the start of its tick j each arm publishes its (quantised, noisy) sample
+//! at s_j, takes the newest command that has come, and holds it over
+//! [s_j, s_{j+1}) through the plant's safety layer ([`crate::safety`]), the
+//! same as every plant of `sim` and `run`. A command answering sample j−1
+//! is on time; an older one is late and counted by age; none is missing.
 
-use std::collections::BTreeMap;
-use std::ops::ControlFlow;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use armada_plant::math::MAX_DOF;
-use armada_runtime::bus::ipc::{IpcBus, IpcPublisher, IpcSubscriber};
-use armada_runtime::bus::{Checked, Expect, Publish};
-use armada_runtime::{Executor, MonotonicClock, RunLimit};
+use armada_runtime::bus::ipc::IpcBus;
 use serde::Serialize;
 
-use super::child::{ChildRecord, Link, Writer};
+use super::child::{ChildSink, Link, Writer};
 use super::fault::FaultPlan;
 use super::hardware::Sensor;
-use crate::messages::{Command, Measurement, pack};
-use crate::record::Record;
-use crate::safety::WatchdogEvent;
+pub use crate::engine::{CommandStats, PlantEvent};
+use crate::engine::{Hardware, Live};
+use crate::realtime::LiveStats;
+use crate::realtime::group::{Timing, run_group};
+use crate::realtime::placement::TaskRef;
 use crate::scenario::Scenario;
-use crate::system::{PlantTask, System};
-
-/// Commands of one arm, by how they arrived.
-#[derive(Debug, Default, Clone, Serialize)]
-pub struct CommandStats {
-    /// Answering the previous sample (on time).
-    pub on_time: u64,
-    /// Answering an older sample: really late.
-    pub late: u64,
-    /// No new command this tick.
-    pub missing: u64,
-    /// Late commands by age in ticks past on time (64: that or older).
-    pub late_by_age: BTreeMap<u64, u64>,
-    /// Commands rejected by validation (NaN, wrong dof, sender, stale tick).
-    pub rejected: u64,
-    /// Ticks spent in the watchdog's safe stop.
-    pub safe_stop_ticks: u64,
-}
-
-/// A plant host event for the run's timeline.
-#[derive(Debug, Clone, Serialize)]
-pub struct PlantEvent {
-    pub tick: u64,
-    pub plant: u32,
-    pub event: String,
-}
+use crate::system::System;
 
 /// What the plant host hands its supervisor (`hil/plant-host.json`).
 #[derive(Debug, Default, Clone, Serialize)]
@@ -73,25 +43,6 @@ pub struct PlantHostOutcome {
     pub wakeup_max_us: f64,
 }
 
-struct Arm<const N: usize> {
-    task: PlantTask<N>,
-    sensor: Sensor<N>,
-    out: IpcPublisher<Measurement>,
-    cmd: Checked<Command, IpcSubscriber<Command>>,
-    held: Command,
-    last_cmd_tick: Option<u64>,
-    stats: CommandStats,
-    /// Late commands by age 1..=LATE_AGES (the last bucket: that or older);
-    /// a fixed array, so the tick allocates nothing.
-    late_ages: [u64; LATE_AGES],
-}
-
-/// Ages of late commands told apart, in ticks.
-const LATE_AGES: usize = 64;
-
-/// Timeline events kept (allocated before the first tick).
-const MAX_EVENTS: usize = 4096;
-
 /// Runs the plant host until `ticks` or the supervisor's STOP.
 pub fn run<const N: usize>(
     s: &Scenario,
@@ -103,177 +54,76 @@ pub fn run<const N: usize>(
     spin_margin: Duration,
 ) -> Result<PlantHostOutcome, String> {
     let system = System::<N>::new(s).map_err(|e| e.to_string())?;
+    let topo = super::topology(s)?;
+    let me = topo.executor_of(TaskRef::Plant(0));
     let spec = &s.hil;
-    let dof = N as u32;
-    let mut arms = Vec::new();
-    for task in &system.plants {
-        let i = task.id;
-        let cmd_stream = if i == 0 {
-            "leader/0/command".to_owned()
-        } else {
-            format!("agent/{i}/command")
-        };
-        arms.push(Arm {
-            task: task.clone(),
-            sensor: Sensor::new(spec, i),
-            out: bus
-                .publisher(&format!("plant/{i}/measurement"))
-                .map_err(|e| e.to_string())?,
-            cmd: Checked::new(bus.subscriber(&cmd_stream).map_err(|e| e.to_string())?),
-            held: Command {
-                sender: i,
-                dof,
-                ..Default::default()
-            },
-            last_cmd_tick: None,
-            stats: CommandStats::default(),
-            late_ages: [0; LATE_AGES],
-        });
-    }
-    let t0 = link.ready().ok_or("no START from the supervisor")?;
-    let offset = (spec.clock_offset_ms * 1e6).round() as u64;
-    let period_s = spec.plant_period_s(s.period) * (1.0 + plan.drift_ppm() * 1e-6);
-    let period = Duration::from_secs_f64(period_s);
-    let clock = MonotonicClock::with_epoch(t0 + offset, spin_margin);
-    let mut ex = Executor::new(clock, 0, period);
-    let me = ex.add_task("plant-host", period);
-    let mut out = PlantHostOutcome {
-        events: Vec::with_capacity(MAX_EVENTS),
-        ..Default::default()
-    };
-    let mut failure = None;
-    // Live counters for the supervisor's status line, printed once per
-    // second by a non-real-time thread: late, missing, safe-stop ticks,
-    // worst wake-up (ns).
-    let live: Arc<[AtomicU64; 4]> = Arc::new(Default::default());
+    let sensors = topo
+        .plants(me)
+        .iter()
+        .map(|&i| Sensor::new(spec, i))
+        .collect();
+    let counters: Live = Arc::new(Default::default());
+    let hardware = Hardware::new(plan.clone(), sensors, Arc::clone(&counters));
+    let stats = Arc::new(LiveStats::default());
+    // The supervisor's status line, once per second from a non-real-time
+    // thread: late, missing, safe-stop ticks, worst wake-up (ns).
     let status_stop = Arc::new(AtomicBool::new(false));
     {
-        let (live, stop) = (Arc::clone(&live), Arc::clone(&status_stop));
+        let (counters, stats, stop) = (
+            Arc::clone(&counters),
+            Arc::clone(&stats),
+            Arc::clone(&status_stop),
+        );
         std::thread::spawn(move || {
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_secs(1));
-                let v: Vec<String> = live
+                let v: Vec<String> = counters[..3]
                     .iter()
                     .map(|x| x.load(Ordering::Relaxed).to_string())
+                    .chain([stats.worst_wakeup_ns.load(Ordering::Relaxed).to_string()])
                     .collect();
                 crate::realtime::link::tell(format_args!("HILSTATUS {}", v.join(" ")));
             }
         });
     }
-    let summary = ex.run(RunLimit::Ticks(ticks), |ctx| {
-        live[3].fetch_max(
-            ctx.woke_at().saturating_sub(ctx.frame_start()),
-            Ordering::Relaxed,
-        );
-        let j = ctx.tick();
-        if link.stopped(j) {
-            return ControlFlow::Break(());
-        }
-        ctx.begin(me);
-        for a in arms.iter_mut() {
-            // The sample at s_j first: controllers start as early as possible.
-            let mut m = a.task.measure(j);
-            let truth = m;
-            let state = *a.task.arm().state();
-            let (q, dq) = a.sensor.read(j, &state.q, &state.dq);
-            m.q = pack(&q);
-            m.dq = pack(&dq);
-            if plan.nan(a.task.id, j) {
-                m.q = [f64::NAN; MAX_DOF];
-                out.nan_published += 1;
-            }
-            if let Err(e) = a.out.publish(&m.sent_now()) {
-                failure = Some(e.to_string());
-                return ControlFlow::Break(());
-            }
-            // The newest command: any tick after the last one taken.
-            let min = a.last_cmd_tick.map_or(0, |t| t + 1);
-            let before = a.cmd.counts().rejected();
-            let fresh = match a.cmd.recv(&Expect::new(a.task.id, min).with_dof(dof)) {
-                Ok(Some(r)) if r.fresh => Some(r.value),
-                Ok(_) => None,
-                Err(e) => {
-                    failure = Some(e.to_string());
-                    return ControlFlow::Break(());
-                }
-            };
-            a.stats.rejected += a.cmd.counts().rejected() - before;
-            match fresh {
-                Some(c) => {
-                    let age = j.saturating_sub(1).saturating_sub(c.tick);
-                    if age == 0 || j == 0 {
-                        a.stats.on_time += 1;
-                    } else {
-                        a.stats.late += 1;
-                        live[0].fetch_add(1, Ordering::Relaxed);
-                        a.late_ages[(age as usize).min(LATE_AGES) - 1] += 1;
-                    }
-                    a.held = c;
-                    a.last_cmd_tick = Some(c.tick);
-                }
-                None => {
-                    a.stats.missing += 1;
-                    live[1].fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            let applied = a.task.apply(j, fresh.is_some(), &a.held);
-            if let Some(ev) = applied.event
-                && out.events.len() < MAX_EVENTS
-            {
-                let event = match ev {
-                    WatchdogEvent::Tripped { .. } => "watchdog tripped: safe stop",
-                    WatchdogEvent::Resumed { .. } => "watchdog resumed: commands fresh again",
-                };
-                out.events.push(PlantEvent {
-                    tick: j,
-                    plant: a.task.id,
-                    event: event.into(),
-                });
-            }
-            if applied.flags.safe_stop() {
-                a.stats.safe_stop_ticks += 1;
-                live[2].fetch_add(1, Ordering::Relaxed);
-            }
-            writer.tx.try_send(ChildRecord::Row(Record::Plant {
-                tick: j,
-                arm: a.task.id,
-                q: truth.q,
-                dq: truth.dq,
-                tau: pack(&applied.tau),
-                flags: applied.flags,
-            }));
-            if let Err(e) = a.task.check_finite(j) {
-                failure = Some(e.to_string());
-                return ControlFlow::Break(());
-            }
-            if let Err(e) = a.task.check_safe_stop(j) {
-                failure = Some(e.to_string());
-                return ControlFlow::Break(());
-            }
-        }
-        ctx.end(me);
-        ControlFlow::Continue(())
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    out.ticks = summary.ticks;
+    let offset = (spec.clock_offset_ms * 1e6).round() as u64;
+    let period_s = spec.plant_period_s(s.period) * (1.0 + plan.drift_ppm() * 1e-6);
+    let period = Duration::from_secs_f64(period_s);
+    let timing = Timing {
+        period,
+        deadline: period,
+        spin_margin,
+        inject: None,
+    };
+    let sink = ChildSink::new(&writer.tx, 0, Vec::new());
+    let mut ready = |r: Result<(), String>| link.report(r).map(|t0| t0 + offset);
+    let ran = run_group(
+        &system,
+        &topo,
+        me,
+        bus,
+        timing,
+        None,
+        ticks,
+        &link.stop_at,
+        &sink,
+        &mut ready,
+        &stats,
+        Some(hardware),
+    );
     status_stop.store(true, Ordering::Relaxed);
-    out.late_frames = summary.late_frames;
-    out.commands = arms
-        .iter()
-        .map(|a| {
-            let mut c = a.stats.clone();
-            for (i, &n) in a.late_ages.iter().enumerate().filter(|(_, n)| **n > 0) {
-                c.late_by_age.insert(i as u64 + 1, n);
-            }
-            c
-        })
-        .collect();
-    let w = &ex.monitors()[me].wakeup;
+    let o = ran.map_err(|e| e.to_string())?;
+    let report = o.hardware.unwrap_or_default();
+    let w = &o.monitors[0].wakeup;
     let us = |v: u64| v as f64 / 1e3;
-    out.wakeup_p50_us = us(w.value_at_quantile(0.5));
-    out.wakeup_p99_us = us(w.value_at_quantile(0.99));
-    out.wakeup_max_us = us(w.max());
-    Ok(out)
+    Ok(PlantHostOutcome {
+        ticks: o.summary.ticks,
+        commands: report.commands,
+        events: report.events,
+        late_frames: o.summary.late_frames,
+        nan_published: report.nan_published,
+        wakeup_p50_us: us(w.value_at_quantile(0.5)),
+        wakeup_p99_us: us(w.value_at_quantile(0.99)),
+        wakeup_max_us: us(w.max()),
+    })
 }

@@ -569,6 +569,9 @@ fn restart(
     let mut old = kids.procs.remove(idx);
     let _ = old.child.kill();
     let _ = old.child.wait();
+    // The killed process's ports hold places in its frame services (one
+    // publisher each) until its node is cleaned up.
+    let _ = cleanup_dead_nodes();
     let killed_at = current_tick(t0, period);
     played.timeline.push(event(
         killed_at,

@@ -14,12 +14,11 @@ use armada_runtime::histogram::{
     HistogramCodecError, deserialize_histogram, new_histogram, serialize_histogram,
 };
 use armada_runtime::ledger::{CoreLedger, LedgerSeat};
-use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Executor, GapClock, MonotonicClock, RunLimit, RunSummary, TaskMonitor};
 use hdrhistogram::Histogram;
 
 pub use crate::engine::{FrameError as GroupError, Injection};
-use crate::engine::{SAMPLE_BUDGET, Tick, build};
+use crate::engine::{Hardware, HardwareReport, SAMPLE_BUDGET, Sink, Tick, build};
 use crate::record::Record;
 use crate::system::System;
 use crate::topology::{ExecutorId, Topology};
@@ -49,6 +48,8 @@ pub struct GroupOutcome {
     pub violations: Vec<(String, ViolationCounts)>,
     /// Ticks on which an input was not fresh (held value used).
     pub held_inputs: u64,
+    /// What emulated hardware saw (the `armada hil` plant host).
+    pub hardware: Option<HardwareReport>,
 }
 
 impl GroupOutcome {
@@ -136,6 +137,7 @@ impl GroupOutcome {
             summary,
             violations,
             held_inputs,
+            hardware: None,
         })
     }
 }
@@ -145,8 +147,9 @@ impl GroupOutcome {
 /// thread; `ready` gets the set-up's result and answers the start time
 /// (CLOCK_MONOTONIC ns of tick 0), or `None` when the run is called off.
 /// `core`: the run's core ledger and this executor's seat in it.
+/// `hardware`: run the executor's plants as emulated hardware.
 #[allow(clippy::too_many_arguments)]
-pub fn run_group<const N: usize>(
+pub fn run_group<const N: usize, S: Sink>(
     system: &System<N>,
     topo: &Topology,
     me: ExecutorId,
@@ -155,12 +158,16 @@ pub fn run_group<const N: usize>(
     core: Option<(&CoreLedger, LedgerSeat)>,
     ticks: u64,
     stop_at: &AtomicU64,
-    records: &TelemetrySender<Record>,
+    records: &S,
     ready: &mut dyn FnMut(Result<(), String>) -> Option<u64>,
     live: &super::LiveStats,
+    hardware: Option<Hardware<N>>,
 ) -> Result<GroupOutcome, GroupError> {
     // Everything is set up before the verdict: ports, tasks, monitors.
-    let built = build(system, topo, me, Some(bus)).map(|f| {
+    let built = build(system, topo, me, Some(bus)).map(|mut f| {
+        if let Some(h) = hardware {
+            f.emulate_hardware(h);
+        }
         let mut ex = Executor::new(MonotonicClock::new(timing.spin_margin), 0, timing.period);
         for n in &f.names {
             let budget = if n.role == crate::record::Role::Sample {
@@ -201,6 +208,7 @@ pub fn run_group<const N: usize>(
                 inject: timing.inject,
                 records,
                 held_inputs: &mut held_inputs,
+                inputs_until: None,
             };
             let result = f
                 .sample_phase(ctx, &t)
@@ -212,6 +220,10 @@ pub fn run_group<const N: usize>(
                 .and_then(|()| f.command_phase(ctx, &mut t));
             match result {
                 Ok(last) => {
+                    live.worst_wakeup_ns.fetch_max(
+                        ctx.woke_at().saturating_sub(ctx.frame_start()),
+                        Ordering::Relaxed,
+                    );
                     if !f.plants.is_empty() {
                         let latency = last.saturating_sub(ctx.frame_start());
                         frame.saturating_record(latency);
@@ -230,7 +242,7 @@ pub fn run_group<const N: usize>(
         |i, miss| {
             // Every miss goes to the writer (the monitors keep only the first ones).
             if let Some(&task) = names.get(i) {
-                records.try_send(Record::Miss { task, miss: *miss });
+                records.record(Record::Miss { task, miss: *miss });
             }
             live.count_miss(miss.class);
         },
@@ -243,6 +255,7 @@ pub fn run_group<const N: usize>(
         monitors: ex.into_monitors(),
         frame,
         summary,
+        hardware: f.hardware_report(),
         violations: std::mem::take(&mut f.table.edges),
         held_inputs,
     })

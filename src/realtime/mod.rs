@@ -2,7 +2,7 @@
 //! executors as threads of this process (or as processes, [`processes`]),
 //! every task exchanging its tick-stamped messages over iceoryx2.
 
-mod group;
+pub(crate) mod group;
 pub mod link;
 pub mod placement;
 pub mod processes;
@@ -167,6 +167,8 @@ pub struct LiveStats {
     pub overruns: AtomicU64,
     /// Worst frame latency so far, ns.
     pub worst_frame_ns: AtomicU64,
+    /// Worst wake-up latency of a frame so far, ns.
+    pub worst_wakeup_ns: AtomicU64,
 }
 
 impl LiveStats {
@@ -316,6 +318,7 @@ impl DofVisitor for Threads<'_> {
                             &tx,
                             &mut ready,
                             live,
+                            None,
                         )
                         .map(|o| (o, granted))
                         .map_err(|e| failed(e.to_string()))

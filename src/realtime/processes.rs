@@ -490,6 +490,7 @@ impl DofVisitor for Task<'_> {
             &tx,
             &mut ready,
             &live,
+            None,
         );
         status_stop.store(true, Ordering::Relaxed);
         drop(tx);
