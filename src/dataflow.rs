@@ -125,9 +125,30 @@ pub enum FlowError {
     Magic,
     #[error("dataflow.bin: entry at byte {at}: {why}")]
     Entry { at: usize, why: &'static str },
+    #[error("data flow: {task} in tick {tick} recorded by two processes")]
+    Twice { task: String, tick: u64 },
 }
 
 impl DataFlow {
+    /// Adds the entries of `other` (another process's file of the same
+    /// run); a task's tick recorded in both is an error.
+    pub fn merge(&mut self, other: DataFlow) -> Result<(), FlowError> {
+        for ((tick, arm), f) in other.plants {
+            if self.plants.insert((tick, arm), f).is_some() {
+                let task = format!("plant/{arm}");
+                return Err(FlowError::Twice { task, tick });
+            }
+        }
+        for ((tick, task), c) in other.controls {
+            if self.controls.insert((tick, task), c).is_some() {
+                let task = task.to_string();
+                return Err(FlowError::Twice { task, tick });
+            }
+        }
+        self.ticks = self.ticks.max(other.ticks);
+        Ok(())
+    }
+
     /// Parses a whole file's bytes.
     pub fn parse(b: &[u8]) -> Result<Self, FlowError> {
         if !b.starts_with(MAGIC) {

@@ -356,16 +356,20 @@ pub(crate) struct PlantJob<const N: usize> {
 }
 
 impl<const N: usize> PlantJob<N> {
-    /// Holds `self.held` (this tick's command if `fresh`) over the tick
-    /// through the safety layer and records the row's plant part.
+    /// Holds `self.held` over the tick through the safety layer and
+    /// records the row's plant part. `taken`: the tick of the command
+    /// taken in this tick, `None` when none came (the last one is held).
     fn apply_and_record(
         &mut self,
         k: u64,
-        fresh: bool,
+        taken: Option<u64>,
         records: &impl Sink,
     ) -> Result<Guarded<N>, PlantError> {
         let m = self.task.measure(k);
-        let applied = self.task.apply(k, fresh, &self.held);
+        let mut applied = self.task.apply(k, taken.is_some(), &self.held);
+        if let Some(c) = taken {
+            applied.flags = applied.flags.with_command_lag(k.saturating_sub(c));
+        }
         if records.enabled() {
             records.record(Record::Plant {
                 tick: k,
@@ -1038,6 +1042,9 @@ impl<const N: usize> Frames<N> {
                 Some(f) => f.computed(k, name),
                 None => m.fresh,
             };
+            if computed {
+                self.resume(c, k, system);
+            }
             let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
             let Some(sample) = sample.filter(|_| computed) else {
                 FlowOut::new(k, name, false).finish(t.records);
@@ -1189,6 +1196,27 @@ impl<const N: usize> Frames<N> {
         Ok(())
     }
 
+    /// In a replay: controller `c` starts again at tick `k` if its
+    /// process did (a new agent, resumed from its snapshot, that has
+    /// received nothing yet).
+    fn resume(&mut self, c: usize, k: u64, system: &System<N>) {
+        let job = &mut self.controls[c];
+        let Role::Agent(task) = &mut job.role else {
+            return;
+        };
+        let Some(r) = self.replay.as_ref().and_then(|f| f.resume_at(k, task.id)) else {
+            return;
+        };
+        let i = task.id as usize - 1;
+        **task = system.agents[i].clone();
+        if let Some(snap) = &r.snapshot {
+            task.resume_from(snap.tick, snap.state::<N>());
+        }
+        for input in &mut job.inputs {
+            *input = NeighbourState::default();
+        }
+    }
+
     /// Plant `p`'s command of tick `k`.
     fn command(
         &mut self,
@@ -1200,17 +1228,29 @@ impl<const N: usize> Frames<N> {
         let sender = self.plants[p].sender;
         if let Some(f) = self.replay.as_mut() {
             let arm = self.plants[p].task.id;
-            if !f.plant_fresh(k, arm) {
+            let Some(lag) = f.plant_command(k, arm) else {
                 return Ok(Arrival::Absent);
-            }
-            return Ok(match self.plants[p].command {
-                Src::Control(i) if self.control[i].dof != 0 && self.control[i].tick == k => {
-                    Arrival::In(self.control[i].command(sender), phase_start)
+            };
+            let Some(c) = k.checked_sub(lag) else {
+                f.inconsistent(format!(
+                    "dataflow.bin: plant/{arm} in tick {k} took a command {lag} ticks older"
+                ));
+                return Ok(Arrival::Absent);
+            };
+            let out = match self.plants[p].command {
+                Src::Control(i) if lag == 0 => {
+                    let s = self.control[i];
+                    (s.dof != 0 && s.tick == k).then_some(s)
                 }
-                _ => {
+                Src::Control(i) => f.output(i, c),
+                _ => None,
+            };
+            return Ok(match out {
+                Some(s) => Arrival::In(s.command(sender), phase_start),
+                None => {
                     f.inconsistent(format!(
-                        "dataflow.bin: plant/{arm}'s command of tick {k} came, but its \
-                         controller did not compute it in the replay"
+                        "dataflow.bin: plant/{arm} in tick {k} took the command of tick {c}, \
+                         but its controller did not compute it in the replay"
                     ));
                     Arrival::Absent
                 }
@@ -1259,7 +1299,7 @@ impl<const N: usize> Frames<N> {
         ctx: &mut impl Stamps,
         t: &mut Tick<'_, '_, C, S>,
     ) -> Result<u64, FrameError> {
-        if self.hardware.is_some() {
+        if self.hardware.is_some() && self.replay.is_none() {
             return self.hardware_command_phase(ctx, t);
         }
         let k = t.k;
@@ -1304,7 +1344,11 @@ impl<const N: usize> Frames<N> {
                         last = last.max(ctx.now());
                     }
                 }
-                if let Err(e) = job.apply_and_record(k, matches!(got, Arrival::In(..)), t.records) {
+                let taken = match got {
+                    Arrival::In(c, _) => Some(c.tick),
+                    _ => None,
+                };
+                if let Err(e) = job.apply_and_record(k, taken, t.records) {
                     failed.get_or_insert(e);
                 }
             }
@@ -1325,7 +1369,10 @@ impl<const N: usize> Frames<N> {
             // Sent around the deadline: taken, late if after it.
             let got = self.command(p, k, phase_start, t.gc)?;
             let job = &mut self.plants[p];
-            let fresh = matches!(got, Arrival::In(..));
+            let taken = match got {
+                Arrival::In(c, _) => Some(c.tick),
+                _ => None,
+            };
             if let Arrival::In(c, arrived) = got {
                 job.held = c;
                 ctx.inputs_ready(job.monitor);
@@ -1339,7 +1386,7 @@ impl<const N: usize> Frames<N> {
                 ctx.end(job.monitor);
                 last = ctx.now();
             }
-            if let Err(e) = job.apply_and_record(k, fresh, t.records) {
+            if let Err(e) = job.apply_and_record(k, taken, t.records) {
                 failed.get_or_insert(e);
             }
         }
@@ -1383,7 +1430,8 @@ impl<const N: usize> Frames<N> {
             }
             ctx.inputs_ready(job.monitor);
             ctx.end(job.monitor);
-            match job.apply_and_record(k, fresh, t.records) {
+            let taken = fresh.then_some(e.slot.tick);
+            match job.apply_and_record(k, taken, t.records) {
                 Ok(g) => h.applied(p, job.task.id, k, g.flags.safe_stop(), g.event),
                 Err(e) => {
                     failed.get_or_insert(e);

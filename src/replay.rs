@@ -11,8 +11,18 @@
 use std::path::Path;
 
 use crate::dataflow::{ControlTick, DataFlow, FlowError};
-use crate::messages::Slot;
-use crate::record::{AGE_NEVER, TaskName};
+use crate::messages::{EstimatorSnapshot, Slot};
+use crate::record::{AGE_NEVER, Role, TaskName};
+
+/// A controller process that started again (a HIL restart): from its first
+/// computed tick on, the agent is a new one, resumed from `snapshot` (or
+/// from the scenario's initial state without one).
+#[derive(Debug, Clone, Copy)]
+pub struct Resume {
+    pub agent: u32,
+    pub tick: u64,
+    pub snapshot: Option<EstimatorSnapshot>,
+}
 
 /// What the engine follows in a replay: the recorded data flow, and the
 /// history of every controller's outputs that its consumers may ask for.
@@ -25,6 +35,11 @@ pub struct Feed {
     /// The first inconsistency met (the replay stops on it).
     error: Option<String>,
     no_ages: ControlTick,
+    /// A controller tick without an entry did not compute (a HIL
+    /// controller records only the ticks whose sample it took); otherwise
+    /// every controller tick must have one.
+    sparse: bool,
+    resumes: Vec<Resume>,
 }
 
 impl Feed {
@@ -35,16 +50,37 @@ impl Feed {
             .values()
             .flat_map(|c| c.ages.iter().copied())
             .filter(|&a| a != AGE_NEVER)
+            .map(u64::from)
+            .chain(flow.plants.values().map(|f| f.command_lag()))
             .max()
             .unwrap_or(0);
-        let depth = (u64::from(oldest) + 2).next_power_of_two();
+        let depth = (oldest + 2).next_power_of_two();
         Self {
             flow,
             history: vec![vec![Slot::default(); depth as usize]; controls],
             depth,
             error: None,
             no_ages: ControlTick::default(),
+            sparse: false,
+            resumes: Vec::new(),
         }
+    }
+
+    /// A feed of a HIL run's data flow: controller ticks without an entry
+    /// did not compute; agents start again as `resumes` say.
+    pub fn hil(flow: DataFlow, controls: usize, resumes: Vec<Resume>) -> Self {
+        Self {
+            sparse: true,
+            resumes,
+            ..Self::new(flow, controls)
+        }
+    }
+
+    /// The resume of agent `agent` at tick `k`, if it started again there.
+    pub fn resume_at(&self, k: u64, agent: u32) -> Option<&Resume> {
+        self.resumes
+            .iter()
+            .find(|r| r.tick == k && r.agent == agent)
     }
 
     fn fail(&mut self, why: String) {
@@ -63,7 +99,9 @@ impl Feed {
 
     fn tick(&mut self, k: u64, task: TaskName) -> &ControlTick {
         if !self.flow.controls.contains_key(&(k, task)) {
-            self.fail(format!("dataflow.bin has no entry for {task} in tick {k}"));
+            if !self.sparse {
+                self.fail(format!("dataflow.bin has no entry for {task} in tick {k}"));
+            }
             return &self.no_ages;
         }
         &self.flow.controls[&(k, task)]
@@ -117,17 +155,25 @@ impl Feed {
         self.history[slot][(s.tick % self.depth) as usize] = *s;
     }
 
-    /// Whether plant `arm`'s command of tick `k` came in time.
-    pub fn plant_fresh(&mut self, k: u64, arm: u32) -> bool {
+    /// The command plant `arm` took in tick `k`, as how many ticks older
+    /// than `k` it was; `None` when none came (the last one was held).
+    pub fn plant_command(&mut self, k: u64, arm: u32) -> Option<u64> {
         match self.flow.plants.get(&(k, arm)) {
-            Some(f) => f.fresh(),
+            Some(f) => f.fresh().then(|| f.command_lag()),
             None => {
                 self.fail(format!(
                     "dataflow.bin has no entry for plant/{arm} in tick {k}"
                 ));
-                false
+                None
             }
         }
+    }
+
+    /// Control slot `slot`'s output of tick `tick`, if the replay computed it
+    /// and it is still in the history.
+    pub fn output(&self, slot: usize, tick: u64) -> Option<Slot> {
+        let s = self.history.get(slot)?[(tick % self.depth) as usize];
+        (s.tick == tick && s.dof != 0).then_some(s)
     }
 
     /// Ticks the recording covers.
@@ -287,6 +333,10 @@ pub enum ReplayError {
     Sim(#[from] crate::sim::SimError),
     #[error(transparent)]
     Io(#[from] std::io::Error),
+    #[error("faults.toml: {0}")]
+    Plan(String),
+    #[error("{0}: not an estimator snapshot")]
+    Snapshot(std::path::PathBuf),
 }
 
 /// A replay's outcome: what it reproduced and the first difference, if any.
@@ -308,6 +358,8 @@ fn read(path: std::path::PathBuf) -> Result<Vec<u8>, ReplayError> {
 struct Replayer<'a> {
     flow: DataFlow,
     out: &'a Path,
+    /// A HIL run: its fault plan and its agents' restarts.
+    hil: Option<(crate::hil::fault::FaultPlan, Vec<Resume>)>,
 }
 
 impl crate::system::DofVisitor for Replayer<'_> {
@@ -317,7 +369,17 @@ impl crate::system::DofVisitor for Replayer<'_> {
         let mut system = crate::system::System::<N>::new(s)?;
         let csv = crate::output::trajectory_writer(self.out)?;
         let mut recorder = crate::record::Recorder::new(s, Some(csv))?;
-        let replayed = system.replay(self.flow, &mut recorder);
+        let replayed = match self.hil {
+            None => system.replay(self.flow, &mut recorder),
+            Some((plan, resumes)) => {
+                let sensors = (0..=s.agent_count() as u32)
+                    .map(|i| crate::hil::hardware::Sensor::new(&s.hil, i))
+                    .collect();
+                let hardware = crate::engine::Hardware::new(plan, sensors, Default::default());
+                let feed = Feed::hil(self.flow, s.agent_count() + 1, resumes);
+                system.replay_hil(feed, hardware, &mut recorder)
+            }
+        };
         // The rows replayed so far are kept, whatever stopped the replay.
         let summary = recorder.finish(s)?;
         crate::output::write_summary(self.out, &summary)?;
@@ -329,17 +391,90 @@ impl crate::system::DofVisitor for Replayer<'_> {
     }
 }
 
+/// A HIL run's data flow: every process's `hil/<stem>.flow`, merged, and
+/// the restarts of its agents (a generation after the first starts at its
+/// first computed tick, from `hil/restore-agent-<i>.<generation>.bin` if
+/// the supervisor kept a snapshot). Also the files' total size.
+fn read_hil_flow(hdir: &Path) -> Result<(DataFlow, Vec<Resume>, u64), ReplayError> {
+    let mut flow = DataFlow::default();
+    let mut resumes = Vec::new();
+    let mut bytes = 0u64;
+    let mut paths: Vec<_> = std::fs::read_dir(hdir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|x| x == crate::hil::child::FLOW_EXT)
+        })
+        .collect();
+    paths.sort();
+    for path in paths {
+        let b = read(path.clone())?;
+        bytes += b.len() as u64;
+        let part = DataFlow::parse(&b)?;
+        let stem = path.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+        // `agent-<i>.<generation>`
+        let restarted = stem
+            .strip_prefix("agent-")
+            .and_then(|r| r.split_once('.'))
+            .and_then(|(i, g)| Some((i.parse::<u32>().ok()?, g.parse::<u32>().ok()?)))
+            .filter(|&(_, g)| g > 0);
+        if let Some((agent, generation)) = restarted {
+            let task = TaskName {
+                role: Role::Agent,
+                id: agent,
+            };
+            let first = part
+                .controls
+                .iter()
+                .filter(|((_, t), c)| *t == task && c.computed)
+                .map(|((k, _), _)| *k)
+                .min();
+            if let Some(tick) = first {
+                let snap = hdir.join(format!("restore-agent-{agent}.{generation}.bin"));
+                let snapshot = match std::fs::read(&snap) {
+                    Ok(b) => Some(
+                        EstimatorSnapshot::from_bytes(&b)
+                            .ok_or_else(|| ReplayError::Snapshot(snap.clone()))?,
+                    ),
+                    Err(_) => None,
+                };
+                resumes.push(Resume {
+                    agent,
+                    tick,
+                    snapshot,
+                });
+            }
+        }
+        flow.merge(part)?;
+    }
+    Ok((flow, resumes, bytes))
+}
+
 /// Replays run directory `run` into `out` (`trajectory.csv`,
 /// `summary.json`) and compares the two trajectories.
 pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     let text = read(run.join("scenario.toml"))?;
     let scenario = crate::scenario::Scenario::from_toml(&String::from_utf8_lossy(&text))?;
-    let bytes = read(run.join("dataflow.bin"))?;
-    let flow = DataFlow::parse(&bytes)?;
-    let reproduced = Reproduced::of(&flow);
-    let flow_bytes_per_tick = bytes.len() as f64 / flow.ticks.max(1) as f64;
+    let hdir = crate::hil::child::hil_dir(run);
+    let (flow, hil, bytes) = if hdir.join("plant-host.0.flow").exists() {
+        let (flow, resumes, bytes) = read_hil_flow(&hdir)?;
+        let plan = crate::hil::fault::FaultPlan::load(run, &scenario)
+            .map_err(|e| ReplayError::Plan(e.to_string()))?;
+        (flow, Some((plan, resumes)), bytes)
+    } else {
+        let bytes = read(run.join("dataflow.bin"))?;
+        (DataFlow::parse(&bytes)?, None, bytes.len() as u64)
+    };
+    let mut reproduced = Reproduced::of(&flow);
+    if hil.is_some() {
+        // A HIL controller records only the ticks it computed.
+        let controllers = scenario.agent_count() as u64 + 1;
+        let computed = flow.controls.values().filter(|c| c.computed).count() as u64;
+        reproduced.not_computed = (controllers * flow.ticks).saturating_sub(computed);
+    }
+    let flow_bytes_per_tick = bytes as f64 / flow.ticks.max(1) as f64;
     crate::output::create_dir(out)?;
-    let ended_with = crate::system::with_dof(&scenario, Replayer { flow, out })?;
+    let ended_with = crate::system::with_dof(&scenario, Replayer { flow, out, hil })?;
     let ran = read(run.join("trajectory.csv"))?;
     let again = read(out.join("trajectory.csv"))?;
     Ok(Outcome {

@@ -105,15 +105,31 @@ fn joint_vector<const N: usize>(field: &str, v: &[f64]) -> Result<Vector<N>, Sce
 
 /// What the safety layer did to one tick's torque, as record flags: bit 0
 /// safe stop, bit 1 + j joint j torque-saturated, bit 1 + MAX_DOF + j joint
-/// j slew-limited, bit 30 the tick's command came in time, bit 31 the
-/// command refused as not finite.
+/// j slew-limited, bits 16..30 how many ticks older than the tick the
+/// command taken is (emulated hardware takes the previous tick's), bit 30
+/// the tick's command came in time, bit 31 the command refused as not
+/// finite.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PlantFlags(pub u32);
 
 impl PlantFlags {
     const SAFE_STOP: u32 = 1;
+    const LAG_SHIFT: u32 = 16;
+    const LAG_MAX: u32 = (1 << 14) - 1;
     const FRESH: u32 = 1 << 30;
     const REFUSED: u32 = 1 << 31;
+
+    /// The same flags, saying that the command taken is `lag` ticks older
+    /// than the tick (at most 16 383).
+    pub fn with_command_lag(self, lag: u64) -> Self {
+        let lag = lag.min(u64::from(Self::LAG_MAX)) as u32;
+        Self((self.0 & !(Self::LAG_MAX << Self::LAG_SHIFT)) | (lag << Self::LAG_SHIFT))
+    }
+
+    /// How many ticks older than the tick the command taken is.
+    pub fn command_lag(self) -> u64 {
+        u64::from((self.0 >> Self::LAG_SHIFT) & Self::LAG_MAX)
+    }
 
     /// The flags of a tick whose command came in time and passed untouched.
     pub fn fresh_command() -> Self {

@@ -14,7 +14,7 @@ use std::io;
 use armada_runtime::{GapClock, NoStamps, SimClock};
 
 use crate::dataflow::DataFlow;
-use crate::engine::{self, FrameError, Sink, Tick};
+use crate::engine::{self, FrameError, Hardware, Sink, Tick};
 use crate::realtime::placement::Placement;
 use crate::record::{Record, Recorder};
 use crate::replay::Feed;
@@ -85,7 +85,20 @@ impl<const N: usize> System<N> {
     /// ([`crate::replay`]); records go to `recorder`.
     pub fn replay(&mut self, flow: DataFlow, recorder: &mut Recorder) -> Result<(), SimError> {
         let ticks = flow.ticks;
-        self.lockstep(ticks, Some(recorder), None, Some(flow))
+        let feed = Feed::new(flow, self.agents.len() + 1);
+        self.lockstep(ticks, Some(recorder), None, Some((feed, None)))
+    }
+
+    /// [`System::replay`] of a HIL run: `feed` from its processes' data
+    /// flows, the plants' samples read through `hardware`'s sensors.
+    pub fn replay_hil(
+        &mut self,
+        feed: Feed,
+        hardware: Hardware<N>,
+        recorder: &mut Recorder,
+    ) -> Result<(), SimError> {
+        let ticks = feed.ticks();
+        self.lockstep(ticks, Some(recorder), None, Some((feed, Some(hardware))))
     }
 
     fn lockstep(
@@ -93,7 +106,7 @@ impl<const N: usize> System<N> {
         ticks: u64,
         recorder: Option<&mut Recorder>,
         progress: Option<Progress<'_>>,
-        flow: Option<DataFlow>,
+        follow: Option<(Feed, Option<Hardware<N>>)>,
     ) -> Result<(), SimError> {
         let n = self.agents.len() as u32;
         let pinned: Vec<bool> = self.agents.iter().map(|a| a.pinned()).collect();
@@ -106,9 +119,11 @@ impl<const N: usize> System<N> {
         let placement = Placement::single(n, (1..=n).rev());
         let topo = Topology::from_graph(self.exchange, &pinned, &neighbours, &placement)?;
         let mut frames = engine::build(self, &topo, ExecutorId(0), None)?;
-        if let Some(flow) = flow {
-            let feed = Feed::new(flow, frames.control_slots());
+        if let Some((feed, hardware)) = follow {
             frames.follow(feed);
+            if let Some(h) = hardware {
+                frames.emulate_hardware(h);
+            }
         }
         let sink = RecorderSink {
             enabled: recorder.is_some(),

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use armada_runtime::telemetry::{TelemetrySender, telemetry};
 
+use crate::dataflow::FlowWriter;
 use crate::engine::Sink;
 pub use crate::realtime::link::Link;
 use crate::record::{AGE_NEVER, Record};
@@ -27,6 +28,9 @@ pub struct EdgeAge {
     pub to: u32,
     pub age: u32,
 }
+
+/// Extension of a child's data-flow file.
+pub const FLOW_EXT: &str = "flow";
 
 /// Age recorded when an edge never delivered a valid message.
 pub const MISSING_AGE: u32 = u32::MAX;
@@ -60,8 +64,11 @@ impl EdgeAge {
 /// One item for a child's writer thread.
 #[derive(Debug, Clone, Copy)]
 pub enum ChildRecord {
+    /// A trajectory row's part (its data-flow part goes to the flow file).
     Row(Record),
     Edge(EdgeAge),
+    /// A controller's data flow of one tick ([`Record::Flow`]).
+    Flow(Record),
 }
 
 /// Where a child's frame engine hands its records: rows to the writer,
@@ -86,12 +93,16 @@ impl Sink for ChildSink<'_> {
         match r {
             Record::Flow {
                 tick,
-                computed: true,
+                computed,
                 offset,
                 n,
                 ages,
                 ..
             } => {
+                self.tx.try_send(ChildRecord::Flow(r));
+                if !computed {
+                    return;
+                }
                 for (i, &age) in ages.iter().take(usize::from(n)).enumerate() {
                     let Some(&from) = self.from.get(usize::from(offset) + i) else {
                         continue;
@@ -108,7 +119,7 @@ impl Sink for ChildSink<'_> {
                     }));
                 }
             }
-            Record::Flow { .. } | Record::Miss { .. } => {}
+            Record::Miss { .. } => {}
             r => {
                 self.tx.try_send(ChildRecord::Row(r));
             }
@@ -117,7 +128,8 @@ impl Sink for ChildSink<'_> {
 }
 
 /// The writer thread of a child: rows to `<stem>.records`, edge ages to
-/// `<stem>.edges`, both in the HIL folder.
+/// `<stem>.edges` and the data flow (what [`crate::replay`] follows) to
+/// `<stem>.flow`, all in the HIL folder.
 #[derive(Debug)]
 pub struct Writer {
     pub tx: TelemetrySender<ChildRecord>,
@@ -129,24 +141,33 @@ impl Writer {
         let hdir = hil_dir(dir);
         let mut rows = BufWriter::new(File::create(hdir.join(format!("{stem}.records")))?);
         let mut edges = BufWriter::new(File::create(hdir.join(format!("{stem}.edges")))?);
+        let mut flow = FlowWriter::new(Box::new(File::create(
+            hdir.join(format!("{stem}.{FLOW_EXT}")),
+        )?))?;
         let (tx, rx) = telemetry::<ChildRecord>(1 << 16);
         let handle = std::thread::Builder::new()
             .name("armada-writer".into())
             .spawn(move || {
                 while let Some(r) = rx.recv() {
                     match r {
-                        ChildRecord::Row(r) => rows.write_all(&r.encode())?,
+                        ChildRecord::Row(r) => {
+                            rows.write_all(&r.encode())?;
+                            flow.push(&r)?;
+                        }
                         ChildRecord::Edge(e) => edges.write_all(&e.encode())?,
+                        ChildRecord::Flow(r) => flow.push(&r)?,
                     }
                     // Records of a process that may be killed reach the file
                     // promptly: flush whenever the queue runs dry.
                     if rx.is_empty() {
                         rows.flush()?;
                         edges.flush()?;
+                        flow.flush()?;
                     }
                 }
                 rows.flush()?;
-                edges.flush()
+                edges.flush()?;
+                flow.flush()
             })?;
         Ok(Self { tx, handle })
     }
