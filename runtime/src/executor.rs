@@ -581,7 +581,7 @@ mod tests {
         // Frames of ticks 0, 1 and 4 (2 and 3 never came), each starting at
         // its trigger. The thread takes tick 4's trigger 200 µs after it
         // came, against a 100 µs deadline counted from the trigger.
-        let clock = crate::clock::SimClock::new(0);
+        let clock = SimClock::new(0);
         let mut ex = Executor::new(clock, 0, Duration::from_millis(1)).with_cpu_evidence(false);
         let t = ex.add_task("follower", Duration::from_micros(100));
         let mut triggers = vec![
