@@ -429,6 +429,147 @@ fn run_without_duration_stops_cleanly_on_sigint() {
     assert_eq!(rows, ticks, "every tick's row flushed");
 }
 
+/// Starts `armada run <extra> --out <dir>` (until a signal), sends `sig`
+/// `after` its start and waits for it: exit status, stderr, the time from
+/// the signal to the exit, the run directory.
+fn signalled_run(
+    label: &str,
+    extra: &[&str],
+    after: Duration,
+    sig: libc::c_int,
+) -> (std::process::ExitStatus, String, Duration, PathBuf) {
+    let dir = common::temp_dir(label);
+    std::fs::create_dir_all(&dir).expect("run dir");
+    let err_path = dir.with_extension("stderr");
+    let stderr = std::fs::File::create(&err_path).expect("stderr file");
+    let mut child = Command::new(common::armada_bin())
+        .arg("run")
+        .args(extra)
+        .arg("--out")
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("spawn");
+    std::thread::sleep(after);
+    // SAFETY: kill with the child's pid and a valid signal number.
+    let rc = unsafe { libc::kill(child.id() as i32, sig) };
+    assert_eq!(rc, 0);
+    let sent = Instant::now();
+    let status = child.wait().expect("wait");
+    let took = sent.elapsed();
+    let err = std::fs::read_to_string(&err_path).unwrap_or_default();
+    (status, err, took, dir)
+}
+
+/// The run ended with exit 0 and a complete run directory: summary.json
+/// and one trajectory row per tick it counts.
+fn assert_complete(label: &str, status: std::process::ExitStatus, err: &str, dir: &Path) -> u64 {
+    assert!(status.success(), "{label}: {status}\n{err}");
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json");
+    let ticks = s["ticks"].as_u64().expect("ticks");
+    let rows = lines(&dir.join("trajectory.csv")).len() as u64 - 1;
+    assert_eq!(rows, ticks, "{label}: every tick's row flushed");
+    assert!(s["deadline"].is_object(), "{label}: deadline section");
+    ticks
+}
+
+#[test]
+fn a_signal_at_any_moment_ends_the_run_within_a_second() {
+    let _m = machine();
+    let second = Duration::from_secs(1);
+    // During start-up: called off (exit 1, said so) or, past the start, a clean stop.
+    let (status, err, took, _) = signalled_run(
+        "rt-sig-startup",
+        &[],
+        Duration::from_millis(30),
+        libc::SIGINT,
+    );
+    println!("[signal] SIGINT at 30 ms: {status}, ended after {took:?}");
+    assert!(took < second, "start-up: ended {took:?} after SIGINT");
+    assert!(
+        status.success() || err.contains("stopped by a signal during start-up"),
+        "{status}\n{err}"
+    );
+    for (ms, sig, name) in [
+        (400, libc::SIGINT, "SIGINT"),
+        (1000, libc::SIGINT, "SIGINT"),
+        (1700, libc::SIGINT, "SIGINT"),
+        (600, libc::SIGTERM, "SIGTERM"),
+    ] {
+        let label = format!("{name} at {ms} ms");
+        let (status, err, took, dir) = signalled_run("rt-sig", &[], Duration::from_millis(ms), sig);
+        let ticks = assert_complete(&label, status, &err, &dir);
+        println!("[signal] {label}: {ticks} ticks, ended after {took:?}");
+        assert!(took < second, "{label}: ended {took:?} after the signal");
+    }
+    // Agent 2 busy for 500 ms from tick 400 (about 0.55 s after the start):
+    // the signal comes while its executor is stalled.
+    let label = "SIGINT during a 500 ms overrun";
+    let (status, err, took, dir) = signalled_run(
+        "rt-sig-stall",
+        &["--inject-overrun", "agent/2@400:500000"],
+        Duration::from_millis(700),
+        libc::SIGINT,
+    );
+    let ticks = assert_complete(label, status, &err, &dir);
+    println!("[signal] {label}: {ticks} ticks, ended after {took:?}");
+    assert!(took < second, "{label}: ended {took:?} after the signal");
+    assert!(
+        ticks > 400,
+        "{label}: the signal came after the overrun began ({ticks} ticks)"
+    );
+}
+
+#[test]
+fn a_full_stdout_pipe_does_not_hold_up_a_stop() {
+    use std::io::{Read as _, Write as _};
+    let _m = machine();
+    let dir = common::temp_dir("rt-sig-pipe");
+    let (mut reader, writer) = std::io::pipe().expect("pipe");
+    let mut filler = writer.try_clone().expect("pipe clone");
+    let mut child = {
+        let mut cmd = Command::new(common::armada_bin());
+        cmd.args(["run", "--out"])
+            .arg(&dir)
+            .stdout(writer)
+            .stderr(Stdio::null());
+        cmd.spawn().expect("spawn")
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    // Fill the pipe: from now on a status line blocks until someone reads.
+    let fill = std::thread::spawn(move || {
+        let _ = filler.write_all(&vec![b'\n'; 1 << 20]);
+    });
+    // The status lines of seconds 1 and 2 meet the full pipe.
+    std::thread::sleep(Duration::from_millis(2200));
+    // SAFETY: kill with the child's pid and a valid signal number.
+    let rc = unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let sent = Instant::now();
+    let summary = dir.join("summary.json");
+    while !summary.exists() && sent.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let written = sent.elapsed();
+    // Read the pipe: the final table can go out and the process exit.
+    let drain = std::thread::spawn(move || {
+        let mut sink = Vec::new();
+        let _ = reader.read_to_end(&mut sink);
+    });
+    let status = child.wait().expect("wait");
+    fill.join().expect("filler");
+    drain.join().expect("drain");
+    println!("[signal] full stdout pipe: summary written {written:?} after SIGINT");
+    assert!(
+        written < Duration::from_secs(1),
+        "summary.json {written:?} after SIGINT"
+    );
+    assert_complete("full stdout pipe", status, "", &dir);
+}
+
 #[test]
 fn kill_9_of_a_processes_run_does_not_break_the_next_run() {
     use std::os::unix::process::CommandExt;

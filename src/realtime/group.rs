@@ -189,7 +189,7 @@ pub fn run_group<const N: usize>(
         RunLimit::Ticks(ticks),
         |ctx| {
             let k = ctx.tick();
-            if k >= stop_at.load(Ordering::Relaxed) {
+            if super::stop_due(stop_at, k) {
                 return ControlFlow::Break(());
             }
             // Waits poll through `gc`, which notices if this thread stops running.

@@ -492,8 +492,62 @@ pub(crate) fn spawn_baseline(cfg: &RunConfig, t0_abs: u64) -> Result<HostBaselin
     .map_err(|e| RunError::Rt(e.to_string()))
 }
 
+/// Ticks from a stop request to the tick every executor stops at.
+pub(crate) const STOP_LEAD: u64 = 5;
+
+/// Asks every executor to stop at `now_tick + STOP_LEAD`; a stop tick
+/// already set (an executor that failed) stays if it is earlier. Returns
+/// the stop tick in force. Executors stop at the first tick `k ≥` it, so
+/// one that is already past it stops at its next tick.
+pub(crate) fn request_stop(stop_at: &AtomicU64, now_tick: u64) -> u64 {
+    let at = now_tick.saturating_add(STOP_LEAD);
+    stop_at.fetch_min(at, Ordering::SeqCst).min(at)
+}
+
+/// Whether an executor stops before running tick `k`.
+pub(crate) fn stop_due(stop_at: &AtomicU64, k: u64) -> bool {
+    k >= stop_at.load(Ordering::Relaxed)
+}
+
+/// Status lines for stdout, written by a thread of their own: a stdout
+/// that blocks (a full pipe nobody reads) holds up that thread, never the
+/// supervisor. A line that comes while the previous one is still being
+/// written is dropped.
+pub(crate) struct StatusOut {
+    tx: Option<std::sync::mpsc::SyncSender<String>>,
+}
+
+impl StatusOut {
+    /// A writer thread when `on`; otherwise lines are dropped.
+    pub(crate) fn new(on: bool) -> Self {
+        let tx = on.then(|| {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<String>(1);
+            std::thread::Builder::new()
+                .name("armada-status".into())
+                .spawn(move || {
+                    for line in rx {
+                        if !link::tell(format_args!("{line}")) {
+                            break;
+                        }
+                    }
+                })
+                .ok()
+                .map(|_| tx)
+        });
+        Self { tx: tx.flatten() }
+    }
+
+    /// Queues `line` unless the writer is busy.
+    pub(crate) fn line(&self, line: String) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.try_send(line);
+        }
+    }
+}
+
 /// Waits for the run to end; on `stop` sets `stop_at` to a tick all
-/// executors can still reach. Prints a status line once per second if asked.
+/// executors can still reach ([`request_stop`]). Prints a status line once
+/// per second if asked ([`StatusOut`]: printing never delays the stop).
 pub(crate) fn supervise(
     cfg: &RunConfig,
     t0_abs: u64,
@@ -504,6 +558,7 @@ pub(crate) fn supervise(
     live: &LiveStats,
 ) {
     let period = cfg.period();
+    let status = StatusOut::new(cfg.status);
     let mut last_status = monotonic_now_abs();
     loop {
         std::thread::sleep(Duration::from_millis(20));
@@ -512,9 +567,8 @@ pub(crate) fn supervise(
         if now_tick >= ticks.saturating_add(2) || now_tick > stop_at.load(Ordering::SeqCst) {
             return;
         }
-        if stop.load(Ordering::Relaxed) {
-            let at = now_tick + 5;
-            stop_at.store(at, Ordering::SeqCst);
+        if stop.load(Ordering::SeqCst) {
+            let at = request_stop(stop_at, now_tick);
             if let Some(f) = on_stop.as_mut() {
                 f(at);
             }
@@ -522,7 +576,7 @@ pub(crate) fn supervise(
         }
         if cfg.status && monotonic_now_abs() - last_status >= 1_000_000_000 {
             last_status = monotonic_now_abs();
-            link::tell(format_args!(
+            status.line(format!(
                 "[armada] tick {now_tick} ({:.1} s): {}",
                 now_tick as f64 * cfg.scenario.period,
                 LiveStats::describe(
@@ -582,4 +636,65 @@ pub(crate) fn finish(
     )?;
     output::write_summary(dir, &summary)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::ops::ControlFlow;
+
+    use armada_runtime::clock::SimClock;
+    use armada_runtime::{Executor, RunLimit};
+
+    use super::*;
+
+    #[test]
+    fn a_stop_request_sets_the_tick_ahead() {
+        let stop_at = AtomicU64::new(u64::MAX);
+        assert_eq!(request_stop(&stop_at, 100), 100 + STOP_LEAD);
+        assert_eq!(stop_at.load(Ordering::SeqCst), 100 + STOP_LEAD);
+    }
+
+    #[test]
+    fn a_stop_request_keeps_an_earlier_failure_stop() {
+        // An executor failed in tick 40 (stop at 41) after the supervisor read tick 40.
+        let stop_at = AtomicU64::new(41);
+        assert_eq!(request_stop(&stop_at, 40), 41);
+        assert_eq!(stop_at.load(Ordering::SeqCst), 41);
+    }
+
+    /// Ticks an executor on a simulated clock runs before it stops; the
+    /// supervisor's request lands while it runs tick `lands_in`, computed
+    /// from the tick `read` it read before it lost the CPU.
+    fn ticks_run(first: u64, read: u64, lands_in: u64, stop_at: &AtomicU64) -> (u64, u64) {
+        let mut ex = Executor::new(SimClock::new(0), 0, Duration::from_millis(1))
+            .with_cpu_evidence(false)
+            .with_first_tick(first);
+        let mut last = first;
+        let s = ex.run(RunLimit::Ticks(10_000), |ctx| {
+            let k = ctx.tick();
+            last = k;
+            if stop_due(stop_at, k) {
+                return ControlFlow::Break(());
+            }
+            if k == lands_in {
+                request_stop(stop_at, read);
+            }
+            ControlFlow::Continue(())
+        });
+        (s.ticks, last)
+    }
+
+    #[test]
+    fn a_stop_tick_already_passed_stops_the_executor_at_its_next_tick() {
+        // The supervisor read tick 10, then stalled while this executor
+        // reached tick 30: the stop tick (15) is behind it.
+        let stop_at = AtomicU64::new(u64::MAX);
+        let (ran, last) = ticks_run(0, 10, 30, &stop_at);
+        assert_eq!(stop_at.load(Ordering::SeqCst), 10 + STOP_LEAD);
+        assert_eq!(last, 31);
+        assert_eq!(ran, 32);
+        // An executor that lags (catching up from tick 3) stops at the stop tick itself.
+        let (_, last) = ticks_run(3, 10, u64::MAX, &stop_at);
+        assert_eq!(last, 10 + STOP_LEAD);
+    }
 }

@@ -320,6 +320,7 @@ fn supervise_children(
     let mut status = vec![[0u64; 4]; children.len()];
     let period = cfg.period();
     let mut last_status = Instant::now();
+    let status_out = super::StatusOut::new(cfg.status);
     loop {
         std::thread::sleep(POLL);
         while let Ok((i, l)) = lines.try_recv() {
@@ -345,7 +346,7 @@ fn supervise_children(
             return Ok(died);
         }
         if stop.load(Ordering::Relaxed) || died.is_some() {
-            let at = now_tick + 5;
+            let at = now_tick + super::STOP_LEAD;
             for (_, _, stdin) in children.iter_mut() {
                 let _ = writeln!(stdin, "STOP {at}").and_then(|_| stdin.flush());
             }
@@ -355,7 +356,7 @@ fn supervise_children(
             last_status = Instant::now();
             let sum = |j: usize| status.iter().map(|v| v[j]).sum::<u64>();
             let worst = status.iter().map(|v| v[3]).max().unwrap_or(0);
-            tell(format_args!(
+            status_out.line(format!(
                 "[armada] tick {now_tick} ({:.1} s, {} task processes): {}",
                 now_tick as f64 * cfg.scenario.period,
                 children.len(),

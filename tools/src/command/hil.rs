@@ -11,6 +11,9 @@ use super::{load_scenario_text, with_duration};
 use crate::cli::{HilArgs, HilChildArgs};
 
 pub fn run(args: &HilArgs) -> Result<()> {
+    // First, as in `run`: a signal before the handlers takes its inherited disposition.
+    let stop =
+        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
     let (scenario, text) = match (&args.replay, args.run.scenario.scenario.as_deref()) {
         (Some(dir), None) => load_scenario_text(Some(&dir.join("scenario.toml")))?,
@@ -41,8 +44,6 @@ pub fn run(args: &HilArgs) -> Result<()> {
         status: !args.run.output.json,
         exe: None,
     };
-    let stop =
-        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     let summary = run_hil(&cfg, stop)?;
     if args.run.output.report {
         crate::report::write_report(&out)?;

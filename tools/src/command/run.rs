@@ -10,6 +10,11 @@ use super::{load_scenario_text, print_table, with_duration};
 use crate::cli::RunArgs;
 
 pub fn run(args: &RunArgs) -> Result<()> {
+    // First: until the handlers are in, a signal takes its inherited
+    // disposition (default: the process dies without its files; ignored, as
+    // in a shell's background job: it is lost and the run goes on).
+    let stop =
+        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
     let (scenario, text) = load_scenario_text(args.scenario.scenario.as_deref())?;
     let until_signal = args.duration.is_none();
@@ -46,8 +51,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         tracing::warn!("{why}; running it anyway (--force)");
     }
-    let stop =
-        armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     if until_signal && !args.output.json {
         println!(
             "running {:?} in real time until Ctrl-C -> {}",
