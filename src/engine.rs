@@ -32,7 +32,7 @@ use armada_runtime::clock::{STALL_THRESHOLD, monotonic_now_abs};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 
-use crate::messages::{Command, NeighbourState, Slot, pack};
+use crate::messages::{Command, EstimatorSnapshot, NeighbourState, Slot, pack};
 use crate::realtime::placement::TaskRef;
 use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
 use crate::record::{Record, TaskName};
@@ -1173,6 +1173,11 @@ impl<const N: usize> Frames<N> {
             };
             if t.records.enabled() {
                 t.records.record(job.last);
+            }
+            if let Some(f) = self.replay.as_mut() {
+                f.offer_snapshot(me, k, || {
+                    EstimatorSnapshot::capture(k, me, task.controller().estimator().state())
+                });
             }
         }
         if let Some(out) = self.control_out.as_mut() {

@@ -22,6 +22,9 @@ pub struct Resume {
     pub agent: u32,
     pub tick: u64,
     pub snapshot: Option<EstimatorSnapshot>,
+    /// Take `snapshot` in the run itself: the agent's state after the last
+    /// tick it computes up to this one.
+    pub capture: Option<u64>,
 }
 
 /// What the engine follows in a replay: the recorded data flow, and the
@@ -73,6 +76,18 @@ impl Feed {
             sparse: true,
             resumes,
             ..Self::new(flow, controls)
+        }
+    }
+
+    /// Offers agent `agent`'s state after tick `k` to the resumes that
+    /// capture it.
+    pub fn offer_snapshot(&mut self, agent: u32, k: u64, take: impl FnOnce() -> EstimatorSnapshot) {
+        if let Some(r) = self
+            .resumes
+            .iter_mut()
+            .find(|r| r.agent == agent && r.tick > k && r.capture.is_some_and(|t| k <= t))
+        {
+            r.snapshot = Some(take());
         }
     }
 
@@ -442,6 +457,7 @@ fn read_hil_flow(hdir: &Path) -> Result<(DataFlow, Vec<Resume>, u64), ReplayErro
                     agent,
                     tick,
                     snapshot,
+                    capture: None,
                 });
             }
         }

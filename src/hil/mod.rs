@@ -6,6 +6,7 @@ pub mod child;
 pub mod controller;
 pub mod fault;
 pub mod hardware;
+pub mod lockstep;
 pub mod plant_host;
 pub mod supervisor;
 

@@ -235,6 +235,10 @@ pub struct HilArgs {
     /// Real-time setup: auto (take what the host grants), on (fail if refused), off.
     #[arg(long, value_name = "MODE", default_value = "auto")]
     pub rt: String,
+    /// Rehearse on the simulated clock instead: the fault plan's data flow
+    /// on a host that never stalls, deterministic and as fast as `sim`.
+    #[arg(long)]
+    pub lockstep: bool,
 }
 
 #[derive(Debug, Args)]

@@ -33,6 +33,18 @@ pub fn run(args: &HilArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/{}-hil", scenario.name)));
+    if args.lockstep {
+        let plan = FaultPlan::parse(&faults, seed, &scenario).context("--fault")?;
+        let r = armada::hil::lockstep::rehearse_dir(&scenario, &text, &plan, &out)?;
+        if args.run.output.report {
+            crate::report::write_report(&out)?;
+        }
+        super::sim::print_summary(&r.summary, args.run.output.json, &out.display().to_string())?;
+        if let Some(e) = r.ended_with {
+            anyhow::bail!(e);
+        }
+        return Ok(());
+    }
     let cfg = HilConfig {
         ticks: scenario.ticks(),
         scenario,
