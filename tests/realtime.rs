@@ -100,42 +100,22 @@ fn report(label: &str, s: &Value) {
     );
 }
 
-/// The host's own latency, measured in the same run by the bare sleep loop,
-/// is within what a 1 kHz deadline needs: its p99.9 below the frame
-/// deadline (a host that stalls "a few times per 20 000 ticks" qualifies).
-fn host_in_spec(s: &Value) -> bool {
-    f(&s["deadline"]["host_baseline"]["p999_us"]) < 700.0
-}
-
-/// Every miss is `preempted`, and the evidence says why. On a host whose own
-/// baseline is out of spec (p99.9 wake-up beyond the deadline: the run
-/// cannot be judged for overruns) the test says so and allows at most one
-/// overrun tick per thousand.
+/// No overrun tick (a miss that is the project's own fault), on any host:
+/// every miss is `preempted`, and carries the evidence its cause names.
 fn assert_no_overruns(label: &str, s: &Value) {
     let d = &s["deadline"];
     let overruns = d["overruns"].as_u64().unwrap_or(u64::MAX);
-    if host_in_spec(s) {
-        assert_eq!(overruns, 0, "[{label}] overruns: {}", d["misses"]);
-    } else {
-        let ticks = d["ticks"].as_u64().unwrap_or(0);
-        println!(
-            "[{label}] HOST OUT OF SPEC: baseline wake-up p99.9 {:.0} µs > 700 µs deadline; {overruns} overrun ticks",
-            f(&d["host_baseline"]["p999_us"])
-        );
-        assert!(
-            overruns * 1000 <= ticks,
-            "[{label}] {overruns} overrun ticks of {ticks}"
-        );
-    }
+    println!(
+        "[{label}] host baseline wake-up p99.9 {:.0} µs; {overruns} overrun ticks",
+        f(&d["host_baseline"]["p999_us"])
+    );
+    assert_eq!(overruns, 0, "[{label}] overruns: {}", d["misses"]);
     assert_eq!(
         d["misses_truncated"], false,
         "[{label}] every miss recorded"
     );
     let misses = d["misses"].as_array().expect("misses");
-    for m in misses
-        .iter()
-        .filter(|m| host_in_spec(s) || m["class"] == "preempted")
-    {
+    for m in misses {
         assert_eq!(m["class"], "preempted", "[{label}] {m}");
         assert_evidence(label, m, misses, d);
     }

@@ -124,7 +124,12 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
             if s.graph.pinning(idx) > 0.0 {
                 from.push(0u32);
             }
-            from.extend(s.graph.in_neighbours(idx).iter().map(|&(j, _)| j as u32 + 1));
+            from.extend(
+                s.graph
+                    .in_neighbours(idx)
+                    .iter()
+                    .map(|&(j, _)| j as u32 + 1),
+            );
             let since = restarts[i as usize]
                 .iter()
                 .copied()
