@@ -55,9 +55,7 @@ fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf
         "{label}: armada hil failed:\n{stderr}"
     );
     assert!(!stderr.contains("panicked"), "{label}: {stderr}");
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
-            .expect("summary.json");
+    let s = common::summary_json(&dir);
     let h = &s["hil"];
     let ph = &h["plant_host"];
     println!(
@@ -74,26 +72,8 @@ fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf
         "[{label}] graph health {} staleness {}",
         h["graph_health"], h["staleness_ticks"]
     );
-    assert_replays(label, &dir);
+    common::assert_replays(label, &dir);
     (dir, s)
-}
-
-/// `armada replay` reproduces the run's `trajectory.csv` bit for bit.
-fn assert_replays(label: &str, dir: &Path) {
-    let out = Command::new(common::armada_bin())
-        .arg("replay")
-        .arg(dir)
-        .arg("--out")
-        .arg(dir.join("replay"))
-        .output()
-        .expect("spawn armada replay");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    println!("[{label}] {}", stdout.trim());
-    assert!(
-        out.status.success() && stdout.contains("identical"),
-        "{label}: the replay differs from the run:\n{stdout}{stderr}"
-    );
 }
 
 /// The lockstep rehearsal of `faults` (5 s); its directory and summary.
@@ -111,9 +91,7 @@ fn lockstep(label: &str, faults: &[&str]) -> (std::path::PathBuf, Value) {
         "{label}: armada hil --lockstep failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
-            .expect("summary.json");
+    let s = common::summary_json(&dir);
     (dir, s)
 }
 

@@ -28,31 +28,8 @@ fn machine() -> MutexGuard<'static, ()> {
 /// reproduce it bit for bit.
 fn run(args: &[&str], dir: &Path) -> Value {
     common::armada_ok(args, dir);
-    assert_replays(&args.join(" "), dir);
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary.json parses")
-}
-
-/// `armada replay dir` reproduces the run's whole `trajectory.csv`: every
-/// tick, misses, held inputs and safe stops included. Returns its report.
-fn assert_replays(label: &str, dir: &Path) -> String {
-    let out = Command::new(common::armada_bin())
-        .arg("replay")
-        .arg(dir)
-        .arg("--out")
-        .arg(dir.join("replay"))
-        .output()
-        .expect("spawn armada replay");
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    println!("[{label}] {}", stdout.trim_end());
-    assert!(
-        out.status.success() && stdout.contains("identical: trajectory.csv matches"),
-        "[{label}] replay differs from the run: {stdout}{stderr}"
-    );
-    stdout.into_owned()
+    common::assert_replays(&args.join(" "), dir);
+    common::summary_json(dir)
 }
 
 fn f(v: &Value) -> f64 {
@@ -399,9 +376,7 @@ fn run_without_duration_stops_cleanly_on_sigint() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
-            .expect("json");
+    let s = common::summary_json(&dir);
     let ticks = s["ticks"].as_u64().expect("ticks");
     println!("[sigint] stopped after {ticks} ticks");
     assert!(ticks >= 1000, "{ticks}");
@@ -446,9 +421,7 @@ fn signalled_run(
 /// and one trajectory row per tick it counts.
 fn assert_complete(label: &str, status: std::process::ExitStatus, err: &str, dir: &Path) -> u64 {
     assert!(status.success(), "{label}: {status}\n{err}");
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
-            .expect("json");
+    let s = common::summary_json(dir);
     let ticks = s["ticks"].as_u64().expect("ticks");
     let rows = lines(&dir.join("trajectory.csv")).len() as u64 - 1;
     assert_eq!(rows, ticks, "{label}: every tick's row flushed");
@@ -678,7 +651,7 @@ fn every_mode_fails(label: &str, text: &str, tick_after: &str, check: impl Fn(&s
             .unwrap_or_else(|| panic!("{args:?}: error does not name the tick: {line}"));
         assert!(line.contains("plant 1"), "{args:?}: {line}");
         if args[0] == "run" {
-            let replay = assert_replays(label, &out_dir);
+            let replay = common::assert_replays(label, &out_dir);
             assert!(
                 replay.contains("the replay ends as the run did"),
                 "{replay}"
@@ -1129,7 +1102,7 @@ fn per_agent_chain32_that_cannot_keep_up_stays_bounded() {
             "ended for another reason: {line}"
         );
     }
-    assert_replays("chain32", &out);
+    common::assert_replays("chain32", &out);
     let rows = assert_finite_and_within("chain32", &out.join("trajectory.csv"), &[400.0, 350.0]);
     println!(
         "[chain32] {} rows, every state finite, every torque within its limit",

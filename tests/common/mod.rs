@@ -204,3 +204,32 @@ pub fn armada_ok(args: &[&str], dir: &Path) {
     assert!(out.status.success(), "armada {args:?} failed: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+/// `armada replay dir` reproduces the run's whole `trajectory.csv`: every
+/// tick, misses, held inputs and safe stops included. Returns its report.
+pub fn assert_replays(label: &str, dir: &Path) -> String {
+    let out = Command::new(armada_bin())
+        .arg("replay")
+        .arg(dir)
+        .arg("--out")
+        .arg(dir.join("replay"))
+        .output()
+        .expect("spawn armada replay");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    println!("[{label}] {}", stdout.trim_end());
+    assert!(
+        out.status.success() && stdout.contains("identical: trajectory.csv matches"),
+        "[{label}] replay differs from the run: {stdout}{stderr}"
+    );
+    stdout.into_owned()
+}
+
+/// A run directory's `summary.json`.
+pub fn summary_json(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
+    serde_json::from_str(&text).expect("summary.json parses")
+}
