@@ -4,12 +4,16 @@
 //!
 //! The file is `ARMFLOW1` followed by entries, little-endian:
 //! - a plant: `0u8, tick u64, arm u32, flags u32` (the [`PlantFlags`] of
-//!   its tick, whose `fresh` bit says whether its command of the tick came);
+//!   its tick, whose `fresh` bit says whether a command came and whose
+//!   command lag how many ticks older than the tick it was: 0 in `run`,
+//!   normally 1 on the `hil` plant host);
 //! - a controller: `1u8, tick u64, role u8, id u32, computed u8, offset u16,
 //!   n u16, n × age u16` (ages of its inputs `offset..offset+n`, see
 //!   [`Record::Flow`]).
 //!
-//! Entries are in arrival order, not tick order.
+//! Entries are in arrival order, not tick order. A `hil` run writes one
+//! such file per process (`hil/<process>.<generation>.flow`), and a HIL
+//! controller has entries only for the ticks it computed.
 
 use std::collections::HashMap;
 use std::io::{self, BufWriter, Write};
