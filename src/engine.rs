@@ -817,6 +817,15 @@ struct Got {
     sent_ns: u64,
 }
 
+/// What an agent's inputs of one tick came to ([`Frames::agent_inputs`]).
+struct AgentInputs {
+    fresh: bool,
+    stale: bool,
+    lag: u64,
+    leader: Option<crate::messages::LeaderState>,
+    flow: FlowOut,
+}
+
 /// A controller's [`Record::Flow`]s of one tick, filled input by input
 /// (several records when it has more than [`FLOW_AGES`] inputs).
 struct FlowOut {
@@ -1017,168 +1026,12 @@ impl<const N: usize> Frames<N> {
         t: &mut Tick<'_, '_, C, S>,
         system: &System<N>,
     ) -> Result<(), BusError> {
-        let (k, dof) = (t.k, N as u32);
+        let k = t.k;
         if self.exchange == armada_agents::ExchangePolicy::PreviousTick {
             self.control_prev.copy_from_slice(&self.control);
         }
         for c in 0..self.controls.len() {
-            let (monitor, meas, slot) = {
-                let j = &self.controls[c];
-                (j.monitor, j.meas, j.slot)
-            };
-            ctx.begin(monitor);
-            let looked_from = wall(t.gc);
-            let until = t
-                .inputs_until
-                .map_or(ctx.deadline(monitor), |u| u.min(ctx.deadline(monitor)));
-            let stalled_from = t.gc.stalled();
-            let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
-            let arm = match self.controls[c].role {
-                Role::Leader => 0,
-                Role::Agent(ref a) => a.id,
-            };
-            let name = self.controls[c].name;
-            let computed = match self.replay.as_mut() {
-                Some(f) => f.computed(k, name),
-                None => m.fresh,
-            };
-            if computed {
-                self.resume(c, k, system);
-            }
-            let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
-            let Some(sample) = sample.filter(|_| computed) else {
-                FlowOut::new(k, name, false).finish(t.records);
-                // No sample: no output this tick (the plant holds the last
-                // command). Its producer explains that, unless this thread
-                // itself lost the CPU while it waited: that stall is the
-                // evidence, weighed against the lateness.
-                *t.held_inputs += 1;
-                ctx.inputs_ready(monitor);
-                ctx.note_stall(monitor, t.gc.stalled() - stalled_from);
-                ctx.end(monitor);
-                if matches!(self.controls[c].role, Role::Agent(_)) {
-                    t.records.record(self.controls[c].last.at_tick(k));
-                }
-                continue;
-            };
-            let mut lag = seen_late(m.sent_ns, looked_from);
-            if matches!(self.controls[c].role, Role::Leader) {
-                ctx.inputs_ready(monitor);
-                let computing_from = t.gc.stalled();
-                let (state, command) = system.leader.step(&sample);
-                self.control[slot] = Slot::control(
-                    TaskRef::Leader.code(),
-                    k,
-                    dof,
-                    &state.q,
-                    &state.dq,
-                    &[0.0; MAX_DOF],
-                    &command.tau,
-                );
-                ctx.note_stall(monitor, t.gc.stalled() + lag);
-                self.computed.push((monitor, computing_from));
-                FlowOut::new(k, name, true).finish(t.records);
-                if let Some(f) = self.replay.as_mut() {
-                    f.keep(slot, &self.control[slot]);
-                }
-                continue;
-            }
-            let need = NeighbourSample::<N>::needed_tick(self.exchange, k);
-            let mut fresh = true;
-            // An input older than the bound (or never received) freezes adaptation.
-            let bound = system.stale_input_ticks;
-            let mut flow = FlowOut::new(k, name, true);
-            let mut stale = false;
-            let mut used = |v: &Option<Slot>, nt: u64| {
-                let age = v.map_or(AGE_NEVER, |s| {
-                    nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
-                });
-                stale |= age == AGE_NEVER || u64::from(age) > bound;
-                flow.push(age, t.records);
-            };
-            let mut leader = None;
-            let mut input = 0;
-            if let (Some((src, edge)), Some(nt)) = (self.controls[c].leader, need) {
-                let g = self.fetch(src, edge, k, nt, until, t.gc)?;
-                fresh &= g.fresh;
-                if nt == k && g.fresh {
-                    lag = lag.max(seen_late(g.sent_ns, looked_from));
-                }
-                let v = self.input(c, input, src, k, nt);
-                input += 1;
-                used(&v, nt);
-                leader = v.as_ref().map(Slot::leader_state);
-            }
-            if let Some(nt) = need {
-                for n in 0..self.controls[c].neighbours.len() {
-                    let (src, edge) = self.controls[c].neighbours[n];
-                    let g = self.fetch(src, edge, k, nt, until, t.gc)?;
-                    fresh &= g.fresh;
-                    if nt == k && g.fresh {
-                        lag = lag.max(seen_late(g.sent_ns, looked_from));
-                    }
-                    let v = self.input(c, input, src, k, nt);
-                    input += 1;
-                    used(&v, nt);
-                    let state = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff));
-                    if let Some(state) = state {
-                        self.controls[c].inputs[n] = state;
-                    }
-                }
-            }
-            if !fresh {
-                *t.held_inputs += 1;
-            }
-            ctx.inputs_ready(monitor);
-            let stalled_waiting = t.gc.stalled();
-            let job = &mut self.controls[c];
-            let Role::Agent(task) = &mut job.role else {
-                continue;
-            };
-            let me = task.id;
-            let (command, state, out) = task.step(&sample, leader.as_ref(), &job.inputs, !stale);
-            if let Some(inj) = &t.inject {
-                inj.apply(TaskRef::Agent(me), k, t.gc);
-            }
-            flow.finish(t.records);
-            self.control[slot] = Slot::control(
-                TaskRef::Agent(me).code(),
-                k,
-                dof,
-                &state.q,
-                &state.dq,
-                &state.tau_c,
-                &command.tau,
-            );
-            if let Some(f) = self.replay.as_mut() {
-                f.keep(slot, &self.control[slot]);
-            }
-            // Stalls while waiting count only if the inputs came (else the
-            // producer decides); stalls computing always count.
-            let stalled = t.gc.stalled();
-            let own = if fresh {
-                stalled + lag
-            } else {
-                stalled - stalled_waiting
-            };
-            ctx.note_stall(monitor, own);
-            self.computed.push((monitor, stalled_waiting));
-            job.last = Record::Agent {
-                tick: k,
-                agent: me,
-                tau_c: pack(&out.tau_c),
-                theta: pack(&out.theta),
-                e_a: pack(&out.e_a),
-                frozen: stale,
-            };
-            if t.records.enabled() {
-                t.records.record(job.last);
-            }
-            if let Some(f) = self.replay.as_mut() {
-                f.offer_snapshot(me, k, || {
-                    EstimatorSnapshot::capture(k, me, task.controller().estimator().state())
-                });
-            }
+            self.control_one(c, ctx, t, system)?;
         }
         if let Some(out) = self.control_out.as_mut() {
             let now = wall(t.gc);
@@ -1199,6 +1052,189 @@ impl<const N: usize> Frames<N> {
         }
         self.computed.clear();
         Ok(())
+    }
+
+    /// Controller `c`'s part of the control phase: its sample, its inputs,
+    /// its step, its slot.
+    fn control_one<C: Clock, S: Sink>(
+        &mut self,
+        c: usize,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+        system: &System<N>,
+    ) -> Result<(), BusError> {
+        let (k, dof) = (t.k, N as u32);
+        let (monitor, meas, slot, name) = {
+            let j = &self.controls[c];
+            (j.monitor, j.meas, j.slot, j.name)
+        };
+        ctx.begin(monitor);
+        let looked_from = wall(t.gc);
+        let until = t
+            .inputs_until
+            .map_or(ctx.deadline(monitor), |u| u.min(ctx.deadline(monitor)));
+        let stalled_from = t.gc.stalled();
+        let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
+        let arm = match self.controls[c].role {
+            Role::Leader => 0,
+            Role::Agent(ref a) => a.id,
+        };
+        let computed = match self.replay.as_mut() {
+            Some(f) => f.computed(k, name),
+            None => m.fresh,
+        };
+        if computed {
+            self.resume(c, k, system);
+        }
+        let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
+        let Some(sample) = sample.filter(|_| computed) else {
+            FlowOut::new(k, name, false).finish(t.records);
+            // No sample: no output this tick (the plant holds the last
+            // command). Its producer explains that, unless this thread
+            // itself lost the CPU while it waited: that stall is the
+            // evidence, weighed against the lateness.
+            *t.held_inputs += 1;
+            ctx.inputs_ready(monitor);
+            ctx.note_stall(monitor, t.gc.stalled() - stalled_from);
+            ctx.end(monitor);
+            if matches!(self.controls[c].role, Role::Agent(_)) {
+                t.records.record(self.controls[c].last.at_tick(k));
+            }
+            return Ok(());
+        };
+        let lag = seen_late(m.sent_ns, looked_from);
+        if matches!(self.controls[c].role, Role::Leader) {
+            ctx.inputs_ready(monitor);
+            let computing_from = t.gc.stalled();
+            let (state, command) = system.leader.step(&sample);
+            self.control[slot] = Slot::control(
+                TaskRef::Leader.code(),
+                k,
+                dof,
+                &state.q,
+                &state.dq,
+                &[0.0; MAX_DOF],
+                &command.tau,
+            );
+            ctx.note_stall(monitor, t.gc.stalled() + lag);
+            self.computed.push((monitor, computing_from));
+            FlowOut::new(k, name, true).finish(t.records);
+            if let Some(f) = self.replay.as_mut() {
+                f.keep(slot, &self.control[slot]);
+            }
+            return Ok(());
+        }
+        let ins = self.agent_inputs(c, until, looked_from, lag, t, system.stale_input_ticks)?;
+        if !ins.fresh {
+            *t.held_inputs += 1;
+        }
+        ctx.inputs_ready(monitor);
+        let stalled_waiting = t.gc.stalled();
+        let job = &mut self.controls[c];
+        let Role::Agent(task) = &mut job.role else {
+            return Ok(());
+        };
+        let me = task.id;
+        let (command, state, out) =
+            task.step(&sample, ins.leader.as_ref(), &job.inputs, !ins.stale);
+        if let Some(inj) = &t.inject {
+            inj.apply(TaskRef::Agent(me), k, t.gc);
+        }
+        ins.flow.finish(t.records);
+        self.control[slot] = Slot::control(
+            TaskRef::Agent(me).code(),
+            k,
+            dof,
+            &state.q,
+            &state.dq,
+            &state.tau_c,
+            &command.tau,
+        );
+        if let Some(f) = self.replay.as_mut() {
+            f.keep(slot, &self.control[slot]);
+        }
+        // Stalls while waiting count only if the inputs came (else the
+        // producer decides); stalls computing always count.
+        let stalled = t.gc.stalled();
+        let own = if ins.fresh {
+            stalled + ins.lag
+        } else {
+            stalled - stalled_waiting
+        };
+        ctx.note_stall(monitor, own);
+        self.computed.push((monitor, stalled_waiting));
+        job.last = Record::Agent {
+            tick: k,
+            agent: me,
+            tau_c: pack(&out.tau_c),
+            theta: pack(&out.theta),
+            e_a: pack(&out.e_a),
+            frozen: ins.stale,
+        };
+        if t.records.enabled() {
+            t.records.record(job.last);
+        }
+        if let Some(f) = self.replay.as_mut() {
+            f.offer_snapshot(me, k, || {
+                EstimatorSnapshot::capture(k, me, task.controller().estimator().state())
+            });
+        }
+        Ok(())
+    }
+
+    /// Agent `c`'s leader and neighbour inputs of tick `t.k`, each waited
+    /// for until `until`: whether all were fresh, whether one is older
+    /// than `bound` (or never came), the latest a fresh one was seen (from
+    /// `lag`), the leader's state, and their ages.
+    fn agent_inputs<C: Clock, S: Sink>(
+        &mut self,
+        c: usize,
+        until: u64,
+        looked_from: u64,
+        mut lag: u64,
+        t: &Tick<'_, '_, C, S>,
+        bound: u64,
+    ) -> Result<AgentInputs, BusError> {
+        let k = t.k;
+        let mut ins = AgentInputs {
+            fresh: true,
+            stale: false,
+            lag,
+            leader: None,
+            flow: FlowOut::new(k, self.controls[c].name, true),
+        };
+        let Some(nt) = NeighbourSample::<N>::needed_tick(self.exchange, k) else {
+            return Ok(ins);
+        };
+        // Inputs in the recorded order: the leader (pinned agents), then
+        // the in-neighbours.
+        let leader = self.controls[c].leader;
+        let first = usize::from(leader.is_some());
+        let count = first + self.controls[c].neighbours.len();
+        for input in 0..count {
+            let (src, edge) = match leader {
+                Some(l) if input == 0 => l,
+                _ => self.controls[c].neighbours[input - first],
+            };
+            let g = self.fetch(src, edge, k, nt, until, t.gc)?;
+            ins.fresh &= g.fresh;
+            if nt == k && g.fresh {
+                lag = lag.max(seen_late(g.sent_ns, looked_from));
+            }
+            let v = self.input(c, input, src, k, nt);
+            let age = v.map_or(AGE_NEVER, |s| {
+                nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
+            });
+            ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
+            ins.flow.push(age, t.records);
+            if input < first {
+                ins.leader = v.as_ref().map(Slot::leader_state);
+            } else if let Some(v) = v {
+                self.controls[c].inputs[input - first] = v.neighbour_state(v.task & 0x00ff_ffff);
+            }
+        }
+        ins.lag = lag;
+        Ok(ins)
     }
 
     /// In a replay: controller `c` starts again at tick `k` if its
