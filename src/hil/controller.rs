@@ -123,7 +123,9 @@ impl<const N: usize> Follow<'_, N> {
                 continue;
             };
             let now = c.now();
-            if k > want {
+            // A process's first sample is the newest there is (a restarted
+            // agent joins a running rehearsal): nothing before it was skipped.
+            if k > want && self.last.is_some() {
                 self.out.samples_skipped += k - want;
             }
             self.last = Some(k);
