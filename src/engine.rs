@@ -262,12 +262,6 @@ impl Table {
             .map(|h| f.dropped[h])
             .sum()
     }
-
-    /// Rejected (not missing) inputs counted on consumer edge `edge`.
-    pub(crate) fn rejected(&self, edge: usize) -> u64 {
-        let c = &self.edges[edge].1;
-        c.wrong_sender + c.stale_tick + c.repeated_tick + c.non_finite + c.wrong_dof + c.other
-    }
 }
 
 /// One upstream frame this executor subscribes to.
@@ -488,7 +482,7 @@ impl<const N: usize> Frames<N> {
         let rejected: Vec<u64> = self
             .plants
             .iter()
-            .map(|p| self.table.rejected(p.edge))
+            .map(|p| self.table.edges[p.edge].1.rejected())
             .collect();
         Some(h.report(&rejected))
     }

@@ -97,7 +97,7 @@ pub(super) enum Taken {
 }
 
 impl<const N: usize> Hardware<N> {
-    /// The hardware of plants `plants` (arm ids, frame order).
+    /// The hardware of the executor's plants: one sensor each, in frame order.
     pub fn new(plan: FaultPlan, sensors: Vec<Sensor<N>>, live: Live) -> Self {
         let arms = sensors
             .into_iter()

@@ -44,7 +44,8 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
     let n = s.agent_count() as u32;
     // computed[c][k]: controller c (0 = leader, i = agent i) computed tick k.
     let mut computed = vec![vec![true; ticks as usize]; n as usize + 1];
-    // started[c]: the tick from which controller c's current process receives.
+    // restarts[c]: the ticks controller c's process started again at (it
+    // receives nothing sent before).
     let mut restarts: Vec<Vec<u64>> = vec![Vec::new(); n as usize + 1];
     for (c, row) in computed.iter_mut().enumerate() {
         for (k, done) in row.iter_mut().enumerate() {
