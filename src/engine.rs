@@ -731,14 +731,7 @@ pub fn build<const N: usize>(
             meas,
             leader,
             neighbours,
-            last: Record::Agent {
-                tick: 0,
-                agent: arm,
-                tau_c: [0.0; MAX_DOF],
-                theta: [f64::NAN; MAX_DOF],
-                e_a: [f64::NAN; MAX_DOF],
-                frozen: false,
-            },
+            last: Record::agent_not_computed(arm),
         });
     }
     let no_bus = || FrameError::Setup("a frame crosses executors but there is no bus".into());
@@ -1164,6 +1157,7 @@ impl<const N: usize> Frames<N> {
             theta: pack(&out.theta),
             e_a: pack(&out.e_a),
             frozen: ins.stale,
+            held: 0,
         };
         if t.records.enabled() {
             t.records.record(job.last);

@@ -7,6 +7,7 @@
 //! records arrive in.
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::{self, Write};
 
 use armada_plant::math::MAX_DOF;
@@ -32,8 +33,12 @@ pub enum Record {
         tau: Joints,
         flags: PlantFlags,
     },
-    /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A, and
-    /// whether adaptation was frozen (an input older than its bound).
+    /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A,
+    /// whether adaptation was frozen (an input older than its bound), and
+    /// how many ticks before `tick` these outputs were computed: 0 when the
+    /// agent computed in `tick`, more when it held its last outputs,
+    /// [`NOT_COMPUTED`] before its first computed tick (the values are then
+    /// placeholders, never written as numbers).
     Agent {
         tick: u64,
         agent: u32,
@@ -41,6 +46,7 @@ pub enum Record {
         theta: Joints,
         e_a: Joints,
         frozen: bool,
+        held: u32,
     },
     /// A missed deadline of task `task`.
     Miss { task: TaskName, miss: Miss },
@@ -58,6 +64,9 @@ pub enum Record {
         ages: [u16; FLOW_AGES],
     },
 }
+
+/// [`Record::Agent::held`] of an agent that has not computed yet.
+pub const NOT_COMPUTED: u32 = (1 << 31) - 1;
 
 /// Input ages one [`Record::Flow`] carries; a controller with more inputs
 /// sends several.
@@ -152,15 +161,35 @@ impl Record {
         }
     }
 
-    /// The same record stamped with another tick.
+    /// The same record stamped with another tick. An agent's outputs
+    /// carried to a later tick count as held for the ticks in between.
     pub fn at_tick(mut self, k: u64) -> Self {
         match &mut self {
-            Record::Plant { tick, .. } | Record::Agent { tick, .. } | Record::Flow { tick, .. } => {
-                *tick = k
+            Record::Agent { tick, held, .. } => {
+                if *held != NOT_COMPUTED {
+                    let more = k.saturating_sub(*tick).min(u64::from(NOT_COMPUTED - 1));
+                    *held = (*held).saturating_add(more as u32).min(NOT_COMPUTED - 1);
+                }
+                *tick = k;
             }
+            Record::Plant { tick, .. } | Record::Flow { tick, .. } => *tick = k,
             Record::Miss { miss, .. } => miss.tick = k,
         }
         self
+    }
+
+    /// Agent `agent`'s record before its first computed tick: τ_c is zero
+    /// (what its neighbours assume), Θ̂ and e_A are not known.
+    pub fn agent_not_computed(agent: u32) -> Self {
+        Record::Agent {
+            tick: 0,
+            agent,
+            tau_c: [0.0; MAX_DOF],
+            theta: [f64::NAN; MAX_DOF],
+            e_a: [f64::NAN; MAX_DOF],
+            frozen: false,
+            held: NOT_COMPUTED,
+        }
     }
 }
 
@@ -245,7 +274,14 @@ impl Record {
                 theta,
                 e_a,
                 frozen,
-            } => (1u8, *tick, *agent, [tau_c, theta, e_a], u32::from(*frozen)),
+                held,
+            } => (
+                1u8,
+                *tick,
+                *agent,
+                [tau_c, theta, e_a],
+                u32::from(*frozen) | (held.min(&NOT_COMPUTED) << 1),
+            ),
             Record::Miss { .. } | Record::Flow { .. } => return b, // encoded above
         };
         b[0] = kind;
@@ -294,6 +330,7 @@ impl Record {
                 theta: joints(1),
                 e_a: joints(2),
                 frozen: flags & 1 != 0,
+                held: flags >> 1,
             }),
             3 => {
                 let role = role_from(b[13])?;
@@ -339,6 +376,7 @@ struct Row {
     agents: Vec<Option<[Joints; 3]>>,
     plant_flags: Vec<PlantFlags>,
     frozen: Vec<bool>,
+    held: Vec<u32>,
     missing: usize,
 }
 
@@ -349,6 +387,7 @@ impl Row {
             agents: vec![None; agents],
             plant_flags: vec![PlantFlags::default(); agents + 1],
             frozen: vec![false; agents],
+            held: vec![NOT_COMPUTED; agents],
             missing: 2 * agents + 1,
         }
     }
@@ -359,11 +398,15 @@ impl Row {
         self.agents.fill(None);
         self.plant_flags.fill(PlantFlags::default());
         self.frozen.fill(false);
+        self.held.fill(NOT_COMPUTED);
         self.missing = self.plants.len() + self.agents.len();
     }
 }
 
-/// The `trajectory.csv` header for N agents of `dof` joints.
+/// The `trajectory.csv` header for N agents of `dof` joints. `held{i}` is
+/// how many ticks before the row agent i computed the outputs the row
+/// shows (0: in this tick); before its first computed tick it and the
+/// agent's `tauc`, `theta` and `eA` cells are empty.
 pub fn csv_header(agents: usize, dof: usize) -> String {
     let mut h = String::from("t");
     for i in 0..=agents {
@@ -375,6 +418,9 @@ pub fn csv_header(agents: usize, dof: usize) -> String {
         for j in 1..=dof {
             h.push_str(&format!(",tauc{i}_{j},theta{i}_{j},eA{i}_{j}"));
         }
+    }
+    for i in 1..=agents {
+        h.push_str(&format!(",held{i}"));
     }
     h
 }
@@ -484,11 +530,15 @@ impl Recorder {
                 theta,
                 e_a,
                 frozen,
+                held,
                 ..
             } => {
                 let i = (agent as usize).wrapping_sub(1);
                 if let Some(f) = row.frozen.get_mut(i) {
                     *f = frozen;
+                }
+                if let Some(h) = row.held.get_mut(i) {
+                    *h = held;
                 }
                 row.agents.get_mut(i).map(|s| (s, [tau_c, theta, e_a]))
             }
@@ -528,11 +578,36 @@ impl Recorder {
         let (line, d) = (&mut self.line, &mut self.decimal);
         line.clear();
         d.push(line, tick as f64 * self.period);
-        for p in plants.iter().chain(agents.iter()) {
+        for p in plants.iter() {
             for j in 0..self.dof {
                 for v in p.iter() {
                     line.push(',');
                     d.push(line, v[j]);
+                }
+            }
+        }
+        let held = row
+            .agents
+            .iter()
+            .zip(&row.held)
+            .filter(|(a, _)| a.is_some());
+        for (a, &h) in agents.iter().zip(held.clone().map(|(_, h)| h)) {
+            for j in 0..self.dof {
+                for v in a.iter() {
+                    line.push(',');
+                    if h != NOT_COMPUTED {
+                        d.push(line, v[j]);
+                    }
+                }
+            }
+        }
+        for (_, &h) in held {
+            line.push(',');
+            match h {
+                NOT_COMPUTED => {}
+                0..=9 => line.push(char::from(b'0' + h as u8)),
+                _ => {
+                    let _ = write!(line, "{h}");
                 }
             }
         }
@@ -609,6 +684,7 @@ mod tests {
             theta: q,
             e_a: q,
             frozen: true,
+            held: 5,
         };
         let d = Record::decode(&a.encode());
         assert!(
@@ -617,6 +693,7 @@ mod tests {
                 Some(Record::Agent {
                     tick: 1,
                     frozen: true,
+                    held: 5,
                     ..
                 })
             ),
@@ -625,6 +702,78 @@ mod tests {
         let mut bad = a.encode();
         bad[0] = 9;
         assert!(Record::decode(&bad).is_none());
+    }
+
+    /// A shared buffer standing in for `trajectory.csv`.
+    #[derive(Clone, Default)]
+    struct Shared(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+    impl Write for Shared {
+        fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+            self.0.lock().expect("buffer").extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn rows_say_which_agent_outputs_are_held_or_not_computed_yet() {
+        let scenario = Scenario::paper();
+        let buf = Shared::default();
+        let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
+        let plant = |tick, arm| Record::Plant {
+            tick,
+            arm,
+            q: [0.5; MAX_DOF],
+            dq: [0.0; MAX_DOF],
+            tau: [1.0; MAX_DOF],
+            flags: PlantFlags::default(),
+        };
+        let computed = |tick, agent| Record::Agent {
+            tick,
+            agent,
+            tau_c: [2.0; MAX_DOF],
+            theta: [1.25; MAX_DOF],
+            e_a: [0.75; MAX_DOF],
+            frozen: false,
+            held: 0,
+        };
+        // Agent 1 computes in ticks 0 and 1 and holds in 2 and 3; agent 2
+        // misses ticks 0 and 1 and computes from tick 2 on.
+        let mut a1 = computed(0, 1);
+        let mut a2 = Record::agent_not_computed(2);
+        for k in 0..4 {
+            for arm in 0..3 {
+                r.push(plant(k, arm)).expect("push");
+            }
+            if k < 2 {
+                a1 = computed(k, 1);
+            }
+            if k >= 2 {
+                a2 = computed(k, 2);
+            }
+            r.push(a1.at_tick(k)).expect("push");
+            r.push(a2.at_tick(k)).expect("push");
+        }
+        assert_eq!(r.rows(), 4);
+        let text = String::from_utf8(buf.0.lock().expect("buffer").clone()).expect("utf-8");
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        assert_eq!(&header[header.len() - 2..], ["held1", "held2"]);
+        let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        let cells = |name: &str| rows.iter().map(|r| r[col(name)]).collect::<Vec<_>>();
+        assert_eq!(cells("held1"), ["0", "0", "1", "2"]);
+        assert_eq!(cells("theta1_2"), ["1.25"; 4]);
+        assert_eq!(cells("held2"), ["", "", "0", "0"]);
+        for name in ["tauc2_1", "theta2_1", "eA2_2"] {
+            assert_eq!(cells(name)[..2], ["", ""], "{name}");
+        }
+        assert_eq!(cells("theta2_1")[2..], ["1.25", "1.25"]);
+        assert!(!text.contains("NaN"), "{text}");
+        assert!(rows.iter().all(|r| r.len() == header.len()));
     }
 
     #[test]

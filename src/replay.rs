@@ -265,6 +265,7 @@ fn column_task(column: &str) -> String {
         ("tauc", "agent"),
         ("theta", "agent"),
         ("eA", "agent"),
+        ("held", "agent"),
         ("dq", "plant"),
         ("tau", "plant"),
         ("q", "plant"),

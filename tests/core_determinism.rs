@@ -31,6 +31,9 @@ fn expected_header(agents: usize, dof: usize) -> Vec<String> {
             ]);
         }
     }
+    for i in 1..=agents {
+        h.push(format!("held{i}"));
+    }
     h
 }
 

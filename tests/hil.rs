@@ -163,7 +163,7 @@ impl Traj {
             .map(str::to_owned)
             .collect();
         let rows = lines
-            .map(|l| l.split(',').map(|x| x.parse().expect("number")).collect())
+            .map(|l| l.split(',').map(common::cell).collect())
             .collect();
         Self { header, rows }
     }

@@ -962,10 +962,7 @@ fn assert_finite_and_within(label: &str, traj: &Path, limit: &[f64]) -> Vec<Vec<
     let header: Vec<&str> = text[0].split(',').collect();
     let mut rows = Vec::with_capacity(text.len());
     for (k, line) in text[1..].iter().enumerate() {
-        let row: Vec<f64> = line
-            .split(',')
-            .map(|v| v.parse().expect("number"))
-            .collect();
+        let row: Vec<f64> = line.split(',').map(common::cell).collect();
         for (c, &v) in row.iter().enumerate() {
             let name = header[c];
             if name.starts_with('q') || name.starts_with("dq") {

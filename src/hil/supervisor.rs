@@ -670,14 +670,7 @@ fn merge(
     // its last outputs, as in `armada run`.
     let mut computed = vec![0u64; agents as usize + 1];
     for a in 1..=agents {
-        let mut last = Record::Agent {
-            tick: 0,
-            agent: a,
-            tau_c: [0.0; armada_plant::math::MAX_DOF],
-            theta: [f64::NAN; armada_plant::math::MAX_DOF],
-            e_a: [f64::NAN; armada_plant::math::MAX_DOF],
-            frozen: false,
-        };
+        let mut last = Record::agent_not_computed(a);
         for k in 0..ticks {
             if let Some(r) = agent_rows.get(&(a, k)) {
                 last = *r;

@@ -233,3 +233,13 @@ pub fn summary_json(dir: &Path) -> serde_json::Value {
         .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
     serde_json::from_str(&text).expect("summary.json parses")
 }
+
+/// A `trajectory.csv` cell as a number; an empty cell (an agent's output
+/// before its first computed tick) reads as NaN.
+pub fn cell(v: &str) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.parse()
+        .unwrap_or_else(|e| panic!("trajectory.csv cell {v:?}: {e}"))
+}

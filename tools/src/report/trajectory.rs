@@ -111,7 +111,14 @@ impl Trajectory {
         let mut fields = Vec::with_capacity(width);
         while let Some(line) = reader.next_row(&mut fields)? {
             for (k, value) in fields.iter().enumerate() {
-                columns[k].push(reader.number(line, k, value)?);
+                // An empty cell is a value the run did not have (an agent
+                // before its first computed tick): a gap in the figures.
+                let x = if value.is_empty() {
+                    f64::NAN
+                } else {
+                    reader.number(line, k, value)?
+                };
+                columns[k].push(x);
             }
         }
         if columns[t_col].is_empty() {
