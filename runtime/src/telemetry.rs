@@ -1,11 +1,21 @@
 //! Per-tick records from the real-time thread to a writer thread, over a
 //! bounded channel that never blocks the sender.
+//!
+//! The writer never blocks on the channel: it drains it, then sleeps for
+//! [`WRITER_NAP`]. A real-time sender therefore never finds a parked
+//! receiver to wake, and a send is a few atomic operations with no system
+//! call and no context switch on the sender's core.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
+use std::time::Duration;
 
-use crossbeam::channel::{self, Receiver, Sender, TrySendError};
+use crossbeam::channel::{self, Receiver, Sender, TryRecvError, TrySendError};
+
+/// How long the writer sleeps once it has drained the queue. A queue must
+/// hold this long's records (with room for a writer that is itself late).
+pub const WRITER_NAP: Duration = Duration::from_millis(2);
 
 /// Creates a telemetry channel holding up to `capacity` records (allocated now).
 pub fn telemetry<R: Send>(capacity: usize) -> (TelemetrySender<R>, TelemetryReceiver<R>) {
@@ -54,9 +64,17 @@ pub struct TelemetryReceiver<R> {
 }
 
 impl<R: Send + 'static> TelemetryReceiver<R> {
-    /// Blocks for the next record; `None` once all senders are gone and the queue is empty.
+    /// Waits for the next record, draining the queue and sleeping
+    /// [`WRITER_NAP`] whenever it is empty; `None` once all senders are
+    /// gone and the queue is empty.
     pub fn recv(&self) -> Option<R> {
-        self.rx.recv().ok()
+        loop {
+            match self.rx.try_recv() {
+                Ok(r) => return Some(r),
+                Err(TryRecvError::Empty) => std::thread::sleep(WRITER_NAP),
+                Err(TryRecvError::Disconnected) => return None,
+            }
+        }
     }
 
     /// Records dropped by the senders so far.
