@@ -277,9 +277,25 @@ struct Upstream {
     pending: Vec<Slot>,
     pending_tick: Option<u64>,
     pending_sent: u64,
+    /// The command-phase pass that last read the subscriber.
+    polled_in: u64,
 }
 
 impl Upstream {
+    /// [`Upstream::poll`] at most once per command-phase `pass`: the plants
+    /// of an executor mostly share one upstream frame, so a pass over N
+    /// waiting plants reads the subscriber once, not N times.
+    fn poll_in_pass(&mut self, table: &mut Table, t: u64, pass: u64) -> Result<bool, BusError> {
+        if self.tick.is_some_and(|x| x >= t) {
+            return Ok(true);
+        }
+        if self.polled_in == pass {
+            return Ok(false);
+        }
+        self.polled_in = pass;
+        self.poll(table, t)
+    }
+
     /// Reads frames, oldest first, until one of tick ≥ `t` has been applied
     /// to `table` (a frame newer than `t` is kept for its own tick).
     /// Returns whether frame `t` or a newer one is in.
@@ -305,6 +321,7 @@ impl Upstream {
                 pending,
                 pending_tick,
                 pending_sent,
+                ..
             } = self;
             let got = sub.receive_with(|slots| {
                 let frame = slots.first().map_or(0, |s| s.frame);
@@ -439,6 +456,8 @@ pub struct Frames<const N: usize> {
     replay: Option<Feed>,
     /// The plant host's hardware emulation (`armada hil`), if any.
     hardware: Option<Box<Hardware<N>>>,
+    /// Passes of the command phase so far (see [`Upstream::poll_in_pass`]).
+    pass: u64,
 }
 
 impl<const N: usize> std::fmt::Debug for Frames<N> {
@@ -763,6 +782,7 @@ pub fn build<const N: usize>(
             pending: Vec::with_capacity(topo.slots(*f)),
             pending_tick: None,
             pending_sent: 0,
+            polled_in: 0,
         });
     }
     let empty = Slot::default();
@@ -781,6 +801,7 @@ pub fn build<const N: usize>(
         names,
         replay: None,
         hardware: None,
+        pass: 0,
     })
 }
 
@@ -1295,7 +1316,7 @@ impl<const N: usize> Frames<N> {
                 })
             }
             Src::Remote { up, held } => {
-                if !self.upstream[up].poll(&mut self.table, k)? {
+                if !self.upstream[up].poll_in_pass(&mut self.table, k, self.pass)? {
                     return Ok(Arrival::Pending);
                 }
                 let h = self.table.held[held];
@@ -1346,6 +1367,7 @@ impl<const N: usize> Frames<N> {
             .first()
             .map_or(phase_start, |p| ctx.deadline(p.monitor));
         loop {
+            self.pass += 1;
             for p in 0..self.plants.len() {
                 if self.plants[p].done {
                     continue;
@@ -1391,6 +1413,7 @@ impl<const N: usize> Frames<N> {
                 t.gc.pause((until - now).min(WAIT_NAP_NS));
             }
         }
+        self.pass += 1;
         for p in 0..self.plants.len() {
             if self.plants[p].done {
                 continue;
