@@ -1,10 +1,12 @@
 //! Per-tick records from the real-time thread to a writer thread, over a
 //! bounded channel that never blocks the sender.
 //!
-//! The writer never blocks on the channel: it drains it, then sleeps for
-//! [`WRITER_NAP`]. A real-time sender therefore never finds a parked
-//! receiver to wake, and a send is a few atomic operations with no system
-//! call and no context switch on the sender's core.
+//! The writer ([`TelemetryReceiver::recv`]) never blocks on the channel:
+//! it drains it, then sleeps for [`WRITER_NAP`]. A real-time sender
+//! therefore never finds a parked receiver to wake, and a send is a few
+//! atomic operations with no system call and no context switch on the
+//! sender's core. [`TelemetryReceiver::recv_blocking`] trades that for
+//! records that leave the queue at once.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -64,6 +66,15 @@ pub struct TelemetryReceiver<R> {
 }
 
 impl<R: Send + 'static> TelemetryReceiver<R> {
+    /// Blocks for the next record; `None` once all senders are gone and the
+    /// queue is empty. A sender then wakes this thread whenever it was
+    /// parked (a system call on the sender's side): for a process whose
+    /// records must reach a file within microseconds because it may be
+    /// killed at any moment.
+    pub fn recv_blocking(&self) -> Option<R> {
+        self.rx.recv().ok()
+    }
+
     /// Waits for the next record, draining the queue and sleeping
     /// [`WRITER_NAP`] whenever it is empty; `None` once all senders are
     /// gone and the queue is empty.

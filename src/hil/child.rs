@@ -148,7 +148,10 @@ impl Writer {
         let handle = std::thread::Builder::new()
             .name("armada-writer".into())
             .spawn(move || {
-                while let Some(r) = rx.recv() {
+                // A HIL process is killed by design (`kill:`): its records
+                // must reach the file within microseconds of the tick, so
+                // this writer is woken per record rather than napping.
+                while let Some(r) = rx.recv_blocking() {
                     match r {
                         ChildRecord::Row(r) => {
                             rows.write_all(&r.encode())?;
