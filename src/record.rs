@@ -167,8 +167,8 @@ impl Record {
         match &mut self {
             Record::Agent { tick, held, .. } => {
                 if *held != NOT_COMPUTED {
-                    let more = k.saturating_sub(*tick).min(u64::from(NOT_COMPUTED - 1));
-                    *held = (*held).saturating_add(more as u32).min(NOT_COMPUTED - 1);
+                    let age = u64::from(*held) + k.saturating_sub(*tick);
+                    *held = age.min(u64::from(NOT_COMPUTED - 1)) as u32;
                 }
                 *tick = k;
             }
