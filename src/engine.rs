@@ -1383,6 +1383,7 @@ impl<const N: usize> Frames<N> {
                     Arrival::In(c, arrived) => {
                         job.held = c;
                         ctx.inputs_ready(job.monitor);
+                        ctx.finish_set_by_inputs(job.monitor);
                         ctx.end_at(job.monitor, arrived);
                         last = last.max(arrived);
                     }
@@ -1391,6 +1392,7 @@ impl<const N: usize> Frames<N> {
                         *t.held_inputs += 1;
                         self.table.edges[job.edge].1.missing += 1;
                         ctx.inputs_ready(job.monitor);
+                        ctx.finish_set_by_inputs(job.monitor);
                         ctx.end(job.monitor);
                         last = last.max(ctx.now());
                     }
@@ -1425,6 +1427,7 @@ impl<const N: usize> Frames<N> {
                 Arrival::In(c, _) => Some(c.tick),
                 _ => None,
             };
+            ctx.finish_set_by_inputs(job.monitor);
             if let Arrival::In(c, arrived) = got {
                 job.held = c;
                 ctx.inputs_ready(job.monitor);

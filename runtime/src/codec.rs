@@ -200,6 +200,7 @@ mod tests {
                 stalled_ns: 0,
                 core_busy_ns: 0,
                 core_busy_after_wake_ns: 0,
+                finish_set_by_inputs: false,
             });
         }
         let mut bytes = Vec::new();

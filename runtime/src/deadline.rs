@@ -63,6 +63,11 @@ pub struct TickTiming {
     /// CPU time those executors used on the core after this task woke and
     /// before it finished (they preempted it), ns.
     pub core_busy_after_wake_ns: Nanos,
+    /// The task's output took effect when its input arrived (a command
+    /// published into the plant's shared memory) or when it gave up waiting
+    /// for an input that never came: its own wake-up, CPU and stalls did
+    /// not set `finished_at`, its input did.
+    pub finish_set_by_inputs: bool,
 }
 
 /// Broad class of a missed deadline.
@@ -156,7 +161,9 @@ pub struct Miss {
 /// observed stalls cover the lateness; otherwise `overrun`: the core busy
 /// with the run if the full wake-up latency plus stalls cover it, late
 /// inputs if those plus the input wait cover it (the run's report then asks
-/// whether the producer was preempted), else slow execution.
+/// whether the producer was preempted), else slow execution. A task whose
+/// finish its input set ([`TickTiming::finish_set_by_inputs`]) missed
+/// because of late inputs, whatever its own thread did meanwhile.
 pub fn classify(t: &TickTiming) -> Option<Miss> {
     if t.finished_at <= t.deadline {
         return None;
@@ -171,7 +178,9 @@ pub fn classify(t: &TickTiming) -> Option<Miss> {
     let host_wakeup = wakeup.saturating_sub(t.core_busy_ns);
     let own_after = t.core_busy_after_wake_ns.min(wall);
     let host_stalled = t.stalled_ns.saturating_sub(own_after);
-    let cause = if host_wakeup >= lateness {
+    let cause = if t.finish_set_by_inputs {
+        MissCause::LateInputs
+    } else if host_wakeup >= lateness {
         MissCause::LateWakeup
     } else if t.involuntary_switches > 0 && t.cpu_time.saturating_add(own_after) < wall / 2 {
         MissCause::Descheduled
@@ -379,7 +388,31 @@ mod tests {
             stalled_ns: 0,
             core_busy_ns: 0,
             core_busy_after_wake_ns: 0,
+            finish_set_by_inputs: false,
         }
+    }
+
+    #[test]
+    fn a_finish_set_by_late_inputs_is_late_inputs_whatever_the_thread_did() {
+        // A plant woke 21 µs late and was switched out while it waited; its
+        // command never came and it gave up at the deadline, 8 µs late.
+        let mut t = timing(21_000, MS + 8_000, MS + 8_000);
+        t.cpu_time = 40_000;
+        t.involuntary_switches = 3;
+        t.stalled_ns = 30_000;
+        let own = classify(&t).expect("a miss");
+        assert_eq!(
+            own.class,
+            MissClass::Preempted,
+            "by its own timing: {own:?}"
+        );
+        t.finish_set_by_inputs = true;
+        let m = classify(&t).expect("a miss");
+        assert_eq!(
+            (m.class, m.cause),
+            (MissClass::Overrun, MissCause::LateInputs)
+        );
+        assert_eq!(m.lateness_ns, 8_000);
     }
 
     #[test]

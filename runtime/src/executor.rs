@@ -78,6 +78,7 @@ struct Stamp {
     cpu_at_end: Nanos,
     switches_at_end: u64,
     stalled: Nanos,
+    set_by_inputs: bool,
     missed_previous: bool,
 }
 
@@ -100,6 +101,10 @@ pub trait Stamps {
     fn end(&mut self, task: TaskId);
     /// `task`'s output took effect at `at`.
     fn end_at(&mut self, task: TaskId, at: Nanos);
+    /// `task`'s end is set by its input: it ends when the input arrived, or
+    /// when it gave up on one that did not come (see
+    /// [`TickTiming::finish_set_by_inputs`]). Call before its end.
+    fn finish_set_by_inputs(&mut self, task: TaskId);
 }
 
 /// [`Stamps`] that record nothing (lockstep simulation): no deadline.
@@ -118,6 +123,7 @@ impl Stamps for NoStamps {
     fn note_stall(&mut self, _: TaskId, _: Nanos) {}
     fn end(&mut self, _: TaskId) {}
     fn end_at(&mut self, _: TaskId, _: Nanos) {}
+    fn finish_set_by_inputs(&mut self, _: TaskId) {}
 }
 
 impl<C: Clock> Stamps for FrameCtx<'_, C> {
@@ -141,6 +147,9 @@ impl<C: Clock> Stamps for FrameCtx<'_, C> {
     }
     fn end_at(&mut self, task: TaskId, at: Nanos) {
         FrameCtx::end_at(self, task, at)
+    }
+    fn finish_set_by_inputs(&mut self, task: TaskId) {
+        FrameCtx::finish_set_by_inputs(self, task)
     }
 }
 
@@ -198,6 +207,12 @@ impl<C: Clock> FrameCtx<'_, C> {
     /// All inputs of `task` for this tick are available.
     pub fn inputs_ready(&mut self, task: TaskId) {
         self.stamps[task].inputs_ready_at = self.clock.now();
+    }
+
+    /// `task`'s end is set by its input (see
+    /// [`TickTiming::finish_set_by_inputs`]); call before [`FrameCtx::end`].
+    pub fn finish_set_by_inputs(&mut self, task: TaskId) {
+        self.stamps[task].set_by_inputs = true;
     }
 
     /// Evidence that this thread did not run for `ns` during `task`'s work
@@ -466,6 +481,7 @@ impl<'l, C: Clock> Executor<'l, C> {
             s.begun = false;
             s.ended = false;
             s.stalled = 0;
+            s.set_by_inputs = false;
         }
         let flow = {
             let mut ctx = FrameCtx {
@@ -509,6 +525,7 @@ impl<'l, C: Clock> Executor<'l, C> {
                 stalled_ns: s.stalled,
                 core_busy_ns: core_busy,
                 core_busy_after_wake_ns: ahead_cpu_after_wake,
+                finish_set_by_inputs: s.set_by_inputs,
             };
             let miss = self.monitors[i].record(&timing);
             s.missed_previous = miss.is_some();

@@ -77,11 +77,15 @@ pub struct HostEvidence<'a> {
     pub deadline_ns: u64,
 }
 
-/// Every recorded miss of the run, with late-input misses whose upstream
-/// producer was preempted in the same or the previous tick reclassified
-/// `preempted` (cause `UpstreamPreempted`), likewise core-busy misses whose
-/// core was held by a task (in `core_ahead`: task → the tasks that run
-/// before it on its core) that was preempted, and the run totals.
+/// Every recorded miss of the run, reclassified `preempted` where the
+/// evidence of the whole run says the host caused it, and the run totals:
+/// an overrun of a task's own during which the host baseline was stalled
+/// as long (`HostStall`); a late-input miss whose upstream producer was
+/// preempted in the same or the previous tick, likewise a core-busy miss
+/// whose core was held by a task (in `core_ahead`: task → the tasks that
+/// run before it on its core) that was (`UpstreamPreempted`); a late-input
+/// miss that no upstream miss explains, with the baseline stalled as long
+/// (`HostStall`).
 pub fn joined_misses(
     topo: &Topology,
     groups: &[GroupOutcome],
@@ -98,42 +102,50 @@ pub fn joined_misses(
     // Misses travel with the records; a full queue drops them, never blocks.
     t.truncated = (recorded.len() as u64) < t.task_misses;
     let mut all: Vec<(TaskName, Miss)> = recorded.to_vec();
+    let baseline_stalled = |m: &Miss| {
+        let start = host.t0_abs + m.tick * host.period_ns;
+        let end = start + host.deadline_ns + m.lateness_ns;
+        host.baseline
+            .stalled_within(start.saturating_sub(host.period_ns), end, m.lateness_ns)
+    };
+    // An overrun of the task's own (not of its inputs) during which the
+    // bare baseline loop beside it was stalled at least as long as the
+    // overrun's lateness is the host's.
+    for (_, m) in all.iter_mut() {
+        if m.class == MissClass::Overrun && m.cause != MissCause::LateInputs && baseline_stalled(m)
+        {
+            m.cause = MissCause::HostStall;
+            m.class = MissClass::Preempted;
+        }
+    }
+    let missed: HashSet<(TaskName, u64)> = all.iter().map(|(n, m)| (*n, m.tick)).collect();
     let preempted: HashSet<(TaskName, u64)> = all
         .iter()
         .filter(|(_, m)| m.class == MissClass::Preempted)
         .map(|(n, m)| (*n, m.tick))
         .collect();
+    let in_tick = |set: &HashSet<(TaskName, u64)>, u: TaskName, tick: u64| {
+        set.contains(&(u, tick)) || tick > 0 && set.contains(&(u, tick - 1))
+    };
     for (name, m) in all.iter_mut() {
         let up = match m.cause {
-            MissCause::LateInputs => Some(topo.upstream_monitors(*name)),
-            MissCause::CoreBusy => Some(core_ahead(topo, *name)),
-            _ => None,
+            MissCause::LateInputs => topo.upstream_monitors(*name),
+            MissCause::CoreBusy => core_ahead(topo, *name),
+            _ => continue,
         };
-        if let Some(up) = up {
-            let explained = up.iter().any(|u| {
-                preempted.contains(&(*u, m.tick))
-                    || m.tick > 0 && preempted.contains(&(*u, m.tick - 1))
-            });
-            if explained {
-                m.cause = MissCause::UpstreamPreempted;
-                m.class = MissClass::Preempted;
-            }
-        }
-    }
-    // An overrun during which the bare baseline loop beside it was stalled
-    // at least as long as the overrun's lateness is the host's.
-    for (_, m) in all.iter_mut() {
-        if m.class == MissClass::Overrun {
-            let start = host.t0_abs + m.tick * host.period_ns;
-            let end = start + host.deadline_ns + m.lateness_ns;
-            if host.baseline.stalled_within(
-                start.saturating_sub(host.period_ns),
-                end,
-                m.lateness_ns,
-            ) {
-                m.cause = MissCause::HostStall;
-                m.class = MissClass::Preempted;
-            }
+        if up.iter().any(|&u| in_tick(&preempted, u, m.tick)) {
+            m.cause = MissCause::UpstreamPreempted;
+            m.class = MissClass::Preempted;
+        } else if m.cause == MissCause::LateInputs
+            && !up.iter().any(|&u| in_tick(&missed, u, m.tick))
+            && baseline_stalled(m)
+        {
+            // Late inputs that no upstream miss explains: the host's if the
+            // baseline was stalled as long meanwhile. Those an upstream
+            // overrun explains stay overruns: that overrun's lateness, not
+            // this task's, was weighed against the baseline above.
+            m.cause = MissCause::HostStall;
+            m.class = MissClass::Preempted;
         }
     }
     all.sort_by_key(|(_, m)| m.tick);
@@ -276,4 +288,149 @@ pub fn write_deadline_files(
     let path = d.join("cyclictest.txt");
     let mut f = fs::File::create(&path).map_err(OutputError::at(&path))?;
     f.write_all(text.as_bytes()).map_err(OutputError::at(&path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::realtime::placement::{ExecutorSpec, Placement};
+    use armada_agents::ExchangePolicy;
+    use armada_runtime::histogram::new_histogram;
+    use armada_runtime::rt::RtGranted;
+
+    const MS: u64 = 1_000_000;
+
+    /// Two agents in a chain: plants on one executor, controllers on another.
+    fn topology() -> Topology {
+        let plants = (0..=2).map(TaskRef::Plant).collect();
+        let control = vec![TaskRef::Leader, TaskRef::Agent(1), TaskRef::Agent(2)];
+        let placement = Placement {
+            executors: vec![
+                ExecutorSpec::new("plants", Some(0), plants),
+                ExecutorSpec::new("control", Some(1), control),
+            ],
+        };
+        Topology::from_graph(
+            ExchangePolicy::SameTick,
+            &[true, false],
+            &[vec![], vec![1]],
+            &placement,
+        )
+        .expect("topology")
+    }
+
+    fn miss(tick: u64, cause: MissCause, lateness_ns: u64) -> Miss {
+        Miss {
+            tick,
+            class: cause.class(),
+            cause,
+            lateness_ns,
+            wakeup_ns: 0,
+            input_wait_ns: 0,
+            wall_ns: 0,
+            cpu_ns: 0,
+            involuntary_switches: 0,
+            stalled_ns: 0,
+            core_busy_ns: 0,
+        }
+    }
+
+    fn name(role: Role, id: u32) -> TaskName {
+        TaskName { role, id }
+    }
+
+    /// `(class, cause)` of every joined miss, by task and tick, and the totals.
+    fn join(
+        recorded: &[(TaskName, Miss)],
+        stalls: Vec<(u64, u64)>,
+    ) -> (Vec<(TaskName, u64, MissClass, MissCause)>, DeadlineTotals) {
+        let baseline = BaselineReport {
+            wakeup: new_histogram(),
+            ticks: 0,
+            granted: RtGranted::default(),
+            stalls,
+        };
+        let host = HostEvidence {
+            baseline: &baseline,
+            t0_abs: 0,
+            period_ns: MS,
+            deadline_ns: 700_000,
+        };
+        let (all, t) = joined_misses(&topology(), &[], recorded, &host);
+        (
+            all.iter()
+                .map(|(n, m)| (*n, m.tick, m.class, m.cause))
+                .collect(),
+            t,
+        )
+    }
+
+    #[test]
+    fn a_plant_starved_by_an_agents_overrun_is_an_overrun_even_beside_a_short_host_stall() {
+        // Tick 500: agent 1 computes 250 µs too long; its plant's command
+        // comes 10 µs after the plant's deadline. The baseline stalled
+        // 200 µs in that tick: enough to cover the plant's 10 µs, not the
+        // agent's 250 µs.
+        let recorded = [
+            (
+                name(Role::Agent, 1),
+                miss(500, MissCause::SlowExecution, 250_000),
+            ),
+            (
+                name(Role::Plant, 1),
+                miss(500, MissCause::LateInputs, 10_000),
+            ),
+        ];
+        let stall = vec![(500 * MS + 100_000, 500 * MS + 300_000)];
+        let (all, t) = join(&recorded, stall.clone());
+        assert!(all.iter().all(|m| m.2 == MissClass::Overrun), "{all:?}");
+        assert_eq!((t.missed, t.overruns), (1, 1));
+        // A host stall as long as the agent's lateness is the host's, and
+        // so is the plant's miss it caused.
+        let long = vec![(500 * MS + 100_000, 500 * MS + 400_000)];
+        let (all, t) = join(&recorded, long);
+        assert_eq!(all[0].3, MissCause::HostStall, "{all:?}");
+        assert_eq!(all[1].3, MissCause::UpstreamPreempted, "{all:?}");
+        assert_eq!((t.missed, t.preempted), (1, 1));
+    }
+
+    #[test]
+    fn late_inputs_that_no_upstream_miss_explains_are_weighed_against_the_baseline() {
+        // The plant's command is 10 µs late and no controller missed.
+        let recorded = [(
+            name(Role::Plant, 2),
+            miss(40, MissCause::LateInputs, 10_000),
+        )];
+        let (all, t) = join(&recorded, vec![]);
+        assert_eq!(all[0].2, MissClass::Overrun);
+        assert_eq!(t.overruns, 1);
+        let (all, t) = join(&recorded, vec![(40 * MS, 40 * MS + 250_000)]);
+        assert_eq!(all[0].3, MissCause::HostStall);
+        assert_eq!(t.preempted, 1);
+        // A stall in another tick explains nothing.
+        let (all, _) = join(&recorded, vec![(90 * MS, 90 * MS + 250_000)]);
+        assert_eq!(all[0].2, MissClass::Overrun);
+    }
+
+    #[test]
+    fn a_preempted_producer_explains_its_consumers_late_inputs_in_the_next_tick_too() {
+        let recorded = [
+            (
+                name(Role::Sample, 1),
+                miss(7, MissCause::LateWakeup, 900_000),
+            ),
+            (name(Role::Agent, 1), miss(8, MissCause::LateInputs, 30_000)),
+            (name(Role::Agent, 2), miss(8, MissCause::LateInputs, 30_000)),
+            (
+                name(Role::Agent, 2),
+                miss(10, MissCause::LateInputs, 30_000),
+            ),
+        ];
+        let (all, _) = join(&recorded, vec![]);
+        // Agent 2 reads agent 1, which read the late sample.
+        assert_eq!(all[1].3, MissCause::UpstreamPreempted, "{all:?}");
+        assert_eq!(all[2].3, MissCause::UpstreamPreempted, "{all:?}");
+        // Two ticks later that preemption explains nothing.
+        assert_eq!(all[3].2, MissClass::Overrun, "{all:?}");
+    }
 }
