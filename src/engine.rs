@@ -1081,7 +1081,10 @@ impl<const N: usize> Frames<N> {
         let until = t
             .inputs_until
             .map_or(ctx.deadline(monitor), |u| u.min(ctx.deadline(monitor)));
-        let stalled_from = t.gc.stalled();
+        // Every stall of this thread since the frame woke, up to now: it
+        // delayed this task whatever its inputs do (a stall of a few ms
+        // before the wait also lets newer frames overwrite the one it needs).
+        let stalled_before = t.gc.stalled();
         let m = self.fetch(meas.0, meas.1, k, k, until, t.gc)?;
         let arm = match self.controls[c].role {
             Role::Leader => 0,
@@ -1099,11 +1102,12 @@ impl<const N: usize> Frames<N> {
             FlowOut::new(k, name, false).finish(t.records);
             // No sample: no output this tick (the plant holds the last
             // command). Its producer explains that, unless this thread
-            // itself lost the CPU while it waited: that stall is the
-            // evidence, weighed against the lateness.
+            // itself lost the CPU since the frame woke (before or while it
+            // waited): that stall is the evidence, weighed against the
+            // lateness.
             *t.held_inputs += 1;
             ctx.inputs_ready(monitor);
-            ctx.note_stall(monitor, t.gc.stalled() - stalled_from);
+            ctx.note_stall(monitor, t.gc.stalled());
             ctx.end(monitor);
             if matches!(self.controls[c].role, Role::Agent(_)) {
                 t.records.record(self.controls[c].last.at_tick(k));
@@ -1162,12 +1166,13 @@ impl<const N: usize> Frames<N> {
             f.keep(slot, &self.control[slot]);
         }
         // Stalls while waiting count only if the inputs came (else the
-        // producer decides); stalls computing always count.
+        // producer decides); stalls before the wait and while computing
+        // always count.
         let stalled = t.gc.stalled();
         let own = if ins.fresh {
             stalled + ins.lag
         } else {
-            stalled - stalled_waiting
+            stalled_before + (stalled - stalled_waiting)
         };
         ctx.note_stall(monitor, own);
         self.computed.push((monitor, stalled_waiting));
