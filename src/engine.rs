@@ -44,20 +44,40 @@ use crate::topology::{ExecutorId, FrameId, Port, Topology};
 pub use hardware::{CommandStats, Hardware, HardwareReport, Live, PlantEvent};
 use hardware::{Fate, Faults, Taken};
 
-/// A deliberate overrun: `task` computes for `busy` extra in tick `tick`
-/// (and every `every` ticks after it, if set).
+/// A deliberate miss, a test hook: in tick `tick` (and every `every` ticks
+/// after it, if set) `task` either computes for `busy` extra on the CPU (an
+/// overrun: [`InjectionKind::Compute`]) or its thread sleeps for `busy`
+/// before the task looks at its inputs (the thread not running, as when the
+/// host stalls it: [`InjectionKind::Stall`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Injection {
     pub task: TaskRef,
     pub tick: u64,
     pub every: Option<u64>,
     pub busy: Duration,
+    pub kind: InjectionKind,
 }
 
+/// What an [`Injection`] does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InjectionKind {
+    /// Busy-wait on the CPU after the task's step: an overrun.
+    Compute,
+    /// Sleep before the task reads its inputs: a stall of its thread.
+    Stall,
+}
+
+/// Prefix of [`Injection::spec`] for a stall.
+const STALL_PREFIX: &str = "stall:";
+
 impl Injection {
-    /// Parses `<task>@<tick>[+<every>]:<µs>`, e.g. `agent/1@2000:900` or
-    /// `agent/1@500+500:900`.
+    /// Parses `[stall:]<task>@<tick>[+<every>]:<µs>`, e.g. `agent/1@2000:900`,
+    /// `agent/1@500+500:900` or `stall:leader/0@1500:10000`.
     pub fn parse(s: &str, agents: u32) -> Option<Self> {
+        let (kind, s) = match s.strip_prefix(STALL_PREFIX) {
+            Some(rest) => (InjectionKind::Stall, rest),
+            None => (InjectionKind::Compute, s),
+        };
         let (task, rest) = s.split_once('@')?;
         let (when, us) = rest.split_once(':')?;
         let (tick, every) = match when.split_once('+') {
@@ -67,39 +87,59 @@ impl Injection {
             ),
             None => (when.parse().ok()?, None),
         };
+        let task = TaskRef::parse(task, agents)?;
+        if matches!(task, TaskRef::Plant(_)) {
+            return None;
+        }
         Some(Self {
-            task: TaskRef::parse(task, agents)?,
+            task,
             tick,
             every,
             busy: Duration::from_micros(us.parse().ok()?),
+            kind,
         })
     }
 
     /// The text [`Injection::parse`] reads.
     pub fn spec(&self) -> String {
         let every = self.every.map_or(String::new(), |e| format!("+{e}"));
+        let kind = match self.kind {
+            InjectionKind::Compute => "",
+            InjectionKind::Stall => STALL_PREFIX,
+        };
         format!(
-            "{}@{}{every}:{}",
+            "{kind}{}@{}{every}:{}",
             self.task.name(),
             self.tick,
             self.busy.as_micros()
         )
     }
 
-    fn hits(&self, k: u64) -> bool {
-        k == self.tick
-            || self
-                .every
-                .is_some_and(|e| k > self.tick && (k - self.tick).is_multiple_of(e))
+    fn hits(&self, task: TaskRef, k: u64, kind: InjectionKind) -> bool {
+        self.task == task
+            && self.kind == kind
+            && (k == self.tick
+                || self
+                    .every
+                    .is_some_and(|e| k > self.tick && (k - self.tick).is_multiple_of(e)))
     }
 
-    /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task.
+    /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task
+    /// of a compute injection.
     fn apply<C: Clock>(&self, task: TaskRef, k: u64, clock: &C) {
-        if self.task == task && self.hits(k) {
+        if self.hits(task, k, InjectionKind::Compute) {
             let until = clock.now() + self.busy.as_nanos() as u64;
             while clock.now() < until {
                 std::hint::spin_loop();
             }
+        }
+    }
+
+    /// Sleeps, without reading any clock, if this is the tick and task of a
+    /// stall injection (only on a clock that advances: never in lockstep).
+    fn stall<C: Clock>(&self, task: TaskRef, k: u64, clock: &C) {
+        if clock.advances_while_polling() && self.hits(task, k, InjectionKind::Stall) {
+            std::thread::sleep(self.busy);
         }
     }
 }
@@ -417,6 +457,15 @@ struct ControlJob<const N: usize> {
     inputs: Vec<NeighbourState>,
     /// The last outputs, recorded again on a tick the agent could not compute.
     last: Record,
+}
+
+impl<const N: usize> ControlJob<N> {
+    fn task_ref(&self) -> TaskRef {
+        match &self.role {
+            Role::Leader => TaskRef::Leader,
+            Role::Agent(a) => TaskRef::Agent(a.id),
+        }
+    }
 }
 
 /// Why an executor stopped before its last tick.
@@ -1076,6 +1125,9 @@ impl<const N: usize> Frames<N> {
             let j = &self.controls[c];
             (j.monitor, j.meas, j.slot, j.name)
         };
+        if let Some(inj) = &t.inject {
+            inj.stall(self.controls[c].task_ref(), k, t.gc);
+        }
         ctx.begin(monitor);
         let looked_from = wall(t.gc);
         let until = t
@@ -1119,6 +1171,9 @@ impl<const N: usize> Frames<N> {
             ctx.inputs_ready(monitor);
             let computing_from = t.gc.stalled();
             let (state, command) = system.leader.step(&sample);
+            if let Some(inj) = &t.inject {
+                inj.apply(TaskRef::Leader, k, t.gc);
+            }
             self.control[slot] = Slot::control(
                 TaskRef::Leader.code(),
                 k,

@@ -602,6 +602,52 @@ fn an_injected_overrun_is_classified_overrun_processes() {
     injected_overrun_case("inject processes", &["--processes"]);
 }
 
+/// The classifier does not blame the run for the host: the control
+/// thread stopped for 10 ms in tick 1500 right after its wake-up, before
+/// the leader looked at its sample (a sleep, as a stalled vCPU), lets newer
+/// sample frames overwrite the one it needed. Every miss that follows is
+/// `preempted`: the controllers' by their thread's stall, the plants' by
+/// their preempted upstream; none is an overrun.
+fn injected_stall_case(label: &str, extra: &[&str]) {
+    let _m = machine();
+    let dir = common::temp_dir("rt-stall-evidence");
+    let mut args = vec![
+        "run",
+        "--duration",
+        "3",
+        "--inject-stall",
+        "leader/0@1500:10000",
+    ];
+    args.extend_from_slice(extra);
+    let s = run(&args, &dir);
+    report(label, &s);
+    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+    let leader = misses
+        .iter()
+        .find(|m| m["task"] == "leader/0" && m["tick"] == 1500)
+        .unwrap_or_else(|| panic!("[{label}] no miss of leader/0 in tick 1500: {misses:?}"));
+    println!("[{label}] leader/0 in tick 1500: {leader}");
+    assert_eq!(leader["cause"], "Stalled", "[{label}] {leader}");
+    assert!(f(&leader["stalled_us"]) >= 10_000.0, "[{label}] {leader}");
+    assert!(
+        misses
+            .iter()
+            .any(|m| m["tick"] == 1500 && m["task"] == "plant/1"),
+        "[{label}] the stall starved no plant"
+    );
+    assert_no_overruns(label, &s);
+}
+
+#[test]
+fn a_stall_of_the_control_thread_before_it_reads_is_preempted_threads() {
+    injected_stall_case("stall threads", &[]);
+}
+
+#[test]
+fn a_stall_of_the_control_thread_before_it_reads_is_preempted_processes() {
+    injected_stall_case("stall processes", &["--processes"]);
+}
+
 /// An explicit estimator update with ω2 = 5 breaks T·Γ·ω2·λ_max(W) < 2
 /// within a fraction of a second: agent 1's arm diverges. Every mode stops
 /// with an error naming the plant and the tick, keeps the rows before it,

@@ -17,7 +17,7 @@ use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::{Executor, GapClock, MonotonicClock, RunLimit, RunSummary, TaskMonitor};
 use hdrhistogram::Histogram;
 
-pub use crate::engine::{FrameError as GroupError, Injection};
+pub use crate::engine::{FrameError as GroupError, Injection, InjectionKind};
 use crate::engine::{Hardware, HardwareReport, SAMPLE_BUDGET, Sink, Tick, build};
 use crate::record::Record;
 use crate::system::System;

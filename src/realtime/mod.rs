@@ -20,7 +20,7 @@ use armada_runtime::ledger::CoreLedger;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
-pub use group::{GroupOutcome, Injection, Timing, run_group};
+pub use group::{GroupOutcome, Injection, InjectionKind, Timing, run_group};
 pub use placement::{ExecutorSpec, Placement, PlacementError, TaskRef};
 
 use crate::output::{self, OutputError};

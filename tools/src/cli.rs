@@ -179,6 +179,16 @@ pub struct RunArgs {
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]
     pub inject_overrun: Option<String>,
+    /// Test hook: stop a controller's thread (it sleeps) for µs in one
+    /// tick before it reads its inputs, as a host stall does:
+    /// `<leader/0|agent/<i>>@<tick>:<µs>`.
+    #[arg(
+        long,
+        value_name = "SPEC",
+        hide = true,
+        conflicts_with = "inject_overrun"
+    )]
+    pub inject_stall: Option<String>,
 }
 
 #[derive(Debug, Args)]

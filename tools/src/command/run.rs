@@ -30,11 +30,21 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if until_signal {
         cfg.ticks = None;
     }
+    let n = cfg.scenario.agent_count() as u32;
     if let Some(spec) = &args.inject_overrun {
-        let n = cfg.scenario.agent_count() as u32;
         cfg.inject = Some(
-            armada::realtime::Injection::parse(spec, n).with_context(|| {
-                format!("--inject-overrun {spec:?}: expected agent/<i>@<tick>:<µs>")
+            armada::realtime::Injection::parse(spec, n)
+                .filter(|i| i.kind == armada::realtime::InjectionKind::Compute)
+                .with_context(|| {
+                    format!("--inject-overrun {spec:?}: expected <leader/0|agent/<i>>@<tick>:<µs>")
+                })?,
+        );
+    }
+    if let Some(spec) = &args.inject_stall {
+        let stall = format!("stall:{spec}");
+        cfg.inject = Some(
+            armada::realtime::Injection::parse(&stall, n).with_context(|| {
+                format!("--inject-stall {spec:?}: expected <leader/0|agent/<i>>@<tick>:<µs>")
             })?,
         );
     }
