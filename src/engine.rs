@@ -893,7 +893,8 @@ pub trait Sink {
     fn record(&self, r: Record);
 
     /// Whether records are kept at all (a lockstep run without a recorder
-    /// builds none).
+    /// builds none). The same for the whole run: tasks skip state that
+    /// only feeds records when it is false.
     fn enabled(&self) -> bool {
         true
     }
@@ -1105,7 +1106,7 @@ impl<const N: usize> Frames<N> {
             ctx.inputs_ready(monitor);
             ctx.note_stall(monitor, t.gc.stalled() - stalled_from);
             ctx.end(monitor);
-            if matches!(self.controls[c].role, Role::Agent(_)) {
+            if matches!(self.controls[c].role, Role::Agent(_)) && t.records.enabled() {
                 t.records.record(self.controls[c].last.at_tick(k));
             }
             return Ok(());
@@ -1171,16 +1172,18 @@ impl<const N: usize> Frames<N> {
         };
         ctx.note_stall(monitor, own);
         self.computed.push((monitor, stalled_waiting));
-        job.last = Record::Agent {
-            tick: k,
-            agent: me,
-            tau_c: pack(&out.tau_c),
-            theta: pack(&out.theta),
-            e_a: pack(&out.e_a),
-            frozen: ins.stale,
-            held: 0,
-        };
+        // `last` only feeds records: a sink that keeps none (for the
+        // whole run) needs neither.
         if t.records.enabled() {
+            job.last = Record::Agent {
+                tick: k,
+                agent: me,
+                tau_c: pack(&out.tau_c),
+                theta: pack(&out.theta),
+                e_a: pack(&out.e_a),
+                frozen: ins.stale,
+                held: 0,
+            };
             t.records.record(job.last);
         }
         if let Some(f) = self.replay.as_mut() {
