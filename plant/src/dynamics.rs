@@ -35,7 +35,7 @@ impl<const N: usize> Geometry<N> {
     /// `sin_cos` per joint), otherwise the n-link sums above.
     pub fn dynamics(&self, masses: &Vector<N>, q: &Vector<N>, dq: &Vector<N>) -> Dynamics<N> {
         if N == 2 {
-            let shape = planar2::Shape::new(self);
+            let shape = self.shape();
             let t = shape.dynamics(planar2::pair(masses), planar2::pair(q), planar2::pair(dq));
             return Dynamics {
                 mass_matrix: planar2::matrix(t.mass),

@@ -1,6 +1,7 @@
 //! The arm's geometry: everything about the arm except its link masses.
 
 use crate::math::{MAX_DOF, Real, STANDARD_GRAVITY};
+use crate::planar2;
 
 /// Why a [`Geometry`] could not be built. Every variant names the field and,
 /// where it applies, the link index (0-based).
@@ -50,12 +51,36 @@ pub enum GeometryError {
 /// proximal joint and a moment of inertia `β_j·m_j·l_j²` (kg·m²) about its
 /// centre of mass. Gravity `g` (m/s²) acts along −y. With the geometry fixed,
 /// M, C and G are linear in the link masses Θ = [m_1 … m_N] (Property 1).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy)]
 pub struct Geometry<const N: usize> {
     length: [Real; N],
     com: [Real; N],
     inertia: [Real; N],
     gravity: Real,
+    /// The two-link closed form's mass-free constants, computed once here
+    /// rather than per evaluation (zero unless `N == 2`); a function of the
+    /// fields above, so left out of `PartialEq` and `Debug`.
+    shape: planar2::Shape,
+}
+
+impl<const N: usize> PartialEq for Geometry<N> {
+    fn eq(&self, other: &Self) -> bool {
+        self.length == other.length
+            && self.com == other.com
+            && self.inertia == other.inertia
+            && self.gravity == other.gravity
+    }
+}
+
+impl<const N: usize> std::fmt::Debug for Geometry<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Geometry")
+            .field("length", &self.length)
+            .field("com", &self.com)
+            .field("inertia", &self.inertia)
+            .field("gravity", &self.gravity)
+            .finish()
+    }
 }
 
 impl<const N: usize> Geometry<N> {
@@ -89,11 +114,17 @@ impl<const N: usize> Geometry<N> {
         if !(gravity.is_finite() && gravity >= 0.0) {
             return Err(GeometryError::Gravity { value: gravity });
         }
+        let shape = if N == 2 {
+            planar2::Shape::new(&length, &com, &inertia, gravity)
+        } else {
+            planar2::Shape::ZERO
+        };
         Ok(Self {
             length,
             com,
             inertia,
             gravity,
+            shape,
         })
     }
 
@@ -126,6 +157,12 @@ impl<const N: usize> Geometry<N> {
     /// Gravitational acceleration (m/s², along −y).
     pub fn gravity(&self) -> Real {
         self.gravity
+    }
+
+    /// The two-link closed form's constants; only meaningful for `N == 2`.
+    #[inline(always)]
+    pub(crate) fn shape(&self) -> &planar2::Shape {
+        &self.shape
     }
 }
 

@@ -39,8 +39,21 @@ pub fn rk4_step<const N: usize>(
     damping: &Vector<N>,
     dt: Real,
 ) -> ArmState<N> {
-    if N == 2 {
-        let two = planar2::Model::new(&model.geometry, model.masses());
+    let two = (N == 2).then(|| planar2::Model::new(&model.geometry, model.masses()));
+    rk4_step_with(model, two.as_ref(), state, tau, damping, dt)
+}
+
+/// [`rk4_step`] with `model`'s two-link coefficients given (`Some` exactly
+/// when `N == 2`), for a caller that steps the same model again and again.
+pub(crate) fn rk4_step_with<const N: usize>(
+    model: &ArmModel<N>,
+    two: Option<&planar2::Model>,
+    state: &ArmState<N>,
+    tau: &Vector<N>,
+    damping: &Vector<N>,
+    dt: Real,
+) -> ArmState<N> {
+    if let Some(two) = two {
         let (q, dq) = (planar2::pair(&state.q), planar2::pair(&state.dq));
         let (tau2, d2) = (planar2::pair(tau), planar2::pair(damping));
         if let Some((q, dq)) = two.rk4(q, dq, tau2, d2, dt) {

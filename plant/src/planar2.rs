@@ -136,7 +136,8 @@ pub(crate) struct Terms {
     pub gravity: [Real; 2],
 }
 
-/// The mass-free constants of a two-link geometry.
+/// The mass-free constants of a two-link geometry (kept by
+/// [`Geometry`], see [`Geometry::shape`]).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Shape {
     /// `k_1 = (α_1² + β_1) l_1²` (m²).
@@ -156,11 +157,21 @@ pub(crate) struct Shape {
 }
 
 impl Shape {
-    /// Only called with `N == 2`.
+    /// All zero: the constants of a geometry with `N != 2`, never used.
+    pub const ZERO: Self = Self {
+        k1: 0.0,
+        k2: 0.0,
+        k3: 0.0,
+        l1_sq: 0.0,
+        g_a1_l1: 0.0,
+        g_l1: 0.0,
+        g_a2_l2: 0.0,
+    };
+
+    /// The constants of lengths `l`, centre-of-mass fractions `a`, inertia
+    /// factors `b` and gravity `g`; only called with `N == 2`.
     #[inline(always)]
-    pub fn new<const N: usize>(geometry: &Geometry<N>) -> Self {
-        let (l, a, b) = (geometry.length(), geometry.com(), geometry.inertia());
-        let g = geometry.gravity();
+    pub fn new<const N: usize>(l: &[Real; N], a: &[Real; N], b: &[Real; N], g: Real) -> Self {
         let (l1, l2) = (l[0], l[1]);
         Self {
             k1: (a[0] * a[0] + b[0]) * (l1 * l1),
@@ -274,7 +285,7 @@ impl Model {
     /// Only called with `N == 2`.
     #[inline(always)]
     pub fn new<const N: usize>(geometry: &Geometry<N>, masses: &Vector<N>) -> Self {
-        let s = Shape::new(geometry);
+        let s = geometry.shape();
         let [m1, m2] = pair(masses);
         Self {
             m11_0: m1 * s.k1 + m2 * (s.l1_sq + s.k2),

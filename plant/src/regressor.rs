@@ -39,7 +39,7 @@ impl<const N: usize> Geometry<N> {
     /// multiplies m_j.
     pub fn regressors(&self, q: &Vector<N>, dq: &Vector<N>) -> Regressors<N> {
         if N == 2 {
-            let shape = planar2::Shape::new(self);
+            let shape = self.shape();
             let [m1, m2, vg] = shape.regressors(planar2::pair(q), planar2::pair(dq));
             return Regressors {
                 m1: planar2::matrix(m1),
@@ -83,7 +83,7 @@ impl<const N: usize> Geometry<N> {
     /// For `N == 2` the closed form.
     pub fn regressor_full(&self, q: &Vector<N>, dq: &Vector<N>, ddq: &Vector<N>) -> Matrix<N> {
         if N == 2 {
-            let shape = planar2::Shape::new(self);
+            let shape = self.shape();
             let (q, dq, ddq) = (planar2::pair(q), planar2::pair(dq), planar2::pair(ddq));
             return planar2::matrix(shape.regressor_full(q, dq, ddq));
         }

@@ -1,8 +1,9 @@
 //! A simulated arm: the plant integrated tick by tick.
 
-use crate::integrate::{ArmState, rk4_step};
+use crate::integrate::{ArmState, rk4_step_with};
 use crate::math::{Real, Vector};
 use crate::model::{ArmModel, ModelError};
+use crate::planar2;
 
 /// A simulated arm: `substeps` RK4 steps per tick with the torque held
 /// constant over the tick (zero-order hold), optional symmetric torque limits
@@ -10,6 +11,9 @@ use crate::model::{ArmModel, ModelError};
 #[derive(Clone, Debug)]
 pub struct SimulatedArm<const N: usize> {
     model: ArmModel<N>,
+    /// `model`'s two-link coefficients (`N == 2`), computed once: the model
+    /// never changes.
+    two: Option<planar2::Model>,
     state: ArmState<N>,
     substeps: u32,
     torque_limit: Option<Vector<N>>,
@@ -21,6 +25,7 @@ impl<const N: usize> SimulatedArm<N> {
     pub fn new(model: ArmModel<N>, initial: ArmState<N>) -> Self {
         Self {
             model,
+            two: (N == 2).then(|| planar2::Model::new(&model.geometry, model.masses())),
             state: initial,
             substeps: 1,
             torque_limit: None,
@@ -93,7 +98,14 @@ impl<const N: usize> SimulatedArm<N> {
         };
         let h = dt / Real::from(self.substeps);
         for _ in 0..self.substeps {
-            self.state = rk4_step(&self.model, &self.state, &applied, &self.damping, h);
+            self.state = rk4_step_with(
+                &self.model,
+                self.two.as_ref(),
+                &self.state,
+                &applied,
+                &self.damping,
+                h,
+            );
         }
         applied
     }
@@ -104,6 +116,7 @@ impl<const N: usize> SimulatedArm<N> {
 mod tests {
     use super::*;
     use crate::geometry::Geometry;
+    use crate::integrate::rk4_step;
 
     fn arm() -> SimulatedArm<2> {
         let geo = Geometry::point_masses([1.0, 1.0]).unwrap();
