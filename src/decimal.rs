@@ -9,7 +9,12 @@
 //!
 //! - `zmij` writes positional notation for 1e-5 ≤ |v| < 1e16 and adds
 //!   `.0` to integers; Rust never does. Values in [1e-5, 1e15) take the
-//!   fast path with that suffix removed, every other value goes to `{}`.
+//!   fast path with that suffix removed.
+//! - Below 1e-5 `zmij` writes `d.ddde-N`; Rust writes the same digits
+//!   positionally, `0.` and N − 1 zeros before them. Normal values below
+//!   1e-5 take that layout from `zmij`'s digits; zeros are written as `0`
+//!   and `-0`. Every other value (subnormal, ≥ 1e15, not finite) goes to
+//!   `{}`.
 //! - When two shortest decimals lie exactly as close to the value (its
 //!   exact expansion has one digit more than the shortest, ending in 5),
 //!   Rust rounds the tie up and `zmij` to even. Such a tie needs an exact
@@ -40,14 +45,55 @@ impl Decimal {
     }
 
     /// Appends `v` to `out` exactly as `write!(out, "{v}")` would.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, out: &mut String, v: f64) {
         if fast_path(v) {
             let s = self.buf.format_finite(v);
             out.push_str(s.strip_suffix(".0").unwrap_or(s));
         } else {
-            let _ = write!(out, "{v}");
+            self.push_other(out, v);
         }
+    }
+
+    /// [`Decimal::push`] of a value off the fast path: zeros, normal values
+    /// below 1e-5 without a tie (`zmij`'s `[-]d[.ddd]e-N` laid out as
+    /// `[-]0.`, N − 1 zeros, `dddd`), and everything else by `{}`.
+    #[cold]
+    fn push_other(&mut self, out: &mut String, v: f64) {
+        if v == 0.0 {
+            out.push_str(if v.is_sign_negative() { "-0" } else { "0" });
+            return;
+        }
+        let a = v.abs();
+        let small = (f64::MIN_POSITIVE..1e-5).contains(&a) && !tie_prone(a);
+        let s = self.buf.format_finite(v);
+        let parsed = s.split_once('e').and_then(|(mantissa, exp)| {
+            let exp: i32 = exp.parse().ok()?;
+            (exp < 0).then_some((mantissa, exp))
+        });
+        let Some((mantissa, exp)) = parsed.filter(|_| small) else {
+            let _ = write!(out, "{v}");
+            return;
+        };
+        let digits = match mantissa.strip_prefix('-') {
+            Some(d) => {
+                out.push('-');
+                d
+            }
+            None => mantissa,
+        };
+        // d.ddd × 10^exp = 0.(−exp − 1 zeros)dddd.
+        const ZEROS: &str = "0000000000000000000000000000000000000000000000000000000000000000";
+        out.push_str("0.");
+        let mut zeros = (-1 - exp) as usize;
+        while zeros > 0 {
+            let n = zeros.min(ZEROS.len());
+            out.push_str(&ZEROS[..n]);
+            zeros -= n;
+        }
+        let (first, rest) = digits.split_once('.').unwrap_or((digits, ""));
+        out.push_str(first);
+        out.push_str(rest);
     }
 }
 
@@ -55,9 +101,13 @@ impl Decimal {
 #[inline]
 fn fast_path(v: f64) -> bool {
     let a = v.abs();
-    if !(1e-5..1e15).contains(&a) {
-        return false;
-    }
+    (1e-5..1e15).contains(&a) && !tie_prone(a)
+}
+
+/// Whether the normal `a` > 0, below 1e15, may lie exactly halfway between
+/// two shortest decimals (where `zmij` rounds to even and Rust up).
+#[inline(always)]
+fn tie_prone(a: f64) -> bool {
     // a is normal here: a = m·2^e with the implicit bit set.
     let bits = a.to_bits();
     let m = (bits & ((1 << 52) - 1)) | (1 << 52);
@@ -65,11 +115,11 @@ fn fast_path(v: f64) -> bool {
     let tz = m.trailing_zeros() as i32;
     let (m, e) = (m >> tz, e + tz);
     if e >= 0 {
-        return true; // an integer below 2^53: printed exactly by both
+        return false; // an integer below 2^53: printed exactly by both
     }
     let f = -e as u32;
     // 5^26 > 10^18: beyond it the exact expansion is longer than 18 digits.
-    f > 25 || u128::from(m) * 5u128.pow(f) >= 1_000_000_000_000_000_000
+    f <= 25 && u128::from(m) * 5u128.pow(f) < 1_000_000_000_000_000_000
 }
 
 #[cfg(test)]
@@ -113,6 +163,11 @@ mod tests {
             same(&mut d, 1e14 + (k as f64) * 0.015625);
             same(&mut d, k as f64);
             same(&mut d, k as f64 * 1e-5);
+            // Below 1e-5: the positional layout of `zmij`'s digits.
+            same(&mut d, k as f64 * 1e-9);
+            same(&mut d, -(odd * 1.7e-12));
+            same(&mut d, odd * 2f64.powi(-20));
+            same(&mut d, -(odd * 2f64.powi(-60)));
         }
         for v in [
             0.0,
@@ -121,6 +176,12 @@ mod tests {
             1e-5,
             1e-5 - 1e-21,
             9.999999999999999e-6,
+            -9.999999999999999e-6,
+            1e-6,
+            1.5e-7,
+            -3e-300,
+            1e-307,
+            f64::MIN_POSITIVE * 3.0,
             1e15,
             1e15 - 0.125,
             999999999999999.9,
