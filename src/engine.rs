@@ -946,17 +946,33 @@ impl<const N: usize> Frames<N> {
 
     /// The value input `n` of controller `c` uses in frame `k` when it asks
     /// for tick `nt`: [`Frames::value`], or in a replay the output of the
-    /// tick the recording names.
-    fn input(&mut self, c: usize, n: usize, src: Src, k: u64, nt: u64) -> Option<Slot> {
+    /// tick the recording names (kept in `replayed`). Read in place, not
+    /// copied.
+    fn input<'s>(
+        &'s mut self,
+        replayed: &'s mut Option<Slot>,
+        c: usize,
+        n: usize,
+        src: Src,
+        k: u64,
+        nt: u64,
+    ) -> Option<&'s Slot> {
         match (self.replay.as_mut(), src) {
-            (Some(f), Src::Control(i)) => f.input(k, self.controls[c].name, n, i, nt),
-            _ => self.value(src, k, nt).copied(),
+            (Some(f), Src::Control(i)) => {
+                *replayed = f.input(k, self.controls[c].name, n, i, nt);
+                replayed.as_ref()
+            }
+            _ => self.value(src, k, nt),
         }
     }
 
     /// Makes input `src` of tick `t` available, waiting (bounded by
     /// `until`) for a remote one; counts it missing on `edge` if it is not
     /// fresh. Read it with [`Frames::value`].
+    ///
+    /// Inlined: the frame's own slots (every input in lockstep) need only
+    /// the freshness check; the remote wait is [`Frames::wait_remote`].
+    #[inline(always)]
     fn fetch(
         &mut self,
         src: Src,
@@ -1233,17 +1249,18 @@ impl<const N: usize> Frames<N> {
             if nt == k && g.fresh {
                 lag = lag.max(seen_late(g.sent_ns, looked_from));
             }
-            let v = self.input(c, input, src, k, nt);
+            let mut replayed = None;
+            let v = self.input(&mut replayed, c, input, src, k, nt);
             let age = v.map_or(AGE_NEVER, |s| {
                 nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
             });
+            if input < first {
+                ins.leader = v.map(Slot::leader_state);
+            } else if let Some(state) = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff)) {
+                self.controls[c].inputs[input - first] = state;
+            }
             ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
             ins.flow.push(age, t.records);
-            if input < first {
-                ins.leader = v.as_ref().map(Slot::leader_state);
-            } else if let Some(v) = v {
-                self.controls[c].inputs[input - first] = v.neighbour_state(v.task & 0x00ff_ffff);
-            }
         }
         ins.lag = lag;
         Ok(ins)
@@ -1311,7 +1328,7 @@ impl<const N: usize> Frames<N> {
         }
         match self.plants[p].command {
             Src::Control(i) => {
-                let s = self.control[i];
+                let s = &self.control[i];
                 Ok(if s.dof != 0 && s.tick == k {
                     Arrival::In(s.command(sender), gc.now().max(phase_start))
                 } else {
