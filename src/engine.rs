@@ -926,6 +926,7 @@ impl<const N: usize> Frames<N> {
     /// The value input `src` holds for tick `t` of frame `k`: the slot
     /// written in this frame (or, under a lag, the previous one), or the
     /// last good slot of a remote producer; `None` if there never was one.
+    #[inline]
     fn value(&self, src: Src, k: u64, t: u64) -> Option<&Slot> {
         match src {
             Src::Sample(i) => Some(&self.samples[i]),
@@ -982,33 +983,48 @@ impl<const N: usize> Frames<N> {
         until: u64,
         gc: &GapClock<'_, impl Clock>,
     ) -> Result<Got, BusError> {
-        let mut sent_ns = 0;
-        if let Src::Remote { up, held } = src {
-            if self.table.faults.is_some() {
-                self.table.release(held, k);
-            }
-            let start = gc.now();
-            loop {
-                if self.upstream[up].poll(&mut self.table, t)? {
-                    break;
-                }
-                let now = gc.now();
-                if now >= until || !gc.advances_while_polling() {
-                    break;
-                }
-                if now - start < WAIT_SPIN_NS {
-                    std::hint::spin_loop();
-                } else {
-                    gc.pause((until - now).min(WAIT_NAP_NS));
-                }
-            }
-            sent_ns = self.upstream[up].sent_ns;
-        }
+        let sent_ns = match src {
+            Src::Remote { up, held } => self.wait_remote(up, held, k, t, until, gc)?,
+            Src::Sample(_) | Src::Control(_) => 0,
+        };
         let fresh = self.value(src, k, t).is_some_and(|s| s.tick == t);
         if !fresh {
             self.table.edges[edge].1.missing += 1;
         }
         Ok(Got { fresh, sent_ns })
+    }
+
+    /// [`Frames::fetch`] of upstream `up`'s frame (held entry `held`) for
+    /// tick `t`: polls until it came or `until`; returns when it was sent.
+    #[inline(never)]
+    fn wait_remote(
+        &mut self,
+        up: usize,
+        held: usize,
+        k: u64,
+        t: u64,
+        until: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<u64, BusError> {
+        if self.table.faults.is_some() {
+            self.table.release(held, k);
+        }
+        let start = gc.now();
+        loop {
+            if self.upstream[up].poll(&mut self.table, t)? {
+                break;
+            }
+            let now = gc.now();
+            if now >= until || !gc.advances_while_polling() {
+                break;
+            }
+            if now - start < WAIT_SPIN_NS {
+                std::hint::spin_loop();
+            } else {
+                gc.pause((until - now).min(WAIT_NAP_NS));
+            }
+        }
+        Ok(self.upstream[up].sent_ns)
     }
 
     /// Phase 1: every plant samples at t_k; the samples frame goes out.
@@ -1288,7 +1304,34 @@ impl<const N: usize> Frames<N> {
     }
 
     /// Plant `p`'s command of tick `k`.
+    ///
+    /// Inlined for the common case, a command in this executor's own
+    /// control frame outside a replay (every plant in lockstep `sim`);
+    /// otherwise [`Frames::command_other`].
+    #[inline(always)]
     fn command(
+        &mut self,
+        p: usize,
+        k: u64,
+        phase_start: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<Arrival, BusError> {
+        if self.replay.is_none()
+            && let Src::Control(i) = self.plants[p].command
+        {
+            let s = &self.control[i];
+            return Ok(if s.dof != 0 && s.tick == k {
+                Arrival::In(s.command(self.plants[p].sender), gc.now().max(phase_start))
+            } else {
+                Arrival::Absent
+            });
+        }
+        self.command_other(p, k, phase_start, gc)
+    }
+
+    /// [`Frames::command`] in a replay or from another executor.
+    #[inline(never)]
+    fn command_other(
         &mut self,
         p: usize,
         k: u64,

@@ -219,6 +219,7 @@ impl<const N: usize> Actuator<N> {
     /// Limits `tau` (N·m) for a tick of `period_s` and says which joints it
     /// cut; the first call is not slew-limited, NaN components pass through
     /// unchanged, and a joint keeps its last finite torque.
+    #[inline]
     pub fn limit(&mut self, tau: &Vector<N>, period_s: f64) -> (Vector<N>, PlantFlags) {
         let mut flags = PlantFlags::default();
         let mut out = *tau;
