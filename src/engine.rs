@@ -115,6 +115,7 @@ const FRAME_BUFFER: usize = 4;
 /// How long a message sat unseen while this thread was looking for it
 /// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
 /// stall: the receiver, not the sender, was late. ns.
+#[inline]
 fn seen_late(sent_ns: u64, looked_from: u64) -> u64 {
     if sent_ns == 0 {
         return 0;

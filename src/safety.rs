@@ -121,6 +121,7 @@ impl PlantFlags {
 
     /// The same flags, saying that the command taken is `lag` ticks older
     /// than the tick (at most 16 383).
+    #[inline]
     pub fn with_command_lag(self, lag: u64) -> Self {
         let lag = lag.min(u64::from(Self::LAG_MAX)) as u32;
         Self((self.0 & !(Self::LAG_MAX << Self::LAG_SHIFT)) | (lag << Self::LAG_SHIFT))
