@@ -155,6 +155,7 @@ const FRAME_BUFFER: usize = 4;
 /// How long a message sat unseen while this thread was looking for it
 /// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
 /// stall: the receiver, not the sender, was late. ns.
+#[inline]
 fn seen_late(sent_ns: u64, looked_from: u64) -> u64 {
     if sent_ns == 0 {
         return 0;
@@ -942,7 +943,8 @@ pub trait Sink {
     fn record(&self, r: Record);
 
     /// Whether records are kept at all (a lockstep run without a recorder
-    /// builds none).
+    /// builds none). The same for the whole run: tasks skip state that
+    /// only feeds records when it is false.
     fn enabled(&self) -> bool {
         true
     }
@@ -974,6 +976,7 @@ impl<const N: usize> Frames<N> {
     /// The value input `src` holds for tick `t` of frame `k`: the slot
     /// written in this frame (or, under a lag, the previous one), or the
     /// last good slot of a remote producer; `None` if there never was one.
+    #[inline]
     fn value(&self, src: Src, k: u64, t: u64) -> Option<&Slot> {
         match src {
             Src::Sample(i) => Some(&self.samples[i]),
@@ -994,17 +997,33 @@ impl<const N: usize> Frames<N> {
 
     /// The value input `n` of controller `c` uses in frame `k` when it asks
     /// for tick `nt`: [`Frames::value`], or in a replay the output of the
-    /// tick the recording names.
-    fn input(&mut self, c: usize, n: usize, src: Src, k: u64, nt: u64) -> Option<Slot> {
+    /// tick the recording names (kept in `replayed`). Read in place, not
+    /// copied.
+    fn input<'s>(
+        &'s mut self,
+        replayed: &'s mut Option<Slot>,
+        c: usize,
+        n: usize,
+        src: Src,
+        k: u64,
+        nt: u64,
+    ) -> Option<&'s Slot> {
         match (self.replay.as_mut(), src) {
-            (Some(f), Src::Control(i)) => f.input(k, self.controls[c].name, n, i, nt),
-            _ => self.value(src, k, nt).copied(),
+            (Some(f), Src::Control(i)) => {
+                *replayed = f.input(k, self.controls[c].name, n, i, nt);
+                replayed.as_ref()
+            }
+            _ => self.value(src, k, nt),
         }
     }
 
     /// Makes input `src` of tick `t` available, waiting (bounded by
     /// `until`) for a remote one; counts it missing on `edge` if it is not
     /// fresh. Read it with [`Frames::value`].
+    ///
+    /// Inlined: the frame's own slots (every input in lockstep) need only
+    /// the freshness check; the remote wait is [`Frames::wait_remote`].
+    #[inline(always)]
     fn fetch(
         &mut self,
         src: Src,
@@ -1014,33 +1033,48 @@ impl<const N: usize> Frames<N> {
         until: u64,
         gc: &GapClock<'_, impl Clock>,
     ) -> Result<Got, BusError> {
-        let mut sent_ns = 0;
-        if let Src::Remote { up, held } = src {
-            if self.table.faults.is_some() {
-                self.table.release(held, k);
-            }
-            let start = gc.now();
-            loop {
-                if self.upstream[up].poll(&mut self.table, t)? {
-                    break;
-                }
-                let now = gc.now();
-                if now >= until || !gc.advances_while_polling() {
-                    break;
-                }
-                if now - start < WAIT_SPIN_NS {
-                    std::hint::spin_loop();
-                } else {
-                    gc.pause((until - now).min(WAIT_NAP_NS));
-                }
-            }
-            sent_ns = self.upstream[up].sent_ns;
-        }
+        let sent_ns = match src {
+            Src::Remote { up, held } => self.wait_remote(up, held, k, t, until, gc)?,
+            Src::Sample(_) | Src::Control(_) => 0,
+        };
         let fresh = self.value(src, k, t).is_some_and(|s| s.tick == t);
         if !fresh {
             self.table.edges[edge].1.missing += 1;
         }
         Ok(Got { fresh, sent_ns })
+    }
+
+    /// [`Frames::fetch`] of upstream `up`'s frame (held entry `held`) for
+    /// tick `t`: polls until it came or `until`; returns when it was sent.
+    #[inline(never)]
+    fn wait_remote(
+        &mut self,
+        up: usize,
+        held: usize,
+        k: u64,
+        t: u64,
+        until: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<u64, BusError> {
+        if self.table.faults.is_some() {
+            self.table.release(held, k);
+        }
+        let start = gc.now();
+        loop {
+            if self.upstream[up].poll(&mut self.table, t)? {
+                break;
+            }
+            let now = gc.now();
+            if now >= until || !gc.advances_while_polling() {
+                break;
+            }
+            if now - start < WAIT_SPIN_NS {
+                std::hint::spin_loop();
+            } else {
+                gc.pause((until - now).min(WAIT_NAP_NS));
+            }
+        }
+        Ok(self.upstream[up].sent_ns)
     }
 
     /// Phase 1: every plant samples at t_k; the samples frame goes out.
@@ -1161,7 +1195,7 @@ impl<const N: usize> Frames<N> {
             ctx.inputs_ready(monitor);
             ctx.note_stall(monitor, t.gc.stalled());
             ctx.end(monitor);
-            if matches!(self.controls[c].role, Role::Agent(_)) {
+            if matches!(self.controls[c].role, Role::Agent(_)) && t.records.enabled() {
                 t.records.record(self.controls[c].last.at_tick(k));
             }
             return Ok(());
@@ -1231,16 +1265,18 @@ impl<const N: usize> Frames<N> {
         };
         ctx.note_stall(monitor, own);
         self.computed.push((monitor, stalled_waiting));
-        job.last = Record::Agent {
-            tick: k,
-            agent: me,
-            tau_c: pack(&out.tau_c),
-            theta: pack(&out.theta),
-            e_a: pack(&out.e_a),
-            frozen: ins.stale,
-            held: 0,
-        };
+        // `last` only feeds records: a sink that keeps none (for the
+        // whole run) needs neither.
         if t.records.enabled() {
+            job.last = Record::Agent {
+                tick: k,
+                agent: me,
+                tau_c: pack(&out.tau_c),
+                theta: pack(&out.theta),
+                e_a: pack(&out.e_a),
+                frozen: ins.stale,
+                held: 0,
+            };
             t.records.record(job.last);
         }
         if let Some(f) = self.replay.as_mut() {
@@ -1290,17 +1326,18 @@ impl<const N: usize> Frames<N> {
             if nt == k && g.fresh {
                 lag = lag.max(seen_late(g.sent_ns, looked_from));
             }
-            let v = self.input(c, input, src, k, nt);
+            let mut replayed = None;
+            let v = self.input(&mut replayed, c, input, src, k, nt);
             let age = v.map_or(AGE_NEVER, |s| {
                 nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
             });
+            if input < first {
+                ins.leader = v.map(Slot::leader_state);
+            } else if let Some(state) = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff)) {
+                self.controls[c].inputs[input - first] = state;
+            }
             ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
             ins.flow.push(age, t.records);
-            if input < first {
-                ins.leader = v.as_ref().map(Slot::leader_state);
-            } else if let Some(v) = v {
-                self.controls[c].inputs[input - first] = v.neighbour_state(v.task & 0x00ff_ffff);
-            }
         }
         ins.lag = lag;
         Ok(ins)
@@ -1328,7 +1365,34 @@ impl<const N: usize> Frames<N> {
     }
 
     /// Plant `p`'s command of tick `k`.
+    ///
+    /// Inlined for the common case, a command in this executor's own
+    /// control frame outside a replay (every plant in lockstep `sim`);
+    /// otherwise [`Frames::command_other`].
+    #[inline(always)]
     fn command(
+        &mut self,
+        p: usize,
+        k: u64,
+        phase_start: u64,
+        gc: &GapClock<'_, impl Clock>,
+    ) -> Result<Arrival, BusError> {
+        if self.replay.is_none()
+            && let Src::Control(i) = self.plants[p].command
+        {
+            let s = &self.control[i];
+            return Ok(if s.dof != 0 && s.tick == k {
+                Arrival::In(s.command(self.plants[p].sender), gc.now().max(phase_start))
+            } else {
+                Arrival::Absent
+            });
+        }
+        self.command_other(p, k, phase_start, gc)
+    }
+
+    /// [`Frames::command`] in a replay or from another executor.
+    #[inline(never)]
+    fn command_other(
         &mut self,
         p: usize,
         k: u64,
@@ -1368,7 +1432,7 @@ impl<const N: usize> Frames<N> {
         }
         match self.plants[p].command {
             Src::Control(i) => {
-                let s = self.control[i];
+                let s = &self.control[i];
                 Ok(if s.dof != 0 && s.tick == k {
                     Arrival::In(s.command(sender), gc.now().max(phase_start))
                 } else {

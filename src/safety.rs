@@ -121,6 +121,7 @@ impl PlantFlags {
 
     /// The same flags, saying that the command taken is `lag` ticks older
     /// than the tick (at most 16 383).
+    #[inline]
     pub fn with_command_lag(self, lag: u64) -> Self {
         let lag = lag.min(u64::from(Self::LAG_MAX)) as u32;
         Self((self.0 & !(Self::LAG_MAX << Self::LAG_SHIFT)) | (lag << Self::LAG_SHIFT))
@@ -219,6 +220,7 @@ impl<const N: usize> Actuator<N> {
     /// Limits `tau` (N·m) for a tick of `period_s` and says which joints it
     /// cut; the first call is not slew-limited, NaN components pass through
     /// unchanged, and a joint keeps its last finite torque.
+    #[inline]
     pub fn limit(&mut self, tau: &Vector<N>, period_s: f64) -> (Vector<N>, PlantFlags) {
         let mut flags = PlantFlags::default();
         let mut out = *tau;
