@@ -916,17 +916,16 @@ impl FlowOut {
     }
 
     fn send(&mut self, records: &impl Sink) {
-        if !records.enabled() {
-            return;
+        if records.enabled() {
+            records.record(Record::Flow {
+                tick: self.tick,
+                task: self.task,
+                computed: self.computed,
+                offset: self.offset,
+                n: self.n,
+                ages: self.ages,
+            });
         }
-        records.record(Record::Flow {
-            tick: self.tick,
-            task: self.task,
-            computed: self.computed,
-            offset: self.offset,
-            n: self.n,
-            ages: self.ages,
-        });
         self.offset += self.n;
         self.n = 0;
     }
@@ -1620,6 +1619,62 @@ impl<const N: usize> Frames<N> {
         match failed {
             Some(e) => Err(e.into()),
             None => Ok(t.gc.now()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::RefCell;
+
+    /// A sink that keeps its records, or keeps none.
+    struct Kept {
+        enabled: bool,
+        records: RefCell<Vec<Record>>,
+    }
+
+    impl Sink for Kept {
+        fn record(&self, r: Record) {
+            self.records.borrow_mut().push(r);
+        }
+        fn enabled(&self) -> bool {
+            self.enabled
+        }
+    }
+
+    #[test]
+    fn an_agent_with_more_inputs_than_a_flow_record_holds_sends_them_in_parts_or_none() {
+        let inputs = 2 * FLOW_AGES + 7;
+        for enabled in [true, false] {
+            let sink = Kept {
+                enabled,
+                records: RefCell::new(Vec::new()),
+            };
+            let mut flow = FlowOut::new(9, TaskName::of(TaskRef::Agent(3)), true);
+            for i in 0..inputs {
+                flow.push(i as u16, &sink);
+            }
+            flow.finish(&sink);
+            let records = sink.records.into_inner();
+            if !enabled {
+                assert!(records.is_empty());
+                continue;
+            }
+            let parts: Vec<(u16, u16, u16)> = records
+                .iter()
+                .map(|r| match r {
+                    Record::Flow {
+                        offset, n, ages, ..
+                    } => (*offset, *n, ages[0]),
+                    other => panic!("not a flow record: {other:?}"),
+                })
+                .collect();
+            let full = FLOW_AGES as u16;
+            assert_eq!(
+                parts,
+                [(0, full, 0), (full, full, full), (2 * full, 7, 2 * full)]
+            );
         }
     }
 }
