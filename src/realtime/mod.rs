@@ -286,27 +286,36 @@ impl DofVisitor for Threads<'_> {
                             executor: spec.name.clone(),
                             reason,
                         };
-                        let granted = apply_to_current_thread(
-                            rt,
-                            &RtRequest {
-                                priority: spec.priority,
-                                cpu: spec.cpu,
-                            },
-                        )
-                        .map(|g| g.to_string())
-                        .map_err(|e| format!("real-time setup: {e}"));
-                        let bus = granted
-                            .clone()
-                            .and_then(|_| IpcBus::new(run_id).map_err(|e| e.to_string()));
-                        let (granted, bus) = match (granted, bus) {
-                            (Ok(g), Ok(b)) => (g, b),
-                            (Err(e), _) | (_, Err(e)) => {
-                                gate.arrive(Err(e.clone()));
-                                return Err(failed(e));
+                        let bus = match IpcBus::new(run_id) {
+                            Ok(b) => b,
+                            Err(e) => {
+                                gate.arrive(Err(e.to_string()));
+                                return Err(failed(e.to_string()));
                             }
                         };
-                        let mut ready = |r: Result<(), String>| gate.arrive(r);
-                        run_group(
+                        // Real-time scheduling starts once the set-up is
+                        // done: ports, tasks and monitors are built at normal
+                        // priority, so that executors sharing a core at
+                        // higher priorities cannot starve one that is
+                        // creating a service the others wait to open.
+                        let mut rt_result: Option<Result<String, String>> = None;
+                        let mut ready = |r: Result<(), String>| {
+                            let r = r.and_then(|()| {
+                                let granted = apply_to_current_thread(
+                                    rt,
+                                    &RtRequest {
+                                        priority: spec.priority,
+                                        cpu: spec.cpu,
+                                    },
+                                )
+                                .map(|g| g.to_string())
+                                .map_err(|e| format!("real-time setup: {e}"));
+                                rt_result = Some(granted.clone());
+                                granted.map(|_| ())
+                            });
+                            gate.arrive(r)
+                        };
+                        let outcome = run_group(
                             system,
                             topo,
                             ExecutorId(i),
@@ -319,9 +328,13 @@ impl DofVisitor for Threads<'_> {
                             &mut ready,
                             live,
                             None,
-                        )
-                        .map(|o| (o, granted))
-                        .map_err(|e| failed(e.to_string()))
+                        );
+                        match (rt_result, outcome) {
+                            (Some(Err(e)), _) => Err(failed(e)),
+                            (Some(Ok(granted)), Ok(o)) => Ok((o, granted)),
+                            (_, Err(e)) => Err(failed(e.to_string())),
+                            (None, Ok(_)) => Err(failed("ran without its real-time set-up".into())),
+                        }
                     });
                 handles.push(h);
             }
