@@ -1,4 +1,4 @@
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 //! Planar serial manipulator models: geometry, per-link dynamics with the
 //! masses factored out (the paper's Property 1), the regressors of eq. (2),
 //! (3) and (21)–(23), and an RK4 simulator with zero-order-hold torque.
@@ -16,6 +16,7 @@ mod dynamics;
 mod geometry;
 mod integrate;
 mod kinematics;
+mod lanes;
 mod model;
 mod planar2;
 mod regressor;

@@ -18,6 +18,7 @@
 //! tests compare this module against.
 
 use crate::geometry::Geometry;
+use crate::lanes::F2;
 use crate::math::{Matrix, Real, Vector, sin_cos};
 
 /// `[v_1, v_2]` of a joint-space vector; only called with `N == 2`.
@@ -126,6 +127,65 @@ const SIN9: Real = 1.0 / 362_880.0;
 const COS4: Real = 1.0 / 24.0;
 const COS6: Real = 1.0 / 720.0;
 const COS8: Real = 1.0 / 40_320.0;
+
+/// Sines and cosines of both joint angles, joint j in lane j.
+#[derive(Clone, Copy, Debug)]
+struct LaneAngles {
+    s: F2,
+    c: F2,
+}
+
+impl LaneAngles {
+    #[inline(always)]
+    fn new(q: [Real; 2]) -> Self {
+        let (s1, c1) = sin_cos(q[0]);
+        let (s2, c2) = sin_cos(q[1]);
+        Self {
+            s: F2::new(s1, s2),
+            c: F2::new(c1, c2),
+        }
+    }
+
+    #[inline(always)]
+    fn trig(&self) -> Trig {
+        let (s, c) = (self.s, self.c);
+        Trig {
+            c1: c.lo(),
+            s2: s.hi(),
+            c2: c.hi(),
+            c12: c.lo() * c.hi() - s.lo() * s.hi(),
+        }
+    }
+
+    /// [`Angles::advanced`] in lanes: the series when both offsets are
+    /// within [`SHIFT_MAX`], else joint by joint.
+    #[inline(always)]
+    fn advanced(&self, q: F2, d: F2) -> Self {
+        if !d.abs_le(SHIFT_MAX) {
+            let a = Angles {
+                s: self.s.to_array(),
+                c: self.c.to_array(),
+            }
+            .advanced(q.to_array(), d.to_array());
+            return Self {
+                s: F2::from_array(a.s),
+                c: F2::from_array(a.c),
+            };
+        }
+        let d2 = d * d;
+        let sin_m = d
+            * d2
+            * (F2::splat(-SIN3) + d2 * (F2::splat(SIN5) + d2 * (F2::splat(-SIN7) + d2 * SIN9)));
+        let cos_m =
+            d2 * (F2::splat(-0.5) + d2 * (F2::splat(COS4) + d2 * (F2::splat(-COS6) + d2 * COS8)));
+        let sd = d + sin_m;
+        let (s, c) = (self.s, self.c);
+        Self {
+            s: s + (s * cos_m + c * sd),
+            c: c + (c * cos_m - s * sd),
+        }
+    }
+}
 
 /// `M`, `Ṁ`, `C q̇` and `G` of a two-link arm.
 #[derive(Clone, Copy, Debug)]
@@ -360,6 +420,10 @@ impl Model {
     /// larger offsets. The stage angles are thus the exact `q + δ` rather
     /// than its rounding; the result agrees with the generic RK4 over
     /// [`Model::forward`] to rounding (the tests bound the difference).
+    ///
+    /// The two joints run in the two lanes of [`F2`]: the same IEEE
+    /// operations, in the same order, as joint-by-joint code (the tests
+    /// compare the two bit for bit).
     #[inline]
     pub fn rk4(
         &self,
@@ -370,29 +434,49 @@ impl Model {
         dt: Real,
     ) -> Option<([Real; 2], [Real; 2])> {
         let h = 0.5 * dt;
-        let step = |x: [Real; 2], k: [Real; 2], s: Real| [x[0] + k[0] * s, x[1] + k[1] * s];
-        let scaled = |k: [Real; 2], s: Real| [k[0] * s, k[1] * s];
-        let a1 = Angles::new(q);
+        let a1 = LaneAngles::new(q);
+        let (q, dq) = (F2::from_array(q), F2::from_array(dq));
+        let (tau, damping) = (F2::from_array(tau), F2::from_array(damping));
         let k1_q = dq;
-        let k1_v = self.forward_at(&a1.trig(), dq, tau, damping)?;
-        let k2_q = step(dq, k1_v, h);
-        let a2 = a1.advanced(q, scaled(k1_q, h));
-        let k2_v = self.forward_at(&a2.trig(), k2_q, tau, damping)?;
-        let k3_q = step(dq, k2_v, h);
-        let a3 = a1.advanced(q, scaled(k2_q, h));
-        let k3_v = self.forward_at(&a3.trig(), k3_q, tau, damping)?;
-        let k4_q = step(dq, k3_v, dt);
-        let a4 = a1.advanced(q, scaled(k3_q, dt));
-        let k4_v = self.forward_at(&a4.trig(), k4_q, tau, damping)?;
+        let k1_v = self.forward_lanes(&a1, dq, tau, damping)?;
+        let k2_q = dq + k1_v * h;
+        let a2 = a1.advanced(q, k1_q * h);
+        let k2_v = self.forward_lanes(&a2, k2_q, tau, damping)?;
+        let k3_q = dq + k2_v * h;
+        let a3 = a1.advanced(q, k2_q * h);
+        let k3_v = self.forward_lanes(&a3, k3_q, tau, damping)?;
+        let k4_q = dq + k3_v * dt;
+        let a4 = a1.advanced(q, k3_q * dt);
+        let k4_v = self.forward_lanes(&a4, k4_q, tau, damping)?;
         let sixth = dt / 6.0;
-        let combine = |x: [Real; 2], k1: [Real; 2], k2: [Real; 2], k3: [Real; 2], k4: [Real; 2]| {
-            let at = |i: usize| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
-            [at(0), at(1)]
-        };
+        let combine =
+            |x: F2, k1: F2, k2: F2, k3: F2, k4: F2| x + (k1 + (k2 + k3) * 2.0 + k4) * sixth;
         Some((
-            combine(q, k1_q, k2_q, k3_q, k4_q),
-            combine(dq, k1_v, k2_v, k3_v, k4_v),
+            combine(q, k1_q, k2_q, k3_q, k4_q).to_array(),
+            combine(dq, k1_v, k2_v, k3_v, k4_v).to_array(),
         ))
+    }
+
+    /// [`Model::forward`] with the joints in lanes and the configuration's
+    /// sines and cosines given.
+    #[inline(always)]
+    fn forward_lanes(&self, a: &LaneAngles, dq: F2, tau: F2, damping: F2) -> Option<F2> {
+        let t = a.trig();
+        let m = F2::new(self.m11_0, self.m12_0) + F2::new(self.m11_c2, self.m12_c2) * t.c2;
+        let (m11, m12, m22) = (m.lo(), m.hi(), self.m22);
+        let h = self.h * t.s2;
+        let (dq1, dq2) = (dq.lo(), dq.hi());
+        // −(h x) and (−h) x round alike: rounding to nearest is symmetric.
+        let c = F2::new(-h, h) * F2::new(2.0 * dq1 * dq2 + dq2 * dq2, dq1 * dq1);
+        let g12 = self.g12 * t.c12;
+        let g = F2::new(self.g1 * t.c1 + g12, g12);
+        let r = tau - c - g - damping * dq;
+        let det = m11 * m22 - m12 * m12;
+        if !(det > 0.0 && m11 > 0.0) {
+            return None;
+        }
+        let inv = 1.0 / det;
+        Some((F2::new(m22, m11) * r - F2::splat(m12) * r.swap()) * inv)
     }
 
     /// `(C q̇, G)`.

@@ -365,3 +365,98 @@ fn the_two_link_rk4_is_rk4_of_the_closed_form_forward_dynamics() {
         "{worst_q:e} {worst_dq:e}"
     );
 }
+
+/// [`Model::rk4`] written joint by joint, in scalars: the reference the
+/// two-lane code must equal bit for bit.
+fn rk4_by_joint(
+    m: &super::Model,
+    q: [Real; 2],
+    dq: [Real; 2],
+    tau: [Real; 2],
+    damping: [Real; 2],
+    dt: Real,
+) -> Option<([Real; 2], [Real; 2])> {
+    let h = 0.5 * dt;
+    let step = |x: [Real; 2], k: [Real; 2], s: Real| [x[0] + k[0] * s, x[1] + k[1] * s];
+    let scaled = |k: [Real; 2], s: Real| [k[0] * s, k[1] * s];
+    let a1 = super::Angles::new(q);
+    let k1_q = dq;
+    let k1_v = m.forward_at(&a1.trig(), dq, tau, damping)?;
+    let k2_q = step(dq, k1_v, h);
+    let a2 = a1.advanced(q, scaled(k1_q, h));
+    let k2_v = m.forward_at(&a2.trig(), k2_q, tau, damping)?;
+    let k3_q = step(dq, k2_v, h);
+    let a3 = a1.advanced(q, scaled(k2_q, h));
+    let k3_v = m.forward_at(&a3.trig(), k3_q, tau, damping)?;
+    let k4_q = step(dq, k3_v, dt);
+    let a4 = a1.advanced(q, scaled(k3_q, dt));
+    let k4_v = m.forward_at(&a4.trig(), k4_q, tau, damping)?;
+    let sixth = dt / 6.0;
+    let combine = |x: [Real; 2], k1: [Real; 2], k2: [Real; 2], k3: [Real; 2], k4: [Real; 2]| {
+        let at = |i: usize| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
+        [at(0), at(1)]
+    };
+    Some((
+        combine(q, k1_q, k2_q, k3_q, k4_q),
+        combine(dq, k1_v, k2_v, k3_v, k4_v),
+    ))
+}
+
+#[test]
+fn the_two_lane_rk4_is_the_joint_by_joint_rk4_to_the_bit() {
+    // Slow arms take the series on every stage, fast ones (200 rad/s) the
+    // per-joint fallback, mixed ones one of each; NaN and infinite states
+    // and singular arms (None) are included.
+    let mut s = 23;
+    let bits = |x: [Real; 2]| x.map(Real::to_bits);
+    let mut cases = 0;
+    for i in 0..100_000 {
+        let mut u2 = |lo, hi| [uniform(&mut s, lo, hi), uniform(&mut s, lo, hi)];
+        let lengths = u2(0.3, 1.5);
+        let alpha = if i % 97 == 0 {
+            [0.0, 0.0]
+        } else {
+            u2(0.2, 1.0)
+        };
+        let beta = if i % 97 == 0 {
+            [0.0, 0.0]
+        } else {
+            u2(0.0, 0.2)
+        };
+        let geo = Geometry::new(lengths, alpha, beta, 9.81).expect("valid geometry");
+        let masses = Vector::from(u2(0.2, 5.0));
+        let (mut q, tau, damping) = (u2(-4.0, 4.0), u2(-50.0, 50.0), u2(0.0, 2.0));
+        let model = super::Model::new(&geo, &masses);
+        let speed = match i % 4 {
+            0 => [200.0, 200.0],
+            1 => [5.0, 200.0],
+            _ => [5.0, 5.0],
+        };
+        let mut dq = [
+            uniform(&mut s, -speed[0], speed[0]),
+            uniform(&mut s, -speed[1], speed[1]),
+        ];
+        match i % 1000 {
+            3 => q[1] = Real::NAN,
+            5 => dq[0] = Real::INFINITY,
+            _ => {}
+        }
+        let got = model.rk4(q, dq, tau, damping, 1e-3);
+        let want = rk4_by_joint(&model, q, dq, tau, damping, 1e-3);
+        match (got, want) {
+            (Some((gq, gv)), Some((wq, wv))) => {
+                let nan = |a: [Real; 2], b: [Real; 2]| {
+                    a.iter().zip(&b).all(|(x, y)| x.is_nan() && y.is_nan())
+                };
+                assert!(
+                    (bits(gq) == bits(wq) || nan(gq, wq)) && (bits(gv) == bits(wv) || nan(gv, wv)),
+                    "case {i}: {got:?} != {want:?}"
+                );
+                cases += 1;
+            }
+            (None, None) => {}
+            _ => panic!("case {i}: {got:?} != {want:?}"),
+        }
+    }
+    assert!(cases > 90_000, "{cases}");
+}
