@@ -144,6 +144,30 @@ impl F2 {
     }
 }
 
+/// What the kernels written once for a scalar and for two lanes need: the
+/// IEEE operations and constants. A function generic over it performs the
+/// same operations in the same order on [`Real`] and on each lane of [`F2`].
+pub(crate) trait Lanes:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
+{
+    /// `x` in every lane.
+    fn splat(x: Real) -> Self;
+}
+
+impl Lanes for Real {
+    #[inline(always)]
+    fn splat(x: Real) -> Self {
+        x
+    }
+}
+
+impl Lanes for F2 {
+    #[inline(always)]
+    fn splat(x: Real) -> Self {
+        F2::splat(x)
+    }
+}
+
 impl Add for F2 {
     type Output = F2;
     #[inline(always)]

@@ -18,7 +18,7 @@
 //! tests compare this module against.
 
 use crate::geometry::Geometry;
-use crate::lanes::F2;
+use crate::lanes::{F2, Lanes};
 use crate::math::{Matrix, Real, Vector, sin_cos};
 
 /// `[v_1, v_2]` of a joint-space vector; only called with `N == 2`.
@@ -101,15 +101,7 @@ impl Angles {
         for j in 0..2 {
             let d = delta[j];
             if d.abs() <= SHIFT_MAX {
-                let d2 = d * d;
-                // sin δ − δ and cos δ − 1, truncated after δ⁹ and δ⁸: the
-                // first terms dropped are < 1.5e-21 and < 2.6e-19 at 1/16.
-                let sin_m = d * d2 * (-SIN3 + d2 * (SIN5 + d2 * (-SIN7 + d2 * SIN9)));
-                let cos_m = d2 * (-0.5 + d2 * (COS4 + d2 * (-COS6 + d2 * COS8)));
-                let sd = d + sin_m;
-                let (s, c) = (self.s[j], self.c[j]);
-                out.s[j] = s + (s * cos_m + c * sd);
-                out.c[j] = c + (c * cos_m - s * sd);
+                (out.s[j], out.c[j]) = shifted(self.s[j], self.c[j], d);
             } else {
                 let (s, c) = sin_cos(q[j] + d);
                 out.s[j] = s;
@@ -118,6 +110,20 @@ impl Angles {
         }
         out
     }
+}
+
+/// `(sin(q + δ), cos(q + δ))` from `sin q`, `cos q` and |δ| ≤ [`SHIFT_MAX`],
+/// in every lane.
+#[inline(always)]
+fn shifted<T: Lanes>(s: T, c: T, d: T) -> (T, T) {
+    let k = T::splat;
+    let d2 = d * d;
+    // sin δ − δ and cos δ − 1, truncated after δ⁹ and δ⁸: the first terms
+    // dropped are < 1.5e-21 and < 2.6e-19 at 1/16.
+    let sin_m = d * d2 * (k(-SIN3) + d2 * (k(SIN5) + d2 * (k(-SIN7) + d2 * k(SIN9))));
+    let cos_m = d2 * (k(-0.5) + d2 * (k(COS4) + d2 * (k(-COS6) + d2 * k(COS8))));
+    let sd = d + sin_m;
+    (s + (s * cos_m + c * sd), c + (c * cos_m - s * sd))
 }
 
 const SIN3: Real = 1.0 / 6.0;
@@ -172,18 +178,8 @@ impl LaneAngles {
                 c: F2::from_array(a.c),
             };
         }
-        let d2 = d * d;
-        let sin_m = d
-            * d2
-            * (F2::splat(-SIN3) + d2 * (F2::splat(SIN5) + d2 * (F2::splat(-SIN7) + d2 * SIN9)));
-        let cos_m =
-            d2 * (F2::splat(-0.5) + d2 * (F2::splat(COS4) + d2 * (F2::splat(-COS6) + d2 * COS8)));
-        let sd = d + sin_m;
-        let (s, c) = (self.s, self.c);
-        Self {
-            s: s + (s * cos_m + c * sd),
-            c: c + (c * cos_m - s * sd),
-        }
+        let (s, c) = shifted(self.s, self.c, d);
+        Self { s, c }
     }
 }
 
