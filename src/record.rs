@@ -489,6 +489,11 @@ impl Recorder {
     }
 
     /// Adds one record; completed rows are written in tick order.
+    /// Whether rows are written (`trajectory.csv`), not only counted.
+    pub fn writes_rows(&self) -> bool {
+        self.out.is_some()
+    }
+
     pub fn push(&mut self, r: Record) -> io::Result<()> {
         if let Some(f) = self.flow.as_mut() {
             f.push(&r)?;

@@ -10,11 +10,13 @@
 
 use std::cell::RefCell;
 use std::io;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use armada_runtime::{GapClock, NoStamps, SimClock};
 
 use crate::dataflow::DataFlow;
-use crate::engine::{self, FrameError, Hardware, Sink, Tick};
+use crate::engine::{self, FrameError, Frames, Hardware, Sink, Tick};
 use crate::realtime::placement::Placement;
 use crate::record::{Record, Recorder};
 use crate::replay::Feed;
@@ -49,7 +51,14 @@ impl From<FrameError> for SimError {
 /// Progress callback: (ticks done, ticks total).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 
-/// Records straight into the recorder; the first write error is kept.
+/// Where a lockstep run's records go, and the first error in writing them.
+trait LockstepSink: Sink {
+    /// The first write error so far, taken (the run then stops).
+    fn take_error(&self) -> Option<io::Error>;
+}
+
+/// Records straight into the recorder (or nowhere); the first write error
+/// is kept.
 struct RecorderSink<'r> {
     recorder: RefCell<Option<&'r mut Recorder>>,
     error: RefCell<Option<io::Error>>,
@@ -67,6 +76,86 @@ impl Sink for RecorderSink<'_> {
         {
             self.error.borrow_mut().get_or_insert(e);
         }
+    }
+}
+
+impl LockstepSink for RecorderSink<'_> {
+    fn take_error(&self) -> Option<io::Error> {
+        self.error.borrow_mut().take()
+    }
+}
+
+/// Ticks of records handed to the writer thread at a time.
+const BATCH_TICKS: u64 = 64;
+/// Batches in flight between the two threads.
+const BATCHES: usize = 8;
+
+/// Records batched for a writer thread that owns the recorder: the
+/// recorder formats and writes rows on another core while the frames go
+/// on. The records and their order are those of [`RecorderSink`], so the
+/// files are the same byte for byte. Batches are recycled: after the first
+/// [`BATCHES`] nothing is allocated.
+struct PipeSink<'a> {
+    batch: RefCell<Vec<Record>>,
+    full: crossbeam::channel::Sender<Vec<Record>>,
+    empty: crossbeam::channel::Receiver<Vec<Record>>,
+    failed: &'a AtomicBool,
+    error: &'a Mutex<Option<io::Error>>,
+}
+
+impl PipeSink<'_> {
+    /// Hands the batch so far to the writer (after every [`BATCH_TICKS`]
+    /// ticks and at the end).
+    fn flush(&self) {
+        let mut batch = self.batch.borrow_mut();
+        if batch.is_empty() {
+            return;
+        }
+        let next = self.empty.try_recv().unwrap_or_default();
+        let full = std::mem::replace(&mut *batch, next);
+        // The writer ends only when this side hangs up or a write failed
+        // (then `failed` is set and the run stops).
+        let _ = self.full.send(full);
+    }
+}
+
+impl Sink for PipeSink<'_> {
+    fn record(&self, r: Record) {
+        self.batch.borrow_mut().push(r);
+    }
+}
+
+impl LockstepSink for PipeSink<'_> {
+    fn take_error(&self) -> Option<io::Error> {
+        if !self.failed.load(Ordering::Relaxed) {
+            return None;
+        }
+        let e = self.error.lock().map(|mut e| e.take()).unwrap_or(None);
+        Some(e.unwrap_or_else(|| io::Error::other("the recorder's thread failed")))
+    }
+}
+
+/// The writer thread of a [`PipeSink`]: pushes every batch into the
+/// recorder in order and sends it back empty; on the first write error it
+/// keeps the error, raises `failed` and stops.
+fn write_batches(
+    recorder: &mut Recorder,
+    full: crossbeam::channel::Receiver<Vec<Record>>,
+    empty: crossbeam::channel::Sender<Vec<Record>>,
+    failed: &AtomicBool,
+    error: &Mutex<Option<io::Error>>,
+) {
+    for mut batch in full {
+        for r in batch.drain(..) {
+            if let Err(e) = recorder.push(r) {
+                if let Ok(mut slot) = error.lock() {
+                    slot.get_or_insert(e);
+                }
+                failed.store(true, Ordering::Relaxed);
+                return;
+            }
+        }
+        let _ = empty.try_send(batch);
     }
 }
 
@@ -108,6 +197,22 @@ impl<const N: usize> System<N> {
         progress: Option<Progress<'_>>,
         follow: Option<(Feed, Option<Hardware<N>>)>,
     ) -> Result<(), SimError> {
+        let pipe = recorder
+            .as_deref()
+            .is_some_and(|r| r.writes_rows() && parallel());
+        self.lockstep_as(ticks, recorder, progress, follow, pipe)
+    }
+
+    /// [`System::lockstep`], with the rows written on a second thread when
+    /// `pipe` (the files are the same either way).
+    fn lockstep_as(
+        &mut self,
+        ticks: u64,
+        recorder: Option<&mut Recorder>,
+        progress: Option<Progress<'_>>,
+        follow: Option<(Feed, Option<Hardware<N>>)>,
+        pipe: bool,
+    ) -> Result<(), SimError> {
         let n = self.agents.len() as u32;
         let pinned: Vec<bool> = self.agents.iter().map(|a| a.pinned()).collect();
         let neighbours: Vec<Vec<u32>> = self
@@ -125,54 +230,192 @@ impl<const N: usize> System<N> {
                 frames.emulate_hardware(h);
             }
         }
-        let sink = RecorderSink {
-            enabled: recorder.is_some(),
-            recorder: RefCell::new(recorder),
-            error: RefCell::new(None),
-        };
-        let clock = SimClock::new(0);
-        let gc = GapClock::since(&clock, 0);
-        let mut held_inputs = 0;
-        let mut stamps = NoStamps;
-        let mut progress = progress;
-        let mut result = Ok(());
-        for k in 0..ticks {
-            let mut t = Tick {
-                k,
-                gc: &gc,
-                inject: None,
-                records: &sink,
-                held_inputs: &mut held_inputs,
-                inputs_until: None,
-            };
-            let step = frames
-                .sample_phase(&mut stamps, &t)
-                .map_err(FrameError::from)
-                .and_then(|()| {
-                    frames
-                        .control_phase(&mut stamps, &mut t, self)
-                        .map_err(FrameError::from)
+        let result = match recorder {
+            Some(rec) if pipe => {
+                let (failed, error) = (AtomicBool::new(false), Mutex::new(None));
+                let (full_tx, full_rx) = crossbeam::channel::bounded(BATCHES);
+                let (empty_tx, empty_rx) = crossbeam::channel::bounded(BATCHES);
+                std::thread::scope(|scope| {
+                    let writer = std::thread::Builder::new()
+                        .name("armada-sim-writer".into())
+                        .spawn_scoped(scope, || {
+                            write_batches(rec, full_rx, empty_tx, &failed, &error)
+                        })?;
+                    let sink = PipeSink {
+                        batch: RefCell::new(Vec::new()),
+                        full: full_tx,
+                        empty: empty_rx,
+                        failed: &failed,
+                        error: &error,
+                    };
+                    let result = run_frames(&mut frames, self, &sink, ticks, progress, |k| {
+                        if k % BATCH_TICKS == BATCH_TICKS - 1 {
+                            sink.flush();
+                        }
+                    });
+                    sink.flush();
+                    drop(sink);
+                    if writer.join().is_err() {
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    let late = failed.load(Ordering::Relaxed).then(|| {
+                        let e = error.lock().map(|mut e| e.take()).unwrap_or(None);
+                        e.unwrap_or_else(|| io::Error::other("the recorder's thread failed"))
+                    });
+                    match (result, late) {
+                        (Ok(()), Some(e)) => Err(e.into()),
+                        (r, _) => r,
+                    }
                 })
-                .and_then(|()| frames.command_phase(&mut stamps, &mut t));
-            if let Err(e) = step {
-                result = Err(e.into());
-                break;
             }
-            if let Some(e) = sink.error.borrow_mut().take() {
-                result = Err(e.into());
-                break;
+            recorder => {
+                let sink = RecorderSink {
+                    enabled: recorder.is_some(),
+                    recorder: RefCell::new(recorder),
+                    error: RefCell::new(None),
+                };
+                run_frames(&mut frames, self, &sink, ticks, progress, |_| {})
             }
-            if let Some(why) = frames.feed_mut().and_then(Feed::take_error) {
-                result = Err(SimError::Replay(why));
-                break;
-            }
-            if let Some(p) = progress.as_mut()
-                && (k % 1000 == 999 || k + 1 == ticks)
-            {
-                p(k + 1, ticks);
-            }
-        }
+        };
         frames.restore_into(self);
         result
+    }
+}
+
+/// Whether a second thread has a CPU to run on.
+fn parallel() -> bool {
+    std::thread::available_parallelism().is_ok_and(|n| n.get() > 1)
+}
+
+/// Frames `0..ticks` of `frames` on the simulated clock, records into
+/// `sink`; `after_tick(k)` runs after each frame.
+fn run_frames<const N: usize, S: LockstepSink>(
+    frames: &mut Frames<N>,
+    system: &mut System<N>,
+    sink: &S,
+    ticks: u64,
+    mut progress: Option<Progress<'_>>,
+    mut after_tick: impl FnMut(u64),
+) -> Result<(), SimError> {
+    let clock = SimClock::new(0);
+    let gc = GapClock::since(&clock, 0);
+    let mut held_inputs = 0;
+    let mut stamps = NoStamps;
+    for k in 0..ticks {
+        let mut t = Tick {
+            k,
+            gc: &gc,
+            inject: None,
+            records: sink,
+            held_inputs: &mut held_inputs,
+            inputs_until: None,
+        };
+        frames
+            .sample_phase(&mut stamps, &t)
+            .map_err(FrameError::from)
+            .and_then(|()| {
+                frames
+                    .control_phase(&mut stamps, &mut t, system)
+                    .map_err(FrameError::from)
+            })
+            .and_then(|()| frames.command_phase(&mut stamps, &mut t))?;
+        after_tick(k);
+        if let Some(e) = sink.take_error() {
+            return Err(e.into());
+        }
+        if let Some(why) = frames.feed_mut().and_then(Feed::take_error) {
+            return Err(SimError::Replay(why));
+        }
+        if let Some(p) = progress.as_mut()
+            && (k % 1000 == 999 || k + 1 == ticks)
+        {
+            p(k + 1, ticks);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::{self, Write};
+    use std::sync::{Arc, Mutex};
+
+    use super::*;
+    use crate::scenario::Scenario;
+
+    /// `trajectory.csv` in memory; fails every write after `limit` bytes.
+    #[derive(Clone)]
+    struct Buffer {
+        bytes: Arc<Mutex<Vec<u8>>>,
+        limit: usize,
+    }
+
+    impl Buffer {
+        fn new(limit: usize) -> Self {
+            Self {
+                bytes: Arc::default(),
+                limit,
+            }
+        }
+        fn take(&self) -> Vec<u8> {
+            std::mem::take(&mut *self.bytes.lock().expect("buffer"))
+        }
+    }
+
+    impl Write for Buffer {
+        fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+            let mut bytes = self.bytes.lock().expect("buffer");
+            if bytes.len() + b.len() > self.limit {
+                return Err(io::Error::other("disk full"));
+            }
+            bytes.extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn simulate(s: &Scenario, out: &Buffer, pipe: bool) -> (Result<(), SimError>, String) {
+        let mut system = System::<2>::new(s).expect("system");
+        let mut rec = Recorder::new(s, Some(Box::new(out.clone()))).expect("recorder");
+        let result = system.lockstep_as(s.ticks(), Some(&mut rec), None, None, pipe);
+        let summary = result
+            .is_ok()
+            .then(|| rec.finish(s).expect("summary"))
+            .map(|m| serde_json::to_string(&m).expect("json"))
+            .unwrap_or_default();
+        (result, summary)
+    }
+
+    #[test]
+    fn rows_written_on_a_second_thread_are_the_same_bytes() {
+        // 1.3 s: several batches and a partial last one.
+        let s = Scenario::from_toml(
+            &crate::scenario::PAPER_TOML.replace("duration_s = 5.0", "duration_s = 1.3"),
+        )
+        .expect("scenario");
+        assert_eq!(s.ticks(), 1300);
+        let (a, b) = (Buffer::new(usize::MAX), Buffer::new(usize::MAX));
+        let (ra, sa) = simulate(&s, &a, false);
+        let (rb, sb) = simulate(&s, &b, true);
+        assert!(ra.is_ok() && rb.is_ok(), "{ra:?} {rb:?}");
+        let (a, b) = (a.take(), b.take());
+        assert_eq!(a.iter().filter(|&&c| c == b'\n').count(), 1301);
+        assert!(a == b, "the trajectories differ");
+        assert_eq!(sa, sb);
+    }
+
+    #[test]
+    fn a_failing_trajectory_writer_stops_the_run_with_its_error() {
+        let s = Scenario::paper();
+        for pipe in [false, true] {
+            let out = Buffer::new(200_000);
+            let (r, _) = simulate(&s, &out, pipe);
+            match r {
+                Err(SimError::Io(e)) => assert_eq!(e.to_string(), "disk full", "pipe {pipe}"),
+                other => panic!("pipe {pipe}: {other:?}"),
+            }
+        }
     }
 }
