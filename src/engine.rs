@@ -1289,7 +1289,9 @@ impl<const N: usize> Frames<N> {
     /// Agent `c`'s leader and neighbour inputs of tick `t.k`, each waited
     /// for until `until`: whether all were fresh, whether one is older
     /// than `bound` (or never came), the latest a fresh one was seen (from
-    /// `lag`), the leader's state, and their ages.
+    /// `lag`), the leader's state, and their ages. Inlined into its one
+    /// caller: the result is built in place, not moved.
+    #[inline(always)]
     fn agent_inputs<C: Clock, S: Sink>(
         &mut self,
         c: usize,

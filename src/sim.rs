@@ -51,27 +51,25 @@ impl From<FrameError> for SimError {
 /// Progress callback: (ticks done, ticks total).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 
-/// Where a lockstep run's records go, and the first error in writing them.
-trait LockstepSink: Sink {
-    /// The first write error so far, taken (the run then stops).
-    fn take_error(&self) -> Option<io::Error>;
-}
-
-/// Records straight into the recorder (or nowhere); the first write error
-/// is kept.
-struct RecorderSink<'r> {
-    recorder: RefCell<Option<&'r mut Recorder>>,
-    error: RefCell<Option<io::Error>>,
+/// Where a lockstep run's records go: straight into the recorder (or
+/// nowhere), or in batches to a writer thread that owns the recorder
+/// ([`Pipe`]). The first write error is kept; the run then stops.
+struct LockstepSink<'a> {
     enabled: bool,
+    direct: RefCell<Option<&'a mut Recorder>>,
+    error: RefCell<Option<io::Error>>,
+    pipe: Option<Pipe<'a>>,
 }
 
-impl Sink for RecorderSink<'_> {
+impl Sink for LockstepSink<'_> {
     fn enabled(&self) -> bool {
         self.enabled
     }
 
     fn record(&self, r: Record) {
-        if let Some(rec) = self.recorder.borrow_mut().as_deref_mut()
+        if let Some(p) = &self.pipe {
+            p.batch.borrow_mut().push(r);
+        } else if let Some(rec) = self.direct.borrow_mut().as_deref_mut()
             && let Err(e) = rec.push(r)
         {
             self.error.borrow_mut().get_or_insert(e);
@@ -79,9 +77,24 @@ impl Sink for RecorderSink<'_> {
     }
 }
 
-impl LockstepSink for RecorderSink<'_> {
+impl LockstepSink<'_> {
+    /// After frame `k`: hands a full batch to the writer thread.
+    #[inline]
+    fn end_of_tick(&self, k: u64) {
+        if let Some(p) = &self.pipe
+            && k % BATCH_TICKS == BATCH_TICKS - 1
+        {
+            p.flush();
+        }
+    }
+
+    /// The first write error so far, taken.
+    #[inline]
     fn take_error(&self) -> Option<io::Error> {
-        self.error.borrow_mut().take()
+        match &self.pipe {
+            Some(p) => p.error(),
+            None => self.error.borrow_mut().take(),
+        }
     }
 }
 
@@ -92,10 +105,10 @@ const BATCHES: usize = 8;
 
 /// Records batched for a writer thread that owns the recorder: the
 /// recorder formats and writes rows on another core while the frames go
-/// on. The records and their order are those of [`RecorderSink`], so the
+/// on. The records and their order are those of the direct path, so the
 /// files are the same byte for byte. Batches are recycled: after the first
 /// [`BATCHES`] nothing is allocated.
-struct PipeSink<'a> {
+struct Pipe<'a> {
     batch: RefCell<Vec<Record>>,
     full: crossbeam::channel::Sender<Vec<Record>>,
     empty: crossbeam::channel::Receiver<Vec<Record>>,
@@ -103,7 +116,7 @@ struct PipeSink<'a> {
     error: &'a Mutex<Option<io::Error>>,
 }
 
-impl PipeSink<'_> {
+impl Pipe<'_> {
     /// Hands the batch so far to the writer (after every [`BATCH_TICKS`]
     /// ticks and at the end).
     fn flush(&self) {
@@ -117,16 +130,9 @@ impl PipeSink<'_> {
         // (then `failed` is set and the run stops).
         let _ = self.full.send(full);
     }
-}
 
-impl Sink for PipeSink<'_> {
-    fn record(&self, r: Record) {
-        self.batch.borrow_mut().push(r);
-    }
-}
-
-impl LockstepSink for PipeSink<'_> {
-    fn take_error(&self) -> Option<io::Error> {
+    /// The writer's error, once it failed.
+    fn error(&self) -> Option<io::Error> {
         if !self.failed.load(Ordering::Relaxed) {
             return None;
         }
@@ -135,7 +141,7 @@ impl LockstepSink for PipeSink<'_> {
     }
 }
 
-/// The writer thread of a [`PipeSink`]: pushes every batch into the
+/// The writer thread of a [`Pipe`]: pushes every batch into the
 /// recorder in order and sends it back empty; on the first write error it
 /// keeps the error, raises `failed` and stops.
 fn write_batches(
@@ -241,27 +247,35 @@ impl<const N: usize> System<N> {
                         .spawn_scoped(scope, || {
                             write_batches(rec, full_rx, empty_tx, &failed, &error)
                         })?;
-                    let sink = PipeSink {
-                        batch: RefCell::new(Vec::new()),
-                        full: full_tx,
-                        empty: empty_rx,
-                        failed: &failed,
-                        error: &error,
+                    let sink = LockstepSink {
+                        enabled: true,
+                        direct: RefCell::new(None),
+                        error: RefCell::new(None),
+                        pipe: Some(Pipe {
+                            batch: RefCell::new(Vec::new()),
+                            full: full_tx,
+                            empty: empty_rx,
+                            failed: &failed,
+                            error: &error,
+                        }),
                     };
-                    let result = run_frames(&mut frames, self, &sink, ticks, progress, |k| {
-                        if k % BATCH_TICKS == BATCH_TICKS - 1 {
-                            sink.flush();
-                        }
-                    });
-                    sink.flush();
-                    drop(sink);
-                    if writer.join().is_err() {
-                        failed.store(true, Ordering::Relaxed);
+                    let result = run_frames(&mut frames, self, &sink, ticks, progress);
+                    if let Some(p) = &sink.pipe {
+                        p.flush();
                     }
-                    let late = failed.load(Ordering::Relaxed).then(|| {
-                        let e = error.lock().map(|mut e| e.take()).unwrap_or(None);
-                        e.unwrap_or_else(|| io::Error::other("the recorder's thread failed"))
-                    });
+                    let late = sink.pipe.as_ref().and_then(Pipe::error);
+                    drop(sink);
+                    let late = match writer.join() {
+                        Ok(()) => late.or_else(|| {
+                            failed.load(Ordering::Relaxed).then(|| {
+                                let e = error.lock().map(|mut e| e.take()).unwrap_or(None);
+                                e.unwrap_or_else(|| {
+                                    io::Error::other("the recorder's thread failed")
+                                })
+                            })
+                        }),
+                        Err(_) => Some(io::Error::other("the recorder's thread panicked")),
+                    };
                     match (result, late) {
                         (Ok(()), Some(e)) => Err(e.into()),
                         (r, _) => r,
@@ -269,12 +283,13 @@ impl<const N: usize> System<N> {
                 })
             }
             recorder => {
-                let sink = RecorderSink {
+                let sink = LockstepSink {
                     enabled: recorder.is_some(),
-                    recorder: RefCell::new(recorder),
+                    direct: RefCell::new(recorder),
                     error: RefCell::new(None),
+                    pipe: None,
                 };
-                run_frames(&mut frames, self, &sink, ticks, progress, |_| {})
+                run_frames(&mut frames, self, &sink, ticks, progress)
             }
         };
         frames.restore_into(self);
@@ -288,14 +303,13 @@ fn parallel() -> bool {
 }
 
 /// Frames `0..ticks` of `frames` on the simulated clock, records into
-/// `sink`; `after_tick(k)` runs after each frame.
-fn run_frames<const N: usize, S: LockstepSink>(
+/// `sink`.
+fn run_frames<const N: usize>(
     frames: &mut Frames<N>,
     system: &mut System<N>,
-    sink: &S,
+    sink: &LockstepSink<'_>,
     ticks: u64,
     mut progress: Option<Progress<'_>>,
-    mut after_tick: impl FnMut(u64),
 ) -> Result<(), SimError> {
     let clock = SimClock::new(0);
     let gc = GapClock::since(&clock, 0);
@@ -319,7 +333,7 @@ fn run_frames<const N: usize, S: LockstepSink>(
                     .map_err(FrameError::from)
             })
             .and_then(|()| frames.command_phase(&mut stamps, &mut t))?;
-        after_tick(k);
+        sink.end_of_tick(k);
         if let Some(e) = sink.take_error() {
             return Err(e.into());
         }
