@@ -35,11 +35,11 @@ fn machine() -> MutexGuard<'static, ()> {
     MACHINE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn hil(label: &str, faults: &[&str]) -> (std::path::PathBuf, Value) {
+fn hil(label: &str, faults: &[&str]) -> (common::TempDir, Value) {
     hil_with(label, faults, &[])
 }
 
-fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf, Value) {
+fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (common::TempDir, Value) {
     let dir = common::temp_dir(label);
     let mut cmd = Command::new(common::armada_bin());
     cmd.args(["hil", "--duration", "5", "--json", "--out"])
@@ -77,7 +77,7 @@ fn hil_with(label: &str, faults: &[&str], extra: &[&str]) -> (std::path::PathBuf
 }
 
 /// The lockstep rehearsal of `faults` (5 s); its directory and summary.
-fn lockstep(label: &str, faults: &[&str]) -> (std::path::PathBuf, Value) {
+fn lockstep(label: &str, faults: &[&str]) -> (common::TempDir, Value) {
     let dir = common::temp_dir(&format!("{label}-lockstep"));
     let mut cmd = Command::new(common::armada_bin());
     cmd.args(["hil", "--lockstep", "--duration", "5", "--json", "--out"])

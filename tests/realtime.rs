@@ -10,7 +10,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -182,7 +182,7 @@ fn assert_matches_sim(label: &str, run_dir: &Path, sim_dir: &Path, s: &Value) {
     }
 }
 
-fn sim_dir(duration: &str) -> PathBuf {
+fn sim_dir(duration: &str) -> common::TempDir {
     let dir = common::temp_dir("rt-sim");
     let out = Command::new(common::armada_bin())
         .args(["sim", "--duration", duration, "--out"])
@@ -392,7 +392,7 @@ fn signalled_run(
     extra: &[&str],
     after: Duration,
     sig: libc::c_int,
-) -> (std::process::ExitStatus, String, Duration, PathBuf) {
+) -> (std::process::ExitStatus, String, Duration, common::TempDir) {
     let dir = common::temp_dir(label);
     std::fs::create_dir_all(&dir).expect("run dir");
     let err_path = dir.with_extension("stderr");
@@ -414,6 +414,7 @@ fn signalled_run(
     let status = child.wait().expect("wait");
     let took = sent.elapsed();
     let err = std::fs::read_to_string(&err_path).unwrap_or_default();
+    let _ = std::fs::remove_file(&err_path);
     (status, err, took, dir)
 }
 

@@ -141,14 +141,49 @@ pub fn print_summary(label: &str, s: &Summary) {
     }
 }
 
-/// A fresh, empty directory under the system temp dir.
-pub fn temp_dir(label: &str) -> PathBuf {
+/// A fresh, empty directory under the system temp dir, removed with
+/// everything in it when the guard is dropped, unless the test is failing:
+/// then it is kept for a look and its path is printed.
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("run directory kept: {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh, empty directory under the system temp dir (see [`TempDir`]).
+pub fn temp_dir(label: &str) -> TempDir {
     static COUNTER: AtomicUsize = AtomicUsize::new(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let dir = std::env::temp_dir().join(format!("armada-{label}-{}-{n}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    dir
+    TempDir(dir)
 }
 
 /// The `armada` binary of this test binary's profile, built once.
