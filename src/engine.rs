@@ -916,7 +916,7 @@ impl FlowOut {
     }
 
     fn send(&mut self, records: &impl Sink) {
-        if records.enabled() {
+        if records.flows() {
             records.record(Record::Flow {
                 tick: self.tick,
                 task: self.task,
@@ -946,6 +946,12 @@ pub trait Sink {
     /// only feeds records when it is false.
     fn enabled(&self) -> bool {
         true
+    }
+
+    /// Whether [`Record::Flow`]s are kept (`dataflow.bin`); never without
+    /// [`Sink::enabled`].
+    fn flows(&self) -> bool {
+        self.enabled()
     }
 }
 

@@ -488,12 +488,17 @@ impl Recorder {
         Ok(self)
     }
 
-    /// Adds one record; completed rows are written in tick order.
+    /// Whether the data flow is recorded (`dataflow.bin`).
+    pub fn keeps_flow(&self) -> bool {
+        self.flow.is_some()
+    }
+
     /// Whether rows are written (`trajectory.csv`), not only counted.
     pub fn writes_rows(&self) -> bool {
         self.out.is_some()
     }
 
+    /// Adds one record; completed rows are written in tick order.
     pub fn push(&mut self, r: Record) -> io::Result<()> {
         if let Some(f) = self.flow.as_mut() {
             f.push(&r)?;

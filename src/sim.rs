@@ -56,6 +56,8 @@ pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 /// ([`Pipe`]). The first write error is kept; the run then stops.
 struct LockstepSink<'a> {
     enabled: bool,
+    /// Whether the recorder keeps the data flow (else no Flow records).
+    flows: bool,
     direct: RefCell<Option<&'a mut Recorder>>,
     error: RefCell<Option<io::Error>>,
     pipe: Option<Pipe<'a>>,
@@ -64,6 +66,10 @@ struct LockstepSink<'a> {
 impl Sink for LockstepSink<'_> {
     fn enabled(&self) -> bool {
         self.enabled
+    }
+
+    fn flows(&self) -> bool {
+        self.flows
     }
 
     fn record(&self, r: Record) {
@@ -236,6 +242,7 @@ impl<const N: usize> System<N> {
                 frames.emulate_hardware(h);
             }
         }
+        let flows = recorder.as_deref().is_some_and(Recorder::keeps_flow);
         let result = match recorder {
             Some(rec) if pipe => {
                 let (failed, error) = (AtomicBool::new(false), Mutex::new(None));
@@ -249,6 +256,7 @@ impl<const N: usize> System<N> {
                         })?;
                     let sink = LockstepSink {
                         enabled: true,
+                        flows,
                         direct: RefCell::new(None),
                         error: RefCell::new(None),
                         pipe: Some(Pipe {
@@ -285,6 +293,7 @@ impl<const N: usize> System<N> {
             recorder => {
                 let sink = LockstepSink {
                     enabled: recorder.is_some(),
+                    flows,
                     direct: RefCell::new(recorder),
                     error: RefCell::new(None),
                     pipe: None,
