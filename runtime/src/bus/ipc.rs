@@ -78,6 +78,68 @@ macro_rules! open_service {
 
 static LOG_LEVEL: Once = Once::new();
 static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
+static DOMAIN: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+
+/// Puts every iceoryx2 node this process creates from now on, and the
+/// dead-node clean-up, into a domain of its own: files named `<prefix>…`
+/// under `root` (a directory) instead of iceoryx2's defaults (`iox2_`,
+/// `/tmp/iceoryx2/`). Two processes of different domains share no shared
+/// memory and see none of each other's nodes or services: the hosts of a
+/// deployment rehearsed on one machine each get one. Call it before the
+/// first node; a second call with other values is an error.
+pub fn set_domain(prefix: &str, root: &str) -> Result<(), BusError> {
+    let bad = |what: &str, v: &str, e: String| BusError::Node {
+        name: format!("domain {what} {v:?}"),
+        reason: e,
+    };
+    quiet_iceoryx2_logs();
+    let mut c = Config::global_config().clone();
+    c.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| bad("prefix", prefix, format!("{e:?}")))?;
+    let root_path = Path::new(root.as_bytes()).map_err(|e| bad("root", root, format!("{e:?}")))?;
+    c.global.set_root_path(&root_path);
+    let same = DOMAIN.get_or_init(|| c.clone()) == &c;
+    if same {
+        Ok(())
+    } else {
+        Err(bad(
+            "prefix",
+            prefix,
+            "this process is already in another iceoryx2 domain".into(),
+        ))
+    }
+}
+
+/// Removes what the domain of `prefix` and `root` ([`set_domain`]) leaves
+/// behind once every node of it is gone: its node-counter segment in
+/// `/dev/shm` (iceoryx2 keeps it for the domain's next node) and its root
+/// directory. Only files of this user are touched; how many were removed.
+/// Call it when no process of the domain runs any more.
+pub fn remove_domain(prefix: &str, root: &str) -> u32 {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let mut removed = 0;
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        for e in dir.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix)
+                && e.metadata().is_ok_and(|m| m.uid() == me)
+                && std::fs::remove_file(e.path()).is_ok()
+            {
+                removed += 1;
+            }
+        }
+    }
+    if std::fs::remove_dir_all(root).is_ok() {
+        removed += 1;
+    }
+    removed
+}
+
+/// The iceoryx2 configuration of this process's domain ([`set_domain`]).
+pub fn domain_config() -> &'static Config {
+    DOMAIN.get().unwrap_or_else(|| Config::global_config())
+}
 
 /// Sets iceoryx2's log level to `Error` once (unless `IOX2_LOG_LEVEL` says
 /// otherwise), silencing the "No config file was loaded" warning.
@@ -104,6 +166,7 @@ impl IpcBus {
             reason: format!("{e:?}"),
         })?;
         let node = NodeBuilder::new()
+            .config(domain_config())
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -409,7 +472,7 @@ pub fn cleanup_dead_nodes_until(
         abandoned_segments: remove_abandoned_segments(),
         ..CleanupReport::default()
     };
-    Node::<ipc::Service>::list(Config::global_config(), |state| {
+    Node::<ipc::Service>::list(domain_config(), |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
             NodeState::Dead(view) => match view.try_remove_stale_resources() {
