@@ -175,7 +175,7 @@ fn wall(gc: &GapClock<'_, impl Clock>) -> u64 {
 }
 
 /// The iceoryx2 QoS of a frame service, from the topology.
-fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
+pub(crate) fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
     let q = topo.qos(f);
     IpcQos {
         max_publishers: 1,

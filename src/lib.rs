@@ -11,6 +11,7 @@ pub mod admission;
 pub mod check;
 pub mod dataflow;
 pub mod decimal;
+pub mod deploy;
 pub mod engine;
 pub mod hil;
 pub mod messages;

@@ -43,6 +43,10 @@ pub struct Summary {
     /// `armada hil`: commands, staleness, graph health, faults and restarts.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hil: Option<serde_json::Value>,
+    /// `armada deploy`: the hosts, what crossed between them, per-edge
+    /// staleness and graph health.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub deployment: Option<serde_json::Value>,
     /// The safety layer: limits, safe stops, saturation, frozen adaptation.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub safety: Option<crate::safety::SafetySummary>,
@@ -165,6 +169,7 @@ impl Metrics {
                 .collect(),
             deadline: None,
             hil: None,
+            deployment: None,
             safety: None,
             failed: None,
         }

@@ -49,6 +49,50 @@ pub enum Command {
     /// A long real-time run (`run` for N ticks), optionally under a bounded
     /// CPU load on every core that it starts and stops itself.
     Soak(SoakArgs),
+    /// Every host of a deployment file on this machine (each in its network
+    /// namespace, if the file names one), supervised, their run directories
+    /// merged into one report.
+    Deploy(DeployArgs),
+    /// Edge latency at 1 kHz: Zenoh between two hosts next to a local
+    /// iceoryx2 edge (one side; `tools/net-bench.sh` runs both).
+    #[command(hide = true)]
+    NetBench(NetBenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct NetBenchArgs {
+    /// `send` (1 kHz, also the local iceoryx2 edge) or `receive`.
+    #[arg(long)]
+    pub role: String,
+    /// Names the run's Zenoh keys and iceoryx2 domain.
+    #[arg(long, default_value = "edge")]
+    pub key: String,
+    #[arg(long)]
+    pub listen: Vec<String>,
+    #[arg(long)]
+    pub connect: Vec<String>,
+    #[arg(long, default_value_t = 10_000)]
+    pub ticks: u64,
+    #[arg(long, default_value = "auto")]
+    pub rt: String,
+}
+
+#[derive(Debug, Args)]
+pub struct DeployArgs {
+    /// The deployment file (TOML: name, scenario, [[hosts]]).
+    pub file: PathBuf,
+    /// Run length in seconds (default: the scenario's duration_s).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Report directory (default: out/<deployment>-deploy).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Real-time setup of every host: auto, on, off.
+    #[arg(long, value_name = "MODE", default_value = "auto")]
+    pub rt: String,
+    /// Print the merged summary as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -175,6 +219,12 @@ pub struct RunArgs {
     /// (see `armada check --placement`).
     #[arg(long)]
     pub force: bool,
+    /// Run one host's part of this deployment file (with --host).
+    #[arg(long, value_name = "FILE", requires = "host", conflicts_with_all = ["processes", "placement"])]
+    pub deployment: Option<PathBuf>,
+    /// The host of --deployment to run.
+    #[arg(long, value_name = "NAME", requires = "deployment")]
+    pub host: Option<String>,
     /// Test hook: make an agent compute for extra µs in one tick, a real
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]

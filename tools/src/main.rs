@@ -16,10 +16,26 @@ fn main() -> ExitCode {
         (false, 1) => tracing::Level::DEBUG,
         (false, _) => tracing::Level::TRACE,
     };
-    tracing_subscriber::fmt()
-        .with_max_level(level)
-        .with_writer(std::io::stderr)
-        .with_target(false)
+    // Zenoh (the deployment gateways) logs its session life at INFO and
+    // warns that gossip is off, which Armada asks for: errors only, unless -vv.
+    let zenoh_level = if cli.verbose >= 2 {
+        level
+    } else {
+        tracing::Level::ERROR
+    };
+    use tracing_subscriber::layer::SubscriberExt as _;
+    use tracing_subscriber::util::SubscriberInitExt as _;
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_target(false),
+        )
+        .with(
+            tracing_subscriber::filter::Targets::new()
+                .with_default(level)
+                .with_target("zenoh", zenoh_level),
+        )
         .init();
     let result = match &cli.command {
         Command::Sim(a) => command::sim::run(a),
@@ -32,6 +48,8 @@ fn main() -> ExitCode {
         Command::Report(a) => command::report::run(a),
         Command::Soak(a) => command::soak::run(a),
         Command::Replay(a) => command::replay::run(a),
+        Command::Deploy(a) => command::deploy::run(a),
+        Command::NetBench(a) => command::deploy::net_bench(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

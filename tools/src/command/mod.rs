@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod check;
+pub mod deploy;
 pub mod hil;
 pub mod replay;
 pub mod report;

@@ -16,6 +16,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let stop =
         armada_runtime::signal::stop_on_signals().context("installing SIGINT/SIGTERM handlers")?;
     let rt: RtMode = args.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?;
+    if let (Some(file), Some(host)) = (&args.deployment, &args.host) {
+        return super::deploy::run_host(args, file, host, rt, stop);
+    }
     let (scenario, text) = load_scenario_text(args.scenario.scenario.as_deref())?;
     let until_signal = args.duration.is_none();
     let scenario = with_duration(scenario, args.duration)?;

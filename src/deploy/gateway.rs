@@ -1,0 +1,436 @@
+//! The gateway of one host: carries the executor frames that cross hosts
+//! between the host's iceoryx2 services and Zenoh.
+//!
+//! It is one thread at normal priority, never a real-time one, and shares
+//! nothing with the real-time threads but iceoryx2 services: an executor
+//! publishes and polls its frames exactly as it does when every executor
+//! is on one host. For every frame of a local executor that an executor of
+//! another host reads, the gateway subscribes to its local service and puts
+//! each frame on the Zenoh key `armada/<deployment>/frame/<executor>/<port>`;
+//! for every frame of a remote executor that a local one reads, it
+//! subscribes to that key and publishes each frame into the local service
+//! of the same name, as if the remote executor were local. The engine then
+//! validates the slots (writer, dof, finite values, newer tick), holds the
+//! last good value and ages it as it does for any other executor.
+//!
+//! A frame is encoded slot by slot, little-endian ([`encode`]); a payload
+//! that does not decode, or carries another number of slots than the
+//! topology gives the frame, is counted and dropped. The gateway stamps
+//! the frame with the moment it was published on this host (`sent_ns`,
+//! this host's CLOCK_MONOTONIC): that is when it became available here,
+//! which is what the executors' evidence of a late input needs; the
+//! sender's stamp is kept only to measure the latency, which is meaningful
+//! where both ends read one clock (hosts rehearsed on one machine).
+//!
+//! Zenoh's subscriber queue is a ring of [`ZENOH_QUEUE`] frames: when the
+//! gateway falls behind, the oldest frames are dropped and Zenoh's own
+//! threads are never blocked. Zenoh publishers are `express` (not batched)
+//! and drop rather than block under congestion.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use armada_plant::math::MAX_DOF;
+use armada_runtime::bus::ipc::{FramePublisher, FrameSubscriber, IpcBus};
+use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::histogram::new_histogram;
+use hdrhistogram::Histogram;
+use zenoh::Wait;
+use zenoh::handlers::RingChannel;
+
+use crate::engine::frame_qos;
+use crate::messages::Slot;
+use crate::topology::{FrameId, Topology};
+
+/// Frames Zenoh keeps per inbound subscription for the gateway.
+pub const ZENOH_QUEUE: usize = 16;
+
+/// How long the gateway sleeps when there was nothing to carry.
+pub const POLL: Duration = Duration::from_micros(20);
+
+/// Bytes of one encoded slot.
+pub const SLOT_BYTES: usize = 8 + 4 + 4 + 8 + 8 + 4 * MAX_DOF * 8;
+
+/// The Zenoh key of frame `f` of deployment `deployment`.
+pub fn frame_key(deployment: &str, f: FrameId) -> String {
+    format!("armada/{deployment}/{}", f.service())
+}
+
+/// Encodes `slots` into `out` (cleared first): a u32 slot count, then each
+/// slot's fields little-endian.
+pub fn encode(slots: &[Slot], out: &mut Vec<u8>) {
+    out.clear();
+    out.extend_from_slice(&(slots.len() as u32).to_le_bytes());
+    for s in slots {
+        out.extend_from_slice(&s.tick.to_le_bytes());
+        out.extend_from_slice(&s.task.to_le_bytes());
+        out.extend_from_slice(&s.dof.to_le_bytes());
+        out.extend_from_slice(&s.sent_ns.to_le_bytes());
+        out.extend_from_slice(&s.frame.to_le_bytes());
+        for v in [&s.q, &s.dq, &s.x, &s.tau] {
+            for x in v.iter() {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    }
+}
+
+/// Decodes [`encode`]'s bytes into `out` (cleared first).
+pub fn decode(b: &[u8], out: &mut Vec<Slot>) -> Result<(), &'static str> {
+    out.clear();
+    let n = b
+        .get(..4)
+        .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize)
+        .ok_or("shorter than its header")?;
+    if b.len() != 4 + n * SLOT_BYTES {
+        return Err("length does not match its slot count");
+    }
+    let mut at = 4;
+    let mut take = |len: usize| {
+        let s = &b[at..at + len];
+        at += len;
+        s
+    };
+    let u64_of = |s: &[u8]| u64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
+    let u32_of = |s: &[u8]| u32::from_le_bytes(s.try_into().unwrap_or([0; 4]));
+    for _ in 0..n {
+        let mut s = Slot {
+            tick: u64_of(take(8)),
+            task: u32_of(take(4)),
+            dof: u32_of(take(4)),
+            sent_ns: u64_of(take(8)),
+            frame: u64_of(take(8)),
+            ..Slot::default()
+        };
+        for v in [&mut s.q, &mut s.dq, &mut s.x, &mut s.tau] {
+            for x in v.iter_mut() {
+                *x = f64::from_bits(u64_of(take(8)));
+            }
+        }
+        out.push(s);
+    }
+    Ok(())
+}
+
+/// What the gateway carried on one frame.
+#[derive(Debug, Clone)]
+pub struct FrameStats {
+    /// `frame/<executor>/<port>`.
+    pub frame: String,
+    /// `out` (local → Zenoh) or `in` (Zenoh → local).
+    pub direction: &'static str,
+    pub frames: u64,
+    /// Payloads that did not decode or had the wrong slot count.
+    pub bad: u64,
+    /// Frames Zenoh or iceoryx2 refused to take.
+    pub send_errors: u64,
+    /// Inbound: sender's stamp → published here, ns (one clock only).
+    pub latency: Histogram<u64>,
+}
+
+impl FrameStats {
+    fn new(f: FrameId, direction: &'static str) -> Self {
+        Self {
+            frame: f.service(),
+            direction,
+            frames: 0,
+            bad: 0,
+            send_errors: 0,
+            latency: new_histogram(),
+        }
+    }
+
+    /// As JSON for `summary.json`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let h = &self.latency;
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        let mut v = serde_json::json!({
+            "frame": self.frame,
+            "direction": self.direction,
+            "frames": self.frames,
+            "bad": self.bad,
+            "send_errors": self.send_errors,
+        });
+        if self.direction == "in" && !h.is_empty() {
+            v["latency_us"] = serde_json::json!({
+                "p50": us(0.5), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3,
+                "samples": h.len(),
+            });
+        }
+        v
+    }
+}
+
+/// What the gateway must carry.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub deployment: String,
+    /// The local iceoryx2 run id.
+    pub run_id: String,
+    /// Local frames read on other hosts.
+    pub outbound: Vec<FrameId>,
+    /// Remote frames read on this host.
+    pub inbound: Vec<FrameId>,
+}
+
+impl Plan {
+    /// The frames host executor `me` exchanges with the other executors
+    /// (every other executor is on another host).
+    pub fn for_executor(
+        topo: &Topology,
+        me: crate::topology::ExecutorId,
+        deployment: &str,
+        run_id: &str,
+    ) -> Self {
+        let outbound = topo
+            .frames_of(me)
+            .filter(|f| topo.consumers(*f).iter().any(|c| *c != me))
+            .collect();
+        let inbound = topo.upstream(me).to_vec();
+        Self {
+            deployment: deployment.to_owned(),
+            run_id: run_id.to_owned(),
+            outbound,
+            inbound,
+        }
+    }
+}
+
+/// A running gateway thread.
+#[derive(Debug)]
+pub struct Gateway {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<Result<Vec<FrameStats>, String>>,
+}
+
+impl Gateway {
+    /// Starts the gateway thread; returns once its ports exist (or why they
+    /// could not be made).
+    pub fn start(session: zenoh::Session, topo: Topology, plan: Plan) -> Result<Self, String> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
+        let stop2 = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("armada-gateway".into())
+            .spawn(move || run(&session, &topo, &plan, &stop2, &tx))
+            .map_err(|e| format!("gateway thread: {e}"))?;
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(Ok(())) => Ok(Self { stop, handle }),
+            Ok(Err(e)) => {
+                let _ = handle.join();
+                Err(e)
+            }
+            Err(_) => {
+                stop.store(true, Ordering::SeqCst);
+                Err("gateway did not set up its ports within 30 s".into())
+            }
+        }
+    }
+
+    /// Stops the gateway; what it carried.
+    pub fn stop(self) -> Result<Vec<FrameStats>, String> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.handle
+            .join()
+            .map_err(|_| "gateway thread panicked".to_string())?
+    }
+}
+
+type ZSub = zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>>;
+
+struct Out {
+    sub: FrameSubscriber<Slot>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    stats: FrameStats,
+}
+
+struct In {
+    sub: ZSub,
+    publisher: FramePublisher<Slot>,
+    slots: usize,
+    stats: FrameStats,
+}
+
+/// Makes timed sleeps of this (normal-priority) thread end close to when
+/// asked: the default timer slack of 50 µs would add that much latency to
+/// every frame that comes while the gateway sleeps.
+fn tight_timer_slack() {
+    // SAFETY: PR_SET_TIMERSLACK takes a value in ns and affects only the
+    // calling thread.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+fn run(
+    session: &zenoh::Session,
+    topo: &Topology,
+    plan: &Plan,
+    stop: &AtomicBool,
+    ready: &std::sync::mpsc::Sender<Result<(), String>>,
+) -> Result<Vec<FrameStats>, String> {
+    let setup = || -> Result<(IpcBus, Vec<Out>, Vec<In>), String> {
+        let bus = IpcBus::new(&plan.run_id).map_err(|e| format!("gateway: {e}"))?;
+        let mut outs = Vec::new();
+        for &f in &plan.outbound {
+            let key = frame_key(&plan.deployment, f);
+            let sub = bus
+                .frame_subscriber::<Slot>(&f.service(), &frame_qos(topo, f))
+                .map_err(|e| format!("gateway: {e}"))?;
+            let publisher = session
+                .declare_publisher(key.clone())
+                .express(true)
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .wait()
+                .map_err(|e| format!("gateway: zenoh publisher {key}: {e}"))?;
+            outs.push(Out {
+                sub,
+                publisher,
+                stats: FrameStats::new(f, "out"),
+            });
+        }
+        let mut ins = Vec::new();
+        for &f in &plan.inbound {
+            let key = frame_key(&plan.deployment, f);
+            let sub = session
+                .declare_subscriber(key.clone())
+                .with(RingChannel::new(ZENOH_QUEUE))
+                .wait()
+                .map_err(|e| format!("gateway: zenoh subscriber {key}: {e}"))?;
+            let slots = topo.slots(f);
+            let publisher = bus
+                .frame_publisher::<Slot>(&f.service(), &frame_qos(topo, f), slots)
+                .map_err(|e| format!("gateway: {e}"))?;
+            ins.push(In {
+                sub,
+                publisher,
+                slots,
+                stats: FrameStats::new(f, "in"),
+            });
+        }
+        Ok((bus, outs, ins))
+    };
+    let (_bus, mut outs, mut ins) = match setup() {
+        Ok(v) => {
+            let _ = ready.send(Ok(()));
+            v
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e.clone()));
+            return Err(e);
+        }
+    };
+    tight_timer_slack();
+    let mut buf = Vec::with_capacity(4 + 64 * SLOT_BYTES);
+    let mut slots: Vec<Slot> = Vec::with_capacity(64);
+    while !stop.load(Ordering::Relaxed) {
+        let mut busy = false;
+        for o in &mut outs {
+            loop {
+                let got = o.sub.receive_with(|s| encode(s, &mut buf));
+                match got {
+                    Ok(Some(())) => {
+                        busy = true;
+                        o.stats.frames += 1;
+                        if o.publisher.put(buf.as_slice()).wait().is_err() {
+                            o.stats.send_errors += 1;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(_) => {
+                        o.stats.send_errors += 1;
+                        break;
+                    }
+                }
+            }
+        }
+        for i in &mut ins {
+            while let Ok(Some(sample)) = i.sub.try_recv() {
+                busy = true;
+                i.stats.frames += 1;
+                let bytes = sample.payload().to_bytes();
+                if decode(&bytes, &mut slots).is_err() || slots.len() != i.slots {
+                    i.stats.bad += 1;
+                    continue;
+                }
+                let now = monotonic_now_abs();
+                let sent = slots.first().map_or(0, |s| s.sent_ns);
+                let restamped = |k: usize| Slot {
+                    sent_ns: now,
+                    ..slots[k]
+                };
+                if i.publisher.send_from_fn(restamped).is_err() {
+                    i.stats.send_errors += 1;
+                    continue;
+                }
+                if sent > 0 && now >= sent {
+                    i.stats.latency.saturating_record(now - sent);
+                }
+            }
+        }
+        if !busy {
+            std::thread::sleep(POLL);
+        }
+    }
+    Ok(outs
+        .into_iter()
+        .map(|o| o.stats)
+        .chain(ins.into_iter().map(|i| i.stats))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_encodes_and_decodes_bit_for_bit() {
+        let mut a = Slot {
+            tick: 41,
+            task: (3 << 24) | 2,
+            dof: 2,
+            sent_ns: 123_456_789,
+            frame: 42,
+            ..Slot::default()
+        };
+        a.q[0] = -0.5;
+        a.dq[1] = f64::MIN_POSITIVE;
+        a.x[0] = 1e300;
+        a.tau[6] = f64::NAN;
+        let b = Slot {
+            tick: 7,
+            ..Slot::default()
+        };
+        let mut buf = Vec::new();
+        encode(&[a, b], &mut buf);
+        assert_eq!(buf.len(), 4 + 2 * SLOT_BYTES);
+        let mut out = Vec::new();
+        decode(&buf, &mut out).expect("decodes");
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1], b);
+        assert_eq!(out[0].tick, 41);
+        assert_eq!(out[0].task, a.task);
+        assert_eq!(out[0].sent_ns, a.sent_ns);
+        assert_eq!(out[0].frame, 42);
+        assert_eq!(out[0].q[0], -0.5);
+        assert_eq!(out[0].dq[1], f64::MIN_POSITIVE);
+        assert_eq!(out[0].x[0], 1e300);
+        assert!(
+            out[0].tau[6].is_nan(),
+            "a NaN crosses as it is: the engine rejects it"
+        );
+    }
+
+    #[test]
+    fn a_truncated_or_padded_payload_is_refused() {
+        let mut buf = Vec::new();
+        encode(&[Slot::default()], &mut buf);
+        let mut out = Vec::new();
+        assert!(decode(&buf[..buf.len() - 1], &mut out).is_err());
+        let mut longer = buf.clone();
+        longer.push(0);
+        assert!(decode(&longer, &mut out).is_err());
+        assert!(decode(&[1, 0], &mut out).is_err());
+    }
+}

@@ -1,0 +1,504 @@
+//! `armada run --deployment FILE --host NAME`: one host's part of a
+//! deployment.
+//!
+//! The host runs one executor, a thread of this process, holding its
+//! plants, then its leader and agents ([`super::Deployment::placement`]),
+//! and its gateway thread ([`super::gateway`]). Its iceoryx2 nodes live in
+//! an iceoryx2 domain of their own (prefix `iox2_<deployment>_<host>_`,
+//! root `/tmp/iceoryx2/armada-<deployment>-<host>/`), so that hosts
+//! rehearsed on one machine share no shared memory.
+//!
+//! **Ticks.** Every host runs its own 1 kHz clock (CLOCK_MONOTONIC); no
+//! synchronised clocks are assumed. The leader's host gives the start:
+//! each other host, once its executor and gateway are set up, says `ready`
+//! on `armada/<deployment>/ctl/ready/<host>` every 50 ms; when all are
+//! ready the leader's host puts `start <remaining ns>` on
+//! `armada/<deployment>/ctl/start` three times, 20 ms apart, where
+//! `<remaining ns>` is how long from the moment of sending until its tick
+//! 0 (`start_delay_ms` after everyone was ready). A host that receives it
+//! starts its tick 0 that long after receiving it. Tick k of every host
+//! then begins at the same moment up to the one-way latency of the start
+//! message (tens to hundreds of µs) plus the clocks' drift since
+//! (ppm: 1 ms takes 1000 s at 1 ppm), which the previous-tick exchange of
+//! cross-host edges absorbs: an input of tick k−1 is needed at tick k.
+//!
+//! The host writes its records (`records.bin`, the engine's records as a
+//! task process of `run --processes` writes them), `scenario.toml`,
+//! `deployment.toml` and `summary.json` (its executor's deadline counts,
+//! frame latency, rejected inputs, what the gateway carried, the start).
+//! `armada deploy` merges the hosts' directories into one report.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes_until, remove_domain, set_domain};
+use armada_runtime::clock::monotonic_now_abs;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use armada_runtime::telemetry::telemetry;
+use serde_json::{Value, json};
+use zenoh::Wait;
+
+use super::gateway::{Gateway, Plan};
+use super::{Deployment, zconf};
+use crate::realtime::{GroupOutcome, LiveStats, Timing, run_group};
+use crate::record::Record;
+use crate::scenario::Scenario;
+use crate::system::{DofVisitor, System, with_dof};
+use crate::topology::{ExecutorId, Topology};
+
+/// Settings of one host's run.
+#[derive(Debug, Clone)]
+pub struct HostConfig {
+    pub deployment: Deployment,
+    /// The deployment file, copied into the run directory.
+    pub deployment_toml: String,
+    pub host: String,
+    pub out: PathBuf,
+    /// Frames to run; `None`: the scenario's duration.
+    pub ticks: Option<u64>,
+    pub rt: RtMode,
+    pub status: bool,
+}
+
+/// Why a host's run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum HostError {
+    #[error(transparent)]
+    Deploy(#[from] super::DeployError),
+    #[error("host {host}: {reason}")]
+    Host { host: String, reason: String },
+}
+
+/// The records file of a host's run directory.
+pub const RECORDS_FILE: &str = "records.bin";
+
+/// How long a host waits for the others and the start.
+pub const START_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The iceoryx2 domain (prefix, root) of `host` of `deployment`.
+pub fn ipc_domain(deployment: &str, host: &str) -> (String, String) {
+    (
+        format!("iox2_{deployment}_{host}_"),
+        format!("/tmp/iceoryx2/armada-{deployment}-{host}/"),
+    )
+}
+
+/// Runs host `cfg.host` of its deployment; `stop` ends it early.
+/// Returns the host's `summary.json`.
+pub fn run_host(cfg: &HostConfig, stop: &AtomicBool) -> Result<Value, HostError> {
+    let d = &cfg.deployment;
+    d.host(&cfg.host)?;
+    let (s, _) = d.effective_scenario()?;
+    with_dof(&s, HostRun { cfg, stop })
+}
+
+struct HostRun<'a> {
+    cfg: &'a HostConfig,
+    stop: &'a AtomicBool,
+}
+
+impl DofVisitor for HostRun<'_> {
+    type Output = Result<Value, HostError>;
+
+    fn visit<const N: usize>(self, s: &Scenario) -> Result<Value, HostError> {
+        run::<N>(self.cfg, s, self.stop)
+    }
+}
+
+fn run<const N: usize>(
+    cfg: &HostConfig,
+    s: &Scenario,
+    stop: &AtomicBool,
+) -> Result<Value, HostError> {
+    let d = &cfg.deployment;
+    let host = d.host(&cfg.host)?.clone();
+    let fail = |reason: String| HostError::Host {
+        host: host.name.clone(),
+        reason,
+    };
+    let (prefix, root) = ipc_domain(&d.name, &host.name);
+    set_domain(&prefix, &root).map_err(|e| fail(e.to_string()))?;
+    let _ = cleanup_dead_nodes_until(stop);
+    fs::create_dir_all(&cfg.out).map_err(|e| fail(format!("{}: {e}", cfg.out.display())))?;
+    let (_, scenario_text) = d.effective_scenario()?;
+    let write = |name: &str, text: &str| {
+        let p = cfg.out.join(name);
+        fs::write(&p, text).map_err(|e| fail(format!("{}: {e}", p.display())))
+    };
+    write("scenario.toml", &scenario_text)?;
+    write("deployment.toml", &cfg.deployment_toml)?;
+    let placement = d.placement();
+    placement.validate(s).map_err(|e| fail(e.to_string()))?;
+    let topo = Topology::new(s, &placement).map_err(|e| fail(e.to_string()))?;
+    let me = ExecutorId(d.host_index(&host.name)?);
+    let system = System::<N>::new(s).map_err(|e| fail(e.to_string()))?;
+    let run_id = format!("{}-{}", d.name, host.name);
+    let ticks = cfg.ticks.unwrap_or_else(|| s.ticks());
+    let period = Duration::from_secs_f64(s.period);
+
+    // Zenoh: peer mode, no scouting, no gossip, the file's endpoints only.
+    let zc = zconf::build(&zconf::Endpoints {
+        listen: host.listen.clone(),
+        connect: host.connect.clone(),
+    })
+    .map_err(|e| fail(e.to_string()))?;
+    let session = zenoh::open(zc)
+        .wait()
+        .map_err(|e| fail(format!("zenoh session: {e}")))?;
+    let plan = Plan::for_executor(&topo, me, &d.name, &run_id);
+    let gateway = Gateway::start(session.clone(), topo.clone(), plan.clone()).map_err(fail)?;
+
+    let locked = lock_memory(cfg.rt).map_err(|e| fail(format!("real-time setup: {e}")))?;
+    let rec_path = cfg.out.join(RECORDS_FILE);
+    let file = File::create(&rec_path).map_err(|e| fail(format!("{}: {e}", rec_path.display())))?;
+    let (tx, rx) = telemetry::<Record>(crate::realtime::record_queue_capacity(s.agent_count()));
+    let writer = std::thread::Builder::new()
+        .name("armada-writer".into())
+        .spawn(move || -> std::io::Result<()> {
+            let mut w = BufWriter::with_capacity(1 << 20, file);
+            let mut flushed = Instant::now();
+            while let Some(r) = rx.recv() {
+                w.write_all(&r.encode())?;
+                if rx.is_empty() && flushed.elapsed() >= Duration::from_millis(50) {
+                    w.flush()?;
+                    flushed = Instant::now();
+                }
+            }
+            w.flush()
+        })
+        .map_err(|e| fail(format!("writer thread: {e}")))?;
+
+    let stop_at = AtomicU64::new(u64::MAX);
+    let live = LiveStats::default();
+    let timing = Timing {
+        period,
+        deadline: period.mul_f64(0.7),
+        spin_margin: Duration::from_micros(150),
+        inject: None,
+    };
+    let spec = placement.executors[me.0].clone();
+    let (setup_tx, setup_rx) = mpsc::channel::<Result<String, String>>();
+    let (t0_tx, t0_rx) = mpsc::channel::<Option<u64>>();
+    let done = AtomicBool::new(false);
+    let mut start_note = json!(null);
+    let (outcome, t0_abs) = std::thread::scope(|scope| {
+        let (system, topo, tx, run_id, live, stop_at, done) =
+            (&system, &topo, &tx, &run_id, &live, &stop_at, &done);
+        let rt = cfg.rt;
+        let exec = std::thread::Builder::new()
+            .name(format!("armada-{}", spec.name))
+            .spawn_scoped(scope, move || {
+                let bus = match IpcBus::new(run_id) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        let _ = setup_tx.send(Err(e.to_string()));
+                        done.store(true, Ordering::SeqCst);
+                        return Err(e.to_string());
+                    }
+                };
+                let mut ready = |r: Result<(), String>| -> Option<u64> {
+                    let r = r.and_then(|()| {
+                        apply_to_current_thread(
+                            rt,
+                            &RtRequest {
+                                priority: spec.priority,
+                                cpu: spec.cpu,
+                            },
+                        )
+                        .map(|g| g.to_string())
+                        .map_err(|e| format!("real-time setup: {e}"))
+                    });
+                    let ok = r.is_ok();
+                    let _ = setup_tx.send(r);
+                    if !ok {
+                        return None;
+                    }
+                    t0_rx.recv().ok().flatten()
+                };
+                let r = run_group(
+                    system, topo, me, &bus, timing, None, ticks, stop_at, tx, &mut ready, live,
+                    None,
+                )
+                .map_err(|e| e.to_string());
+                done.store(true, Ordering::SeqCst);
+                r
+            });
+        let exec = match exec {
+            Ok(h) => h,
+            Err(e) => return (Err(format!("executor thread: {e}")), 0),
+        };
+        let granted = match setup_rx.recv_timeout(START_TIMEOUT) {
+            Ok(Ok(g)) => g,
+            Ok(Err(e)) => {
+                let _ = t0_tx.send(None);
+                return (exec.join().unwrap_or(Err(e.clone())).and(Err(e)), 0);
+            }
+            Err(_) => {
+                let _ = t0_tx.send(None);
+                let _ = exec.join();
+                return (
+                    Err("executor did not finish its set-up within 60 s".into()),
+                    0,
+                );
+            }
+        };
+        let t0 = if host.leader {
+            lead_start(&session, d, &host.name, stop)
+        } else {
+            follow_start(&session, d, &host.name, stop)
+        };
+        let t0 = match t0 {
+            Ok((t0, note)) => {
+                start_note = note;
+                start_note["rt"] = json!(granted);
+                let _ = t0_tx.send(Some(t0));
+                t0
+            }
+            Err(e) => {
+                let _ = t0_tx.send(None);
+                let _ = exec.join();
+                return (Err(e), 0);
+            }
+        };
+        supervise(cfg, s, t0, ticks, stop, stop_at, done, live);
+        let r = exec
+            .join()
+            .unwrap_or_else(|_| Err("executor thread panicked".into()));
+        (r, t0)
+    });
+    drop(tx);
+    let carried = gateway.stop();
+    let written = writer.join();
+    drop(session);
+    // Every node of this host's domain is gone (the executor's with its
+    // thread, the gateway's with its): nothing of it stays in shared memory.
+    let _ = cleanup_dead_nodes_until(&AtomicBool::new(false));
+    remove_domain(&prefix, &root);
+    let outcome: Result<GroupOutcome, String> = outcome;
+    let mut summary = json!({
+        "deployment": d.name,
+        "host": host.name,
+        "tasks": placement.executors[me.0].tasks.iter().map(|t| t.name()).collect::<Vec<_>>(),
+        "t0_abs_ns": t0_abs,
+        "start": start_note,
+        "memory_locked": locked.to_string(),
+        "iceoryx2_domain": { "prefix": prefix, "root": root },
+        "zenoh": {
+            "mode": "peer", "multicast_scouting": false, "gossip": false,
+            "listen": host.listen, "connect": host.connect,
+        },
+    });
+    match &carried {
+        Ok(stats) => summary["gateway"] = Value::Array(stats.iter().map(|s| s.to_json()).collect()),
+        Err(e) => summary["gateway_error"] = json!(e),
+    }
+    let failed = match (&outcome, &written) {
+        (Err(e), _) => Some(e.clone()),
+        (_, Ok(Err(e))) => Some(format!("records: {e}")),
+        (_, Err(_)) => Some("writer thread panicked".into()),
+        _ => None,
+    };
+    if let Ok(o) = &outcome {
+        summary["executor"] = outcome_json(o);
+    }
+    if let Some(f) = &failed {
+        summary["failed"] = json!(f);
+    }
+    let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    write("summary.json", &text)?;
+    match failed {
+        Some(f) => Err(fail(f)),
+        None => Ok(summary),
+    }
+}
+
+/// An executor's outcome as JSON.
+fn outcome_json(o: &GroupOutcome) -> Value {
+    let h = &o.frame;
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    let rejected: serde_json::Map<String, Value> = o
+        .violations
+        .iter()
+        .map(|(stream, c)| {
+            (
+                stream.clone(),
+                json!({
+                    "wrong_sender": c.wrong_sender, "stale_tick": c.stale_tick,
+                    "repeated_tick": c.repeated_tick, "non_finite": c.non_finite,
+                    "wrong_dof": c.wrong_dof, "other": c.other, "missing": c.missing,
+                }),
+            )
+        })
+        .collect();
+    json!({
+        "name": o.name,
+        "ticks": o.summary.ticks,
+        "missed": o.summary.missed,
+        "preempted": o.summary.preempted,
+        "overruns": o.summary.overruns,
+        "late_frames": o.summary.late_frames,
+        "held_inputs": o.held_inputs,
+        "frame_latency_us": if h.is_empty() { Value::Null } else { json!({
+            "p50": us(0.5), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3,
+        })},
+        "rejected_inputs": rejected,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    cfg: &HostConfig,
+    s: &Scenario,
+    t0: u64,
+    ticks: u64,
+    stop: &AtomicBool,
+    stop_at: &AtomicU64,
+    done: &AtomicBool,
+    live: &LiveStats,
+) {
+    let period = Duration::from_secs_f64(s.period);
+    let mut last = Instant::now();
+    let mut asked = false;
+    while !done.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(10));
+        let now_tick = crate::realtime::current_tick(t0, period);
+        if stop.load(Ordering::SeqCst) && !asked {
+            asked = true;
+            let at = now_tick.saturating_add(crate::realtime::STOP_LEAD);
+            stop_at.fetch_min(at, Ordering::SeqCst);
+        }
+        if cfg.status && last.elapsed() >= Duration::from_secs(1) && now_tick < ticks {
+            last = Instant::now();
+            crate::realtime::link::tell(format_args!(
+                "[armada {}] tick {now_tick} ({:.1} s): {}",
+                cfg.host,
+                now_tick as f64 * s.period,
+                LiveStats::describe(
+                    live.missed.load(Ordering::Relaxed),
+                    live.preempted.load(Ordering::Relaxed),
+                    live.overruns.load(Ordering::Relaxed),
+                    live.worst_frame_ns.load(Ordering::Relaxed),
+                )
+            ));
+        }
+    }
+}
+
+fn ctl_key(d: &Deployment, what: &str) -> String {
+    format!("armada/{}/ctl/{what}", d.name)
+}
+
+/// The leader's host: waits until every other host said `ready`, then
+/// gives the start. Returns its t0 and a note for `summary.json`.
+fn lead_start(
+    session: &zenoh::Session,
+    d: &Deployment,
+    me: &str,
+    stop: &AtomicBool,
+) -> Result<(u64, Value), String> {
+    let key = ctl_key(d, "ready/*");
+    let sub = session
+        .declare_subscriber(&key)
+        .wait()
+        .map_err(|e| format!("zenoh subscriber {key}: {e}"))?;
+    let mut waiting: Vec<&str> = d.host_names().into_iter().filter(|h| *h != me).collect();
+    let limit = Instant::now() + START_TIMEOUT;
+    while !waiting.is_empty() {
+        if stop.load(Ordering::SeqCst) {
+            return Err("stopped by a signal during start-up".into());
+        }
+        if Instant::now() >= limit {
+            return Err(format!(
+                "hosts {waiting:?} did not say ready within {} s (are their gateways linked to this one?)",
+                START_TIMEOUT.as_secs()
+            ));
+        }
+        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(20)) {
+            let k = sample.key_expr().as_str().to_owned();
+            if let Some(h) = k.rsplit('/').next() {
+                waiting.retain(|w| *w != h);
+            }
+        }
+    }
+    let t0 = monotonic_now_abs() + d.start_delay_ms * 1_000_000;
+    let key = ctl_key(d, "start");
+    let publisher = session
+        .declare_publisher(&key)
+        .express(true)
+        .wait()
+        .map_err(|e| format!("zenoh publisher {key}: {e}"))?;
+    for i in 0..3 {
+        let remaining = t0.saturating_sub(monotonic_now_abs());
+        publisher
+            .put(format!("start {remaining}"))
+            .wait()
+            .map_err(|e| format!("zenoh put {key}: {e}"))?;
+        if i < 2 {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    Ok((
+        t0,
+        json!({ "role": "gives the start", "start_delay_ms": d.start_delay_ms }),
+    ))
+}
+
+/// Any other host: says `ready` until the start comes; t0 is the start's
+/// remaining time after its arrival, on this host's clock.
+fn follow_start(
+    session: &zenoh::Session,
+    d: &Deployment,
+    me: &str,
+    stop: &AtomicBool,
+) -> Result<(u64, Value), String> {
+    let key = ctl_key(d, "start");
+    let sub = session
+        .declare_subscriber(&key)
+        .wait()
+        .map_err(|e| format!("zenoh subscriber {key}: {e}"))?;
+    let rkey = ctl_key(d, &format!("ready/{me}"));
+    let publisher = session
+        .declare_publisher(&rkey)
+        .wait()
+        .map_err(|e| format!("zenoh publisher {rkey}: {e}"))?;
+    let limit = Instant::now() + START_TIMEOUT;
+    let mut said = Instant::now() - Duration::from_secs(1);
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            return Err("stopped by a signal during start-up".into());
+        }
+        if Instant::now() >= limit {
+            return Err(format!(
+                "no start from the leader's host {:?} within {} s (is its gateway linked to this one?)",
+                d.leader_host().name,
+                START_TIMEOUT.as_secs()
+            ));
+        }
+        if said.elapsed() >= Duration::from_millis(50) {
+            said = Instant::now();
+            let _ = publisher.put("ready").wait();
+        }
+        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(10)) {
+            let now = monotonic_now_abs();
+            let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
+            let remaining = text
+                .strip_prefix("start ")
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .ok_or_else(|| format!("{key}: cannot read {text:?}"))?;
+            return Ok((
+                now + remaining,
+                json!({ "role": "follows the start", "from": d.leader_host().name,
+                        "remaining_ns_at_arrival": remaining }),
+            ));
+        }
+    }
+}
+
+/// The run directory of host `name` in a merged report directory.
+pub fn host_dir(report: &Path, name: &str) -> PathBuf {
+    report.join("hosts").join(name)
+}

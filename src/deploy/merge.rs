@@ -1,0 +1,422 @@
+//! `armada deploy FILE`: every host's part of a deployment on this
+//! machine, supervised, and their run directories merged into one report.
+//!
+//! Each host runs as `armada run --deployment FILE --host NAME --out
+//! OUT/hosts/NAME`, inside `ip netns exec <netns>` when the file names a
+//! namespace for it. The supervisor looks at them every 10 ms. A host that
+//! ends unsuccessfully while others still run is reported by name; the
+//! others get SIGTERM (they stop within five ticks and write their files)
+//! and SIGKILL 3 s later if they have not ended. The whole deployment is
+//! bounded: the run's length plus the start time-out plus 30 s.
+//!
+//! The report directory then holds, besides `hosts/<name>/` (each host's
+//! own files plus its columns of the trajectory, `trajectory.csv`):
+//! - `trajectory.csv`, `dataflow.bin` and `scenario.toml` of the whole
+//!   team, from every host's records: what `armada replay` reads;
+//! - `summary.json`: the team's settle times and masses, `safety`, and a
+//!   `deployment` section: each host's summary, the cross-host edges, the
+//!   staleness of every edge (age in ticks of the input used, as `armada
+//!   hil` records it) and graph health (ticks in which every agent is
+//!   reachable from the leader over edges no older than the staleness
+//!   budget, and each loss and recovery);
+//! - `staleness.csv`: `edge,age_ticks,count`.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+use super::host::{HostError, RECORDS_FILE, START_TIMEOUT, host_dir};
+use super::{DeployError, Deployment};
+use crate::output;
+use crate::record::{AGE_NEVER, RECORD_BYTES, Record, Recorder, Role};
+use crate::summary::Summary;
+
+/// Settings of `armada deploy`.
+#[derive(Debug, Clone)]
+pub struct DeployConfig {
+    pub deployment: Deployment,
+    pub file: PathBuf,
+    pub out: PathBuf,
+    /// Run length in seconds (default: the scenario's).
+    pub duration: Option<f64>,
+    /// `--rt` of every host.
+    pub rt: String,
+    /// The `armada` binary (default: this executable).
+    pub exe: Option<PathBuf>,
+}
+
+/// Why a deployment failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DeployRunError {
+    #[error(transparent)]
+    Deploy(#[from] DeployError),
+    #[error(transparent)]
+    Host(#[from] HostError),
+    #[error("host {host:?} {how}; the other hosts were stopped")]
+    HostDied { host: String, how: String },
+    #[error("{0}")]
+    Other(String),
+}
+
+fn describe(st: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt as _;
+    match (st.signal(), st.code()) {
+        (Some(sig), _) => format!("died (signal {sig})"),
+        (None, Some(c)) => format!("exited with code {c}"),
+        (None, None) => st.to_string(),
+    }
+}
+
+fn terminate(children: &mut [(String, Child)]) {
+    for (_, c) in children.iter_mut() {
+        if matches!(c.try_wait(), Ok(None)) {
+            // SAFETY: kill(2) on a child's pid that has not been reaped.
+            unsafe {
+                libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+    let until = Instant::now() + Duration::from_secs(3);
+    for (_, c) in children.iter_mut() {
+        while Instant::now() < until && matches!(c.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if matches!(c.try_wait(), Ok(None)) {
+            let _ = c.kill();
+        }
+        let _ = c.wait();
+    }
+}
+
+/// Runs every host of `cfg.deployment` on this machine and merges their
+/// run directories into `cfg.out`; `stop` stops them all.
+pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRunError> {
+    let d = &cfg.deployment;
+    output::create_dir(&cfg.out).map_err(|e| DeployRunError::Other(e.to_string()))?;
+    let exe = match &cfg.exe {
+        Some(p) => p.clone(),
+        None => std::env::current_exe().map_err(|e| DeployRunError::Other(e.to_string()))?,
+    };
+    let file = fs::canonicalize(&cfg.file)
+        .map_err(|e| DeployRunError::Other(format!("{}: {e}", cfg.file.display())))?;
+    let mut children: Vec<(String, Child)> = Vec::new();
+    for h in &d.hosts {
+        let dir = host_dir(&cfg.out, &h.name);
+        let _ = fs::remove_dir_all(&dir);
+        let mut cmd = match &h.netns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(&exe);
+                c
+            }
+            None => Command::new(&exe),
+        };
+        cmd.arg("run")
+            .arg("--deployment")
+            .arg(&file)
+            .arg("--host")
+            .arg(&h.name)
+            .arg("--out")
+            .arg(&dir)
+            .arg("--rt")
+            .arg(&cfg.rt);
+        if let Some(s) = cfg.duration {
+            cmd.arg("--duration").arg(s.to_string());
+        }
+        match cmd.spawn() {
+            Ok(c) => children.push((h.name.clone(), c)),
+            Err(e) => {
+                terminate(&mut children);
+                return Err(DeployRunError::Other(format!(
+                    "cannot start host {:?}: {e}",
+                    h.name
+                )));
+            }
+        }
+    }
+    let secs = cfg.duration.unwrap_or(d.scenario.duration);
+    let limit =
+        Instant::now() + Duration::from_secs_f64(secs) + START_TIMEOUT + Duration::from_secs(30);
+    let mut died: Option<DeployRunError> = None;
+    loop {
+        std::thread::sleep(Duration::from_millis(10));
+        let mut running = 0;
+        for (name, c) in children.iter_mut() {
+            match c.try_wait() {
+                Ok(Some(st)) if !st.success() => {
+                    died.get_or_insert_with(|| DeployRunError::HostDied {
+                        host: name.clone(),
+                        how: describe(st),
+                    });
+                }
+                Ok(Some(_)) => {}
+                _ => running += 1,
+            }
+        }
+        if running == 0 {
+            break;
+        }
+        if died.is_some() || stop.load(Ordering::SeqCst) {
+            terminate(&mut children);
+            break;
+        }
+        if Instant::now() >= limit {
+            terminate(&mut children);
+            died = Some(DeployRunError::Other(format!(
+                "the deployment did not end within {:.0} s; every host was stopped",
+                (limit - Instant::now()).as_secs_f64()
+            )));
+            break;
+        }
+    }
+    let summary = merge(d, &cfg.out, died.as_ref().map(ToString::to_string))?;
+    match died {
+        Some(e) => Err(e),
+        None => Ok(summary),
+    }
+}
+
+/// The sources of agent `to`'s inputs in a flow record's order: the leader
+/// (0) if pinned, then its in-neighbours.
+fn input_sources(d: &Deployment, to: u32) -> Vec<u32> {
+    let i = to as usize - 1;
+    let mut v = Vec::new();
+    if d.scenario.graph.pinning(i) > 0.0 {
+        v.push(0);
+    }
+    v.extend(
+        d.scenario
+            .graph
+            .in_neighbours(i)
+            .iter()
+            .map(|&(j, _)| j as u32 + 1),
+    );
+    v
+}
+
+fn read_records(path: &Path) -> Vec<Record> {
+    let Ok(f) = File::open(path) else {
+        return Vec::new();
+    };
+    let mut r = BufReader::new(f);
+    let mut buf = [0u8; RECORD_BYTES];
+    let mut out = Vec::new();
+    while r.read_exact(&mut buf).is_ok() {
+        if let Some(rec) = Record::decode(&buf) {
+            out.push(rec);
+        }
+    }
+    out
+}
+
+/// Merges the hosts' run directories under `out/hosts/` into `out`.
+pub fn merge(
+    d: &Deployment,
+    out: &Path,
+    failed: Option<String>,
+) -> Result<Summary, DeployRunError> {
+    let (s, text) = d.effective_scenario()?;
+    let other = |e: &dyn std::fmt::Display| DeployRunError::Other(e.to_string());
+    fs::write(out.join("scenario.toml"), &text).map_err(|e| other(&e))?;
+    let mut recorder = Recorder::new(
+        &s,
+        Some(output::trajectory_writer(out).map_err(|e| other(&e))?),
+    )
+    .and_then(|r| {
+        output::dataflow_writer(out)
+            .map_err(std::io::Error::other)
+            .and_then(|w| r.with_dataflow(w))
+    })
+    .map_err(|e| other(&e))?;
+    let agents = s.agent_count() as u32;
+    let sources: Vec<Vec<u32>> = (1..=agents).map(|i| input_sources(d, i)).collect();
+    let budget = d.staleness_budget_ticks;
+    let mut staleness: BTreeMap<(u32, u32), BTreeMap<String, u64>> = BTreeMap::new();
+    let mut over_budget: BTreeMap<(u32, u32), u64> = BTreeMap::new();
+    // Per tick, the edges whose input was within the budget.
+    let mut fresh: BTreeMap<u64, Vec<(u32, u32)>> = BTreeMap::new();
+    let mut hosts = Vec::new();
+    for h in &d.hosts {
+        let dir = host_dir(out, &h.name);
+        let records = read_records(&dir.join(RECORDS_FILE));
+        let host_summary: Value = fs::read_to_string(dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(Value::Null);
+        hosts.push(json!({ "name": h.name, "records": records.len(), "summary": host_summary }));
+        for r in records {
+            if let Record::Flow {
+                tick,
+                task,
+                computed,
+                offset,
+                n,
+                ages,
+            } = r
+                && task.role == Role::Agent
+                && computed
+                && let Some(src) = sources.get(task.id as usize - 1)
+            {
+                for (j, &age) in ages.iter().enumerate().take(n as usize) {
+                    let Some(&from) = src.get(offset as usize + j) else {
+                        continue;
+                    };
+                    let key = if age == AGE_NEVER {
+                        "never".to_owned()
+                    } else {
+                        age.to_string()
+                    };
+                    let edge = (from, task.id);
+                    *staleness.entry(edge).or_default().entry(key).or_default() += 1;
+                    if age != AGE_NEVER && u64::from(age) <= budget {
+                        fresh.entry(tick).or_default().push(edge);
+                    } else {
+                        *over_budget.entry(edge).or_default() += 1;
+                    }
+                }
+            }
+            recorder.push(r).map_err(|e| other(&e))?;
+        }
+    }
+    let rows = recorder.rows();
+    let mut summary = recorder.finish(&s).map_err(|e| other(&e))?;
+    for h in &d.hosts {
+        write_host_columns(out, &host_dir(out, &h.name), h).map_err(|e| other(&e))?;
+    }
+    // Graph health per tick, over the rows written.
+    let mut healthy = 0u64;
+    let mut min_reachable = agents;
+    let mut events = Vec::new();
+    let mut unhealthy_since: Option<u64> = None;
+    for k in 0..rows {
+        let f = fresh.get(&k).map(Vec::as_slice).unwrap_or(&[]);
+        let mut reached = vec![false; agents as usize + 1];
+        reached[0] = true;
+        for _ in 0..=agents {
+            for &(from, to) in f {
+                if reached[from as usize] {
+                    reached[to as usize] = true;
+                }
+            }
+        }
+        let n = reached.iter().skip(1).filter(|r| **r).count() as u32;
+        min_reachable = min_reachable.min(n);
+        if n == agents {
+            healthy += 1;
+            if let Some(since) = unhealthy_since.take() {
+                events.push(
+                    json!({ "tick": k, "event": "graph recovered", "unhealthy_since_tick": since }),
+                );
+            }
+        } else if unhealthy_since.is_none() {
+            unhealthy_since = Some(k);
+            events.push(json!({ "tick": k, "event": "graph unhealthy", "reachable": n }));
+        }
+    }
+    let cross: Vec<(u32, u32)> = d.cross_edges.iter().map(|e| (e.from, e.to)).collect();
+    let mut csv = String::from("edge,age_ticks,count\n");
+    for ((f, t), h) in &staleness {
+        let mut ages: Vec<(u64, u64)> = h
+            .iter()
+            .filter_map(|(a, c)| a.parse::<u64>().ok().map(|a| (a, *c)))
+            .collect();
+        ages.sort_unstable();
+        for (a, c) in ages {
+            csv.push_str(&format!("{f}->{t},{a},{c}\n"));
+        }
+    }
+    fs::write(out.join("staleness.csv"), csv).map_err(|e| other(&e))?;
+    let edges: BTreeMap<String, Value> = staleness
+        .iter()
+        .map(|(&(f, t), h)| {
+            (
+                format!("{f}->{t}"),
+                json!({
+                    "cross_host": cross.contains(&(f, t)),
+                    "ages": h,
+                    "over_budget_ticks": over_budget.get(&(f, t)).copied().unwrap_or(0),
+                }),
+            )
+        })
+        .collect();
+    summary.deployment = Some(json!({
+        "name": d.name,
+        "hosts": hosts,
+        "cross_host_edges": d.cross_edges.iter().map(|e| json!({
+            "edge": format!("{}->{}", e.from, e.to), "from_host": e.from_host, "to_host": e.to_host,
+        })).collect::<Vec<_>>(),
+        "staleness_budget_ticks": budget,
+        "staleness_ticks": edges,
+        "graph_health": {
+            "ticks": rows,
+            "all_reachable_ticks": healthy,
+            "min_reachable": min_reachable,
+            "events": events,
+        },
+    }));
+    summary.failed = failed;
+    output::write_summary(out, &summary).map_err(|e| other(&e))?;
+    Ok(summary)
+}
+
+/// The arm or agent a `trajectory.csv` column belongs to (`q1_2` → 1,
+/// `held2` → 2); `None` for `t`.
+fn column_owner(name: &str) -> Option<u32> {
+    let rest = name.trim_start_matches(|c: char| c.is_ascii_alphabetic());
+    let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+    digits.parse().ok()
+}
+
+/// Writes `dir/trajectory.csv`: the columns of the merged trajectory that
+/// belong to host `h` (its arms and agents).
+fn write_host_columns(out: &Path, dir: &Path, h: &super::Host) -> std::io::Result<()> {
+    let text = fs::read_to_string(out.join("trajectory.csv"))?;
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return Ok(());
+    };
+    let keep: Vec<bool> = header
+        .split(',')
+        .map(|c| match column_owner(c) {
+            None => true,
+            Some(0) => h.leader,
+            Some(i) => h.agents.contains(&i),
+        })
+        .collect();
+    let pick = |line: &str| -> String {
+        line.split(',')
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|(c, _)| c)
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut o = pick(header);
+    o.push('\n');
+    for l in lines {
+        o.push_str(&pick(l));
+        o.push('\n');
+    }
+    fs::write(dir.join("trajectory.csv"), o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectory_columns_are_told_apart_by_arm_and_agent() {
+        assert_eq!(column_owner("t"), None);
+        assert_eq!(column_owner("q0_1"), Some(0));
+        assert_eq!(column_owner("tau12_3"), Some(12));
+        assert_eq!(column_owner("tauc2_1"), Some(2));
+        assert_eq!(column_owner("eA1_2"), Some(1));
+        assert_eq!(column_owner("held3"), Some(3));
+    }
+}

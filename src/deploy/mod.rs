@@ -1,0 +1,721 @@
+//! Deployments: a team split over several hosts.
+//!
+//! A deployment file (TOML) names the hosts, which controllers each runs
+//! (the leader, agents; every controller's plant runs on its host), the
+//! Zenoh endpoints each host's gateway listens on and connects to, and
+//! optionally the network namespace a host runs in for a rehearsal on one
+//! machine (`armada deploy`):
+//!
+//! ```toml
+//! name = "paper-split"
+//! scenario = "paper-previous-tick.toml"   # relative to this file
+//! staleness_budget_ticks = 10             # default: safety.stale_input_ticks
+//!
+//! [[hosts]]
+//! name = "a"
+//! agents = [1]
+//! netns = "armada-a"
+//! listen = ["tcp/10.77.0.1:7447"]
+//!
+//! [[hosts]]
+//! name = "b"
+//! leader = true
+//! agents = [2]
+//! netns = "armada-b"
+//! connect = ["tcp/10.77.0.1:7447"]
+//! ```
+//!
+//! [`Deployment::from_toml`] refuses, naming the field and host, anything
+//! that cannot run: an unknown or twice-placed agent, an agent or the
+//! leader on no host, two hosts of one name, a host with nothing to run, a
+//! malformed endpoint, two hosts that share an edge without one connecting
+//! to the other's listen endpoint, and an edge that crosses hosts under
+//! same-tick exchange.
+//!
+//! Each host runs one executor (its plants, then its leader and agents in
+//! the graph's order) as a thread of `armada run --deployment FILE --host
+//! NAME`; see [`host`] and [`gateway`].
+
+pub mod gateway;
+pub mod host;
+pub mod merge;
+pub mod netbench;
+pub mod zconf;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use armada_agents::ExchangePolicy;
+use serde::Deserialize;
+
+use crate::realtime::placement::{ExecutorSpec, Placement, TOP_PRIORITY, TaskRef};
+use crate::scenario::{Scenario, ScenarioError};
+
+/// A deployment file that cannot run, naming the field and host.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DeployError {
+    #[error("deployment file is not valid TOML for Armada: {0}")]
+    Parse(String),
+    #[error("deployment field `{field}`: {reason}")]
+    Field { field: String, reason: String },
+    #[error("deployment scenario {path}: {source}")]
+    Scenario {
+        path: String,
+        #[source]
+        source: ScenarioError,
+    },
+    #[error("deployment: no host named {0:?} (the file names {1})")]
+    NoSuchHost(String, String),
+    #[error("{0}")]
+    Io(String),
+}
+
+fn field(f: impl Into<String>, reason: impl Into<String>) -> DeployError {
+    DeployError::Field {
+        field: f.into(),
+        reason: reason.into(),
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDeployment {
+    name: Option<String>,
+    scenario: Option<String>,
+    staleness_budget_ticks: Option<u64>,
+    start_delay_ms: Option<u64>,
+    #[serde(default)]
+    hosts: Vec<RawHost>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHost {
+    name: Option<String>,
+    #[serde(default)]
+    leader: bool,
+    #[serde(default)]
+    agents: Vec<i64>,
+    #[serde(default)]
+    listen: Vec<String>,
+    #[serde(default)]
+    connect: Vec<String>,
+    netns: Option<String>,
+    cpu: Option<usize>,
+}
+
+/// One host of a deployment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Host {
+    pub name: String,
+    pub leader: bool,
+    /// Agent numbers (1-based), as written.
+    pub agents: Vec<u32>,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    /// Network namespace `armada deploy` runs this host in.
+    pub netns: Option<String>,
+    /// CPU of the host's executor (none: not pinned).
+    pub cpu: Option<usize>,
+}
+
+impl Host {
+    /// Whether the host runs controller `t` (or its plant).
+    pub fn runs(&self, t: TaskRef) -> bool {
+        match t {
+            TaskRef::Leader | TaskRef::Plant(0) => self.leader,
+            TaskRef::Agent(i) | TaskRef::Plant(i) => self.agents.contains(&i),
+        }
+    }
+}
+
+/// A neighbour edge whose ends are on two hosts.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct CrossEdge {
+    /// Producer: 0 for the leader, i for agent i.
+    pub from: u32,
+    /// Consumer agent.
+    pub to: u32,
+    pub from_host: String,
+    pub to_host: String,
+}
+
+/// A validated deployment.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub name: String,
+    /// The scenario file, as resolved.
+    pub scenario_path: PathBuf,
+    pub scenario_toml: String,
+    pub scenario: Scenario,
+    pub hosts: Vec<Host>,
+    /// Ticks a cross-host input may be older than asked for before the
+    /// receiving agent freezes adaptation and the graph counts as unhealthy.
+    pub staleness_budget_ticks: u64,
+    /// The leader's host starts tick 0 this long after every host is ready.
+    pub start_delay_ms: u64,
+    pub cross_edges: Vec<CrossEdge>,
+}
+
+/// Default of `start_delay_ms`.
+pub const DEFAULT_START_DELAY_MS: u64 = 300;
+
+/// Parses `tcp/<ip>:<port>`.
+pub fn parse_endpoint(s: &str) -> Result<SocketAddr, String> {
+    let Some(addr) = s.strip_prefix("tcp/") else {
+        return Err(format!(
+            "{s:?} is not tcp/<ip>:<port> (only TCP endpoints are supported)"
+        ));
+    };
+    addr.parse::<SocketAddr>().map_err(|_| {
+        format!("{s:?} is not tcp/<ip>:<port>: {addr:?} is not an IP address and port")
+    })
+}
+
+fn valid_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 32
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+impl Deployment {
+    /// Reads and validates a deployment file; its scenario path is relative
+    /// to the file.
+    pub fn load(path: &Path) -> Result<Self, DeployError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| DeployError::Io(format!("deployment file {}: {e}", path.display())))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::from_toml(&text, base)
+    }
+
+    /// Validates deployment `text`; `base` resolves the scenario path.
+    pub fn from_toml(text: &str, base: &Path) -> Result<Self, DeployError> {
+        let raw: RawDeployment =
+            toml::from_str(text).map_err(|e| DeployError::Parse(e.to_string()))?;
+        let name = raw
+            .name
+            .ok_or_else(|| field("name", "missing (it names the deployment's Zenoh keys)"))?;
+        if !valid_name(&name) {
+            return Err(field(
+                "name",
+                format!("{name:?}: use 1-32 letters, digits, '-' or '_'"),
+            ));
+        }
+        let rel = raw
+            .scenario
+            .ok_or_else(|| field("scenario", "missing (path of the scenario file)"))?;
+        let scenario_path = base.join(&rel);
+        let scenario_toml = std::fs::read_to_string(&scenario_path).map_err(|e| {
+            field(
+                "scenario",
+                format!("cannot read {}: {e}", scenario_path.display()),
+            )
+        })?;
+        let scenario =
+            Scenario::from_toml(&scenario_toml).map_err(|source| DeployError::Scenario {
+                path: scenario_path.display().to_string(),
+                source,
+            })?;
+        Self::validate(
+            name,
+            scenario_path,
+            scenario_toml,
+            scenario,
+            raw.hosts,
+            raw.staleness_budget_ticks,
+            raw.start_delay_ms,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn validate(
+        name: String,
+        scenario_path: PathBuf,
+        scenario_toml: String,
+        scenario: Scenario,
+        raw_hosts: Vec<RawHost>,
+        budget: Option<u64>,
+        start_delay_ms: Option<u64>,
+    ) -> Result<Self, DeployError> {
+        let n = scenario.agent_count() as u32;
+        if raw_hosts.is_empty() {
+            return Err(field("hosts", "no [[hosts]] table"));
+        }
+        let mut hosts = Vec::new();
+        let mut names = BTreeSet::new();
+        let mut agent_host: BTreeMap<u32, String> = BTreeMap::new();
+        let mut leader_host: Option<String> = None;
+        for (idx, h) in raw_hosts.into_iter().enumerate() {
+            let hname = h
+                .name
+                .ok_or_else(|| field(format!("hosts[{idx}].name"), "missing"))?;
+            if !valid_name(&hname) {
+                return Err(field(
+                    format!("hosts[{idx}].name"),
+                    format!("{hname:?}: use 1-32 letters, digits, '-' or '_'"),
+                ));
+            }
+            let at = |f: &str| format!("hosts.{hname}.{f}");
+            if !names.insert(hname.clone()) {
+                return Err(field(at("name"), "two hosts have this name"));
+            }
+            let mut agents = Vec::new();
+            for &a in &h.agents {
+                let id = u32::try_from(a)
+                    .ok()
+                    .filter(|i| (1..=n).contains(i))
+                    .ok_or_else(|| {
+                        field(
+                            at("agents"),
+                            format!("unknown agent {a}: the scenario has agents 1..={n}"),
+                        )
+                    })?;
+                if let Some(other) = agent_host.insert(id, hname.clone()) {
+                    return Err(field(
+                        at("agents"),
+                        if other == hname {
+                            format!("agent {id} is listed twice")
+                        } else {
+                            format!("agent {id} is already on host {other:?}")
+                        },
+                    ));
+                }
+                agents.push(id);
+            }
+            if h.leader {
+                if let Some(other) = &leader_host {
+                    return Err(field(
+                        at("leader"),
+                        format!("the leader is already on host {other:?}"),
+                    ));
+                }
+                leader_host = Some(hname.clone());
+            }
+            if !h.leader && agents.is_empty() {
+                return Err(field(
+                    at("agents"),
+                    "the host runs nothing (no agents and not the leader)",
+                ));
+            }
+            for (f, list) in [("listen", &h.listen), ("connect", &h.connect)] {
+                for (i, e) in list.iter().enumerate() {
+                    parse_endpoint(e).map_err(|why| field(format!("{}[{i}]", at(f)), why))?;
+                }
+            }
+            if let Some(ns) = &h.netns
+                && !valid_name(ns)
+            {
+                return Err(field(
+                    at("netns"),
+                    format!("{ns:?}: use 1-32 letters, digits, '-' or '_'"),
+                ));
+            }
+            hosts.push(Host {
+                name: hname,
+                leader: h.leader,
+                agents,
+                listen: h.listen,
+                connect: h.connect,
+                netns: h.netns,
+                cpu: h.cpu,
+            });
+        }
+        if leader_host.is_none() {
+            return Err(field("hosts", "no host runs the leader (leader = true)"));
+        }
+        if let Some(missing) = (1..=n).find(|i| !agent_host.contains_key(i)) {
+            return Err(field(
+                "hosts",
+                format!("agent {missing} is on no host (every agent 1..={n} needs one)"),
+            ));
+        }
+        let host_of = |p: u32| -> String {
+            if p == 0 {
+                leader_host.clone().unwrap_or_default()
+            } else {
+                agent_host[&p].clone()
+            }
+        };
+        let mut cross_edges = Vec::new();
+        for i in 0..n as usize {
+            let to = i as u32 + 1;
+            let mut from: Vec<u32> = Vec::new();
+            if scenario.graph.pinning(i) > 0.0 {
+                from.push(0);
+            }
+            from.extend(
+                scenario
+                    .graph
+                    .in_neighbours(i)
+                    .iter()
+                    .map(|&(j, _)| j as u32 + 1),
+            );
+            for f in from {
+                let (fh, th) = (host_of(f), host_of(to));
+                if fh != th {
+                    cross_edges.push(CrossEdge {
+                        from: f,
+                        to,
+                        from_host: fh,
+                        to_host: th,
+                    });
+                }
+            }
+        }
+        cross_edges.sort();
+        if scenario.exchange == ExchangePolicy::SameTick
+            && let Some(e) = cross_edges.first()
+        {
+            return Err(DeployError::Scenario {
+                path: scenario_path.display().to_string(),
+                source: ScenarioError::field(
+                    "exchange",
+                    format!(
+                        "\"same-tick\", but edge {} -> agent {} crosses hosts {:?} -> {:?}: \
+                         an edge between hosts needs exchange = \"previous-tick\"",
+                        if e.from == 0 {
+                            "leader".to_string()
+                        } else {
+                            format!("agent {}", e.from)
+                        },
+                        e.to,
+                        e.from_host,
+                        e.to_host
+                    ),
+                ),
+            });
+        }
+        // Hosts that share an edge must be linked: one connects to an
+        // endpoint the other listens on (peers do not route for others).
+        let linked = |a: &Host, b: &Host| a.connect.iter().any(|c| b.listen.contains(c));
+        let host = |name: &str| hosts.iter().find(|h| h.name == name);
+        for e in &cross_edges {
+            if let (Some(a), Some(b)) = (host(&e.from_host), host(&e.to_host))
+                && !linked(a, b)
+                && !linked(b, a)
+            {
+                return Err(field(
+                    format!("hosts.{}.connect", e.to_host),
+                    format!(
+                        "hosts {:?} and {:?} share edge {} -> {}, but neither connects to an \
+                         endpoint the other listens on",
+                        e.from_host, e.to_host, e.from, e.to
+                    ),
+                ));
+            }
+        }
+        let staleness_budget_ticks = match budget {
+            Some(0) => return Err(field("staleness_budget_ticks", "must be >= 1 tick, got 0")),
+            Some(b) => b,
+            None => scenario.safety.stale_input_ticks,
+        };
+        Ok(Self {
+            name,
+            scenario_path,
+            scenario_toml,
+            scenario,
+            hosts,
+            staleness_budget_ticks,
+            start_delay_ms: start_delay_ms.unwrap_or(DEFAULT_START_DELAY_MS),
+            cross_edges,
+        })
+    }
+
+    /// The host named `name`.
+    pub fn host(&self, name: &str) -> Result<&Host, DeployError> {
+        self.hosts.iter().find(|h| h.name == name).ok_or_else(|| {
+            let all: Vec<String> = self.hosts.iter().map(|h| format!("{:?}", h.name)).collect();
+            DeployError::NoSuchHost(name.to_owned(), all.join(", "))
+        })
+    }
+
+    /// Index of host `name` (its executor in [`Deployment::placement`]).
+    pub fn host_index(&self, name: &str) -> Result<usize, DeployError> {
+        let h = self.host(name)?;
+        Ok(self.hosts.iter().position(|x| x == h).unwrap_or(0))
+    }
+
+    /// The host that runs the leader (it gives the start).
+    pub fn leader_host(&self) -> &Host {
+        self.hosts
+            .iter()
+            .find(|h| h.leader)
+            .unwrap_or(&self.hosts[0])
+    }
+
+    /// The whole team's placement: one executor per host, named after it,
+    /// holding the host's plants, then its leader, then its agents in the
+    /// graph's topological order.
+    pub fn placement(&self) -> Placement {
+        let order: Vec<u32> = self
+            .scenario
+            .graph
+            .topological_order()
+            .map(|i| i as u32 + 1)
+            .collect();
+        let executors = self
+            .hosts
+            .iter()
+            .map(|h| {
+                let mut tasks = Vec::new();
+                if h.leader {
+                    tasks.push(TaskRef::Plant(0));
+                }
+                let mut mine: Vec<u32> = h.agents.clone();
+                mine.sort_unstable();
+                tasks.extend(mine.iter().map(|&i| TaskRef::Plant(i)));
+                if h.leader {
+                    tasks.push(TaskRef::Leader);
+                }
+                tasks.extend(
+                    order
+                        .iter()
+                        .filter(|i| h.agents.contains(i))
+                        .map(|&i| TaskRef::Agent(i)),
+                );
+                let mut e = ExecutorSpec::new(&h.name, h.cpu, tasks);
+                e.priority = TOP_PRIORITY;
+                e
+            })
+            .collect();
+        Placement { executors }
+    }
+
+    /// The scenario text with `safety.stale_input_ticks` set to the
+    /// deployment's staleness budget (what every host runs and what
+    /// `armada replay` reads from a run directory).
+    pub fn effective_scenario(&self) -> Result<(Scenario, String), DeployError> {
+        if self.staleness_budget_ticks == self.scenario.safety.stale_input_ticks {
+            return Ok((self.scenario.clone(), self.scenario_toml.clone()));
+        }
+        let mut t: toml::Table =
+            toml::from_str(&self.scenario_toml).map_err(|e| DeployError::Parse(e.to_string()))?;
+        let safety = t
+            .entry("safety")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let Some(s) = safety.as_table_mut() {
+            s.insert(
+                "stale_input_ticks".into(),
+                toml::Value::Integer(self.staleness_budget_ticks as i64),
+            );
+        }
+        let text = toml::to_string(&t).map_err(|e| DeployError::Parse(e.to_string()))?;
+        let s = Scenario::from_toml(&text).map_err(|source| DeployError::Scenario {
+            path: self.scenario_path.display().to_string(),
+            source,
+        })?;
+        Ok((s, text))
+    }
+
+    /// The host names, in file order.
+    pub fn host_names(&self) -> Vec<&str> {
+        self.hosts.iter().map(|h| h.name.as_str()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn base() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios")
+    }
+
+    /// The paper scenario under previous-tick exchange, in a temp dir.
+    fn dir_with_scenario(exchange: &str) -> tempdir::Dir {
+        let d = tempdir::Dir::new();
+        let text = std::fs::read_to_string(base().join("paper.toml"))
+            .expect("paper")
+            .replace(
+                "exchange = \"same-tick\"",
+                &format!("exchange = \"{exchange}\""),
+            );
+        std::fs::write(d.0.join("s.toml"), text).expect("write");
+        d
+    }
+
+    mod tempdir {
+        #[derive(Debug)]
+        pub struct Dir(pub std::path::PathBuf);
+        impl Dir {
+            pub fn new() -> Self {
+                static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+                let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let p = std::env::temp_dir()
+                    .join(format!("armada-deploy-test-{}-{n}", std::process::id()));
+                std::fs::create_dir_all(&p).expect("temp dir");
+                Self(p)
+            }
+        }
+        impl Drop for Dir {
+            fn drop(&mut self) {
+                let _ = std::fs::remove_dir_all(&self.0);
+            }
+        }
+    }
+
+    const GOOD: &str = r#"
+name = "split"
+scenario = "s.toml"
+[[hosts]]
+name = "a"
+agents = [1]
+listen = ["tcp/10.77.0.1:7447"]
+[[hosts]]
+name = "b"
+leader = true
+agents = [2]
+connect = ["tcp/10.77.0.1:7447"]
+"#;
+
+    fn load(text: &str) -> Result<Deployment, DeployError> {
+        let d = dir_with_scenario("previous-tick");
+        Deployment::from_toml(text, &d.0)
+    }
+
+    fn err_of(text: &str) -> String {
+        load(text).expect_err("refused").to_string()
+    }
+
+    #[test]
+    fn the_paper_split_is_valid_and_has_one_cross_host_edge() {
+        let d = load(GOOD).expect("valid");
+        assert_eq!(d.host_names(), ["a", "b"]);
+        assert_eq!(
+            d.cross_edges,
+            [CrossEdge {
+                from: 2,
+                to: 1,
+                from_host: "b".into(),
+                to_host: "a".into()
+            }]
+        );
+        assert_eq!(
+            d.staleness_budget_ticks, 10,
+            "the scenario's stale_input_ticks"
+        );
+        let p = d.placement();
+        p.validate(&d.scenario).expect("placement valid");
+        assert_eq!(p.executors[0].tasks, [TaskRef::Plant(1), TaskRef::Agent(1)]);
+        assert_eq!(
+            p.executors[1].tasks,
+            [
+                TaskRef::Plant(0),
+                TaskRef::Plant(2),
+                TaskRef::Leader,
+                TaskRef::Agent(2)
+            ]
+        );
+    }
+
+    #[test]
+    fn same_tick_exchange_on_a_cross_host_edge_is_refused() {
+        let d = dir_with_scenario("same-tick");
+        let e = Deployment::from_toml(GOOD, &d.0)
+            .expect_err("refused")
+            .to_string();
+        assert!(
+            e.contains("exchange") && e.contains("agent 2 -> agent 1"),
+            "{e}"
+        );
+        assert!(e.contains("previous-tick"), "{e}");
+    }
+
+    #[test]
+    fn bad_files_are_refused_naming_the_field_and_host() {
+        let cases: &[(&str, &str, &str)] = &[
+            (
+                "agents = [1]",
+                "agents = [3]",
+                "hosts.a.agents`: unknown agent 3",
+            ),
+            (
+                "agents = [1]",
+                "agents = [1, 2]",
+                "agent 2 is already on host \"a\"",
+            ),
+            ("agents = [1]", "agents = [1, 1]", "agent 1 is listed twice"),
+            (
+                "agents = [1]\nlisten",
+                "agents = []\nlisten",
+                "hosts.a.agents`: the host runs nothing",
+            ),
+            ("name = \"b\"", "name = \"a\"", "hosts.a.name`: two hosts"),
+            (
+                "listen = [\"tcp/10.77.0.1:7447\"]",
+                "listen = [\"udp/10.77.0.1:7447\"]",
+                "hosts.a.listen[0]",
+            ),
+            (
+                "connect = [\"tcp/10.77.0.1:7447\"]",
+                "connect = [\"tcp/10.77.0.1\"]",
+                "hosts.b.connect[0]",
+            ),
+            (
+                "connect = [\"tcp/10.77.0.1:7447\"]",
+                "connect = [\"tcp/10.77.0.9:7447\"]",
+                "neither connects",
+            ),
+            ("leader = true", "leader = false", "no host runs the leader"),
+            (
+                "agents = [2]",
+                "agents = []\nleader_too = 1",
+                "unknown field",
+            ),
+            ("name = \"split\"", "", "`name`: missing"),
+            (
+                "scenario = \"s.toml\"",
+                "scenario = \"nope.toml\"",
+                "`scenario`: cannot read",
+            ),
+        ];
+        for (from, to, want) in cases {
+            assert!(GOOD.contains(from), "{from}");
+            let text = GOOD.replacen(from, to, 1);
+            let e = err_of(&text);
+            assert!(e.contains(want), "{from} -> {to}: {e}");
+        }
+        // An agent on no host.
+        let text = GOOD.replace("agents = [2]", "");
+        assert!(
+            err_of(&text).contains("agent 2 is on no host"),
+            "{}",
+            err_of(&text)
+        );
+        assert!(err_of("").contains("`name`"));
+        assert!(err_of("name = \"x\"\nscenario = \"s.toml\"").contains("no [[hosts]]"));
+        assert!(err_of("name = 3").contains("not valid TOML"));
+    }
+
+    #[test]
+    fn an_unknown_host_is_named_with_the_hosts_there_are() {
+        let d = load(GOOD).expect("valid");
+        let e = d.host("c").expect_err("no c").to_string();
+        assert!(e.contains("\"c\"") && e.contains("\"a\", \"b\""), "{e}");
+    }
+
+    #[test]
+    fn the_staleness_budget_goes_into_the_scenario_every_host_runs() {
+        let text = GOOD.replace(
+            "name = \"split\"",
+            "name = \"split\"\nstaleness_budget_ticks = 4",
+        );
+        let d = load(&text).expect("valid");
+        let (s, toml_text) = d.effective_scenario().expect("scenario");
+        assert_eq!(s.safety.stale_input_ticks, 4);
+        assert_eq!(
+            Scenario::from_toml(&toml_text)
+                .expect("reparses")
+                .safety
+                .stale_input_ticks,
+            4
+        );
+        let z = GOOD.replace(
+            "name = \"split\"",
+            "name = \"split\"\nstaleness_budget_ticks = 0",
+        );
+        assert!(err_of(&z).contains("staleness_budget_ticks"));
+    }
+}

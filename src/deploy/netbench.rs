@@ -1,0 +1,217 @@
+//! Edge latency at 1 kHz: a Zenoh edge between two hosts next to a local
+//! iceoryx2 edge on the sending host, in the same run
+//! (`armada net-bench`, driven by `tools/net-bench.sh`).
+//!
+//! The sender, a real-time thread when the host grants it, wakes every
+//! millisecond on CLOCK_MONOTONIC, stamps a one-slot frame with the time,
+//! publishes it into a local iceoryx2 service and puts it on Zenoh,
+//! encoded as the gateway encodes frames. A local reader thread polls the
+//! iceoryx2 service, and the receiver on the other host polls its Zenoh
+//! subscription, both exactly as the gateway polls (sleeping
+//! [`super::gateway::POLL`] when idle). Each records receive time minus
+//! the stamp: one clock only, so both ends must run on one machine (network
+//! namespaces). The histograms cover the same ticks.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use armada_runtime::bus::ipc::IpcQos;
+use armada_runtime::bus::ipc::{IpcBus, set_domain};
+use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
+use armada_runtime::histogram::new_histogram;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
+use hdrhistogram::Histogram;
+use serde_json::{Value, json};
+use zenoh::Wait;
+use zenoh::handlers::RingChannel;
+
+use super::gateway::{POLL, decode, encode};
+use super::zconf;
+use crate::messages::Slot;
+
+/// One side of the bench.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    /// `send` or `receive`.
+    pub send: bool,
+    pub key: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub ticks: u64,
+    pub rt: RtMode,
+}
+
+/// The tick of the last frame: it tells the receiver to stop.
+const LAST: u64 = u64::MAX;
+
+fn percentiles(h: &Histogram<u64>) -> Value {
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    json!({
+        "samples": h.len(),
+        "p50_us": us(0.5), "p99_us": us(0.99), "p999_us": us(0.999),
+        "max_us": h.max() as f64 / 1e3,
+    })
+}
+
+/// Runs one side; its measurements as JSON.
+pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
+    let zc = zconf::build(&zconf::Endpoints {
+        listen: cfg.listen.clone(),
+        connect: cfg.connect.clone(),
+    })
+    .map_err(|e| e.to_string())?;
+    let session = zenoh::open(zc)
+        .wait()
+        .map_err(|e| format!("zenoh session: {e}"))?;
+    let data = format!("armada/bench/{}/frame", cfg.key);
+    let ready = format!("armada/bench/{}/ready", cfg.key);
+    let limit = Instant::now() + Duration::from_secs(60) + Duration::from_millis(cfg.ticks);
+    if !cfg.send {
+        let sub = session
+            .declare_subscriber(&data)
+            .with(RingChannel::new(super::gateway::ZENOH_QUEUE))
+            .wait()
+            .map_err(|e| e.to_string())?;
+        let hello = session
+            .declare_publisher(&ready)
+            .wait()
+            .map_err(|e| e.to_string())?;
+        let mut h = new_histogram();
+        let mut slots = Vec::new();
+        let mut said = Instant::now() - Duration::from_secs(1);
+        let mut first = true;
+        loop {
+            if Instant::now() >= limit {
+                return Err("receiver: no end of the run within its time limit".into());
+            }
+            if first && said.elapsed() >= Duration::from_millis(50) {
+                said = Instant::now();
+                let _ = hello.put("ready").wait();
+            }
+            let mut busy = false;
+            while let Ok(Some(s)) = sub.try_recv() {
+                busy = true;
+                first = false;
+                let now = monotonic_now_abs();
+                if decode(&s.payload().to_bytes(), &mut slots).is_err() {
+                    continue;
+                }
+                let Some(slot) = slots.first() else { continue };
+                if slot.tick == LAST {
+                    return Ok(json!({ "zenoh": percentiles(&h), "key": cfg.key }));
+                }
+                h.saturating_record(now.saturating_sub(slot.sent_ns));
+            }
+            if !busy {
+                std::thread::sleep(POLL);
+            }
+        }
+    }
+    // Sender: wait for the receiver, then 1 kHz.
+    let hello = session
+        .declare_subscriber(&ready)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let publisher = session
+        .declare_publisher(&data)
+        .express(true)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let (prefix, root) = super::host::ipc_domain("bench", &cfg.key);
+    set_domain(&prefix, &root).map_err(|e| e.to_string())?;
+    let run_id = format!("bench-{}", std::process::id());
+    let qos = IpcQos {
+        max_publishers: 1,
+        max_subscribers: 2,
+        buffer: 4,
+        history: 1,
+        max_nodes: 4,
+    };
+    let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
+    let mut local = bus
+        .frame_publisher::<Slot>("bench/local", &qos, 1)
+        .map_err(|e| e.to_string())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let (stop2, run_id2) = (stop.clone(), run_id.clone());
+    let reader = std::thread::spawn(move || -> Result<Histogram<u64>, String> {
+        let bus = IpcBus::new(&run_id2).map_err(|e| e.to_string())?;
+        let mut sub = bus
+            .frame_subscriber::<Slot>("bench/local", &qos)
+            .map_err(|e| e.to_string())?;
+        // SAFETY: PR_SET_TIMERSLACK affects only this thread.
+        unsafe {
+            libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong, 0, 0, 0);
+        }
+        let mut h = new_histogram();
+        while !stop2.load(Ordering::Relaxed) {
+            let mut busy = false;
+            while let Ok(Some(sent)) = sub.receive_with(|s| s.first().map_or(0, |x| x.sent_ns)) {
+                busy = true;
+                h.saturating_record(monotonic_now_abs().saturating_sub(sent));
+            }
+            if !busy {
+                std::thread::sleep(POLL);
+            }
+        }
+        Ok(h)
+    });
+    loop {
+        if Instant::now() >= limit {
+            stop.store(true, Ordering::SeqCst);
+            return Err("sender: the receiver never said ready".into());
+        }
+        if let Ok(Some(_)) = hello.recv_timeout(Duration::from_millis(20)) {
+            break;
+        }
+    }
+    let granted = apply_to_current_thread(
+        cfg.rt,
+        &RtRequest {
+            priority: 80,
+            cpu: None,
+        },
+    )
+    .map(|g| g.to_string())
+    .map_err(|e| e.to_string())?;
+    let mut buf = Vec::new();
+    let period = 1_000_000u64;
+    let t0 = monotonic_now_abs() + 50 * period;
+    let mut late = new_histogram();
+    for k in 0..cfg.ticks {
+        let at = t0 + k * period;
+        sleep_until_abs(at);
+        let now = monotonic_now_abs();
+        late.saturating_record(now.saturating_sub(at));
+        let slot = Slot {
+            tick: k,
+            frame: k,
+            sent_ns: now,
+            ..Slot::default()
+        };
+        let _ = local.send_from_fn(|_| slot);
+        encode(&[slot], &mut buf);
+        let _ = publisher.put(buf.as_slice()).wait();
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    let last = Slot {
+        tick: LAST,
+        ..Slot::default()
+    };
+    encode(&[last], &mut buf);
+    for _ in 0..5 {
+        let _ = publisher.put(buf.as_slice()).wait();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    stop.store(true, Ordering::SeqCst);
+    let h = reader.join().map_err(|_| "reader panicked".to_string())??;
+    drop(local);
+    drop(bus);
+    Ok(json!({
+        "iceoryx2_local": percentiles(&h),
+        "sender_wakeup_late": percentiles(&late),
+        "rt": granted,
+        "key": cfg.key,
+    }))
+}
