@@ -1,0 +1,285 @@
+//! A team split over two hosts: the paper example as agent 1 | leader +
+//! agent 2, each host with its own iceoryx2 domain, the edge 2 -> 1 carried
+//! by Zenoh over a veth pair between two network namespaces the test makes
+//! (and removes, even on failure). Without namespaces (not root, no `ip`),
+//! the hosts talk over loopback instead, and the test says so.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{armada_bin, assert_replays, scenario_text, summary_json, temp_dir};
+
+/// Two network namespaces joined by a veth pair, 10.77.0.1/30 and
+/// 10.77.0.2/30; removed on drop.
+struct Netns {
+    names: [String; 2],
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+impl Netns {
+    fn create() -> Result<Self, String> {
+        let id = std::process::id() % 100_000;
+        let ns = Self {
+            names: [format!("armada-xa-{id}"), format!("armada-xb-{id}")],
+        };
+        let [a, b] = &ns.names;
+        let (va, vb) = (format!("vxa{id}"), format!("vxb{id}"));
+        ip(&["netns", "add", a])?;
+        ip(&["netns", "add", b])?;
+        ip(&["link", "add", &va, "type", "veth", "peer", "name", &vb])?;
+        ip(&["link", "set", &va, "netns", a])?;
+        ip(&["link", "set", &vb, "netns", b])?;
+        ip(&["-n", a, "addr", "add", "10.77.0.1/30", "dev", &va])?;
+        ip(&["-n", b, "addr", "add", "10.77.0.2/30", "dev", &vb])?;
+        for (n, v) in [(a, &va), (b, &vb)] {
+            ip(&["-n", n, "link", "set", v, "up"])?;
+            ip(&["-n", n, "link", "set", "lo", "up"])?;
+        }
+        Ok(ns)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes the veth end inside it, and so the pair.
+        for n in &self.names {
+            let _ = ip(&["netns", "del", n]);
+        }
+    }
+}
+
+/// Where the two hosts run: namespaces, or loopback.
+enum Links {
+    Netns(Netns),
+    Loopback(String),
+}
+
+fn links() -> Links {
+    match Netns::create() {
+        Ok(ns) => Links::Netns(ns),
+        Err(why) => Links::Loopback(why),
+    }
+}
+
+fn write_split(dir: &Path, links: &Links, name: &str, port: u16) -> PathBuf {
+    let scenario =
+        scenario_text("paper").replace("exchange = \"same-tick\"", "exchange = \"previous-tick\"");
+    assert!(scenario.contains("previous-tick"));
+    std::fs::write(dir.join("paper-previous-tick.toml"), scenario).expect("scenario");
+    let (a_ns, b_ns, a_ip) = match links {
+        Links::Netns(ns) => (
+            format!("netns = \"{}\"\n", ns.names[0]),
+            format!("netns = \"{}\"\n", ns.names[1]),
+            "10.77.0.1",
+        ),
+        Links::Loopback(_) => (String::new(), String::new(), "127.0.0.1"),
+    };
+    let text = format!(
+        "name = \"{name}\"\nscenario = \"paper-previous-tick.toml\"\n\n\
+         [[hosts]]\nname = \"a\"\nagents = [1]\n{a_ns}listen = [\"tcp/{a_ip}:{port}\"]\n\n\
+         [[hosts]]\nname = \"b\"\nleader = true\nagents = [2]\n{b_ns}connect = [\"tcp/{a_ip}:{port}\"]\n"
+    );
+    let path = dir.join("deployment.toml");
+    std::fs::write(&path, text).expect("deployment");
+    path
+}
+
+/// Runs `armada deploy`, bounded in time; (success, stdout, stderr).
+fn deploy(file: &Path, out: &Path, seconds: f64) -> (bool, String, String) {
+    let mut child = Command::new(armada_bin())
+        .arg("deploy")
+        .arg(file)
+        .arg("--out")
+        .arg(out)
+        .arg("--duration")
+        .arg(seconds.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn armada deploy");
+    let limit = Instant::now() + Duration::from_secs_f64(seconds) + Duration::from_secs(60);
+    loop {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        if Instant::now() >= limit {
+            // SIGTERM first: the hosts stop and release their shared memory.
+            let _ = Command::new("kill").arg(child.id().to_string()).status();
+            std::thread::sleep(Duration::from_secs(5));
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().expect("deploy output");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn shm_files_with(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn the_paper_split_over_two_hosts_tracks_identifies_and_replays() {
+    let links = links();
+    match &links {
+        Links::Netns(ns) => println!(
+            "cross_host: hosts in network namespaces {} and {} joined by a veth pair (10.77.0.1/30, 10.77.0.2/30)",
+            ns.names[0], ns.names[1]
+        ),
+        Links::Loopback(why) => println!(
+            "cross_host: network namespaces unavailable ({why}); falling back to loopback, each host with its own iceoryx2 domain"
+        ),
+    }
+    let dir = temp_dir("cross-host");
+    let name = format!("split{}", std::process::id() % 100_000);
+    let port = 17_000 + (std::process::id() % 20_000) as u16;
+    let file = write_split(&dir, &links, &name, port);
+    let out = dir.join("report");
+    let started = Instant::now();
+    let (ok, stdout, stderr) = deploy(&file, &out, 3.0);
+    println!(
+        "cross_host: deploy took {:.1} s\n{stdout}",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(ok, "armada deploy failed:\n{stdout}\n{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+
+    let s = summary_json(&out);
+    assert_eq!(s["ticks"], 3000, "3 s at 1 kHz: {s}");
+    assert_eq!(s["exchange"], "previous-tick");
+    for a in s["agents"].as_array().expect("agents") {
+        let id = &a["id"];
+        let track = a["track_settle_s_1e-2"].as_f64();
+        let mass = a["mass_settle_s_2pct"].as_f64();
+        println!(
+            "cross_host: agent {id}: tracking within 1e-2 rad after {track:?} s, masses within 2 % after {mass:?} s"
+        );
+        assert!(
+            track.is_some_and(|t| t < 1.0),
+            "agent {id}: track_settle_s_1e-2 = {track:?}"
+        );
+        assert!(
+            mass.is_some_and(|t| t < 1.5),
+            "agent {id}: mass_settle_s_2pct = {mass:?}"
+        );
+    }
+    let dep = &s["deployment"];
+    assert_eq!(dep["cross_host_edges"][0]["edge"], "2->1", "{dep}");
+    let edge = &dep["staleness_ticks"]["2->1"];
+    assert_eq!(edge["cross_host"], true, "{edge}");
+    let ages = edge["ages"].as_object().expect("ages of 2->1");
+    let used: u64 = ages.values().filter_map(|v| v.as_u64()).sum();
+    let on_time = ages.get("0").and_then(|v| v.as_u64()).unwrap_or(0);
+    println!(
+        "cross_host: edge 2->1 ages {ages:?}, over budget {}",
+        edge["over_budget_ticks"]
+    );
+    assert!(used >= 2990, "agent 1 used agent 2's state in {used} ticks");
+    assert!(
+        on_time * 100 >= used * 99,
+        "at most 1 % of agent 1's ticks used a held value of agent 2: {ages:?}"
+    );
+    let health = &dep["graph_health"];
+    println!("cross_host: graph health {health}");
+    assert!(
+        health["all_reachable_ticks"].as_u64().unwrap_or(0) >= 2990,
+        "{health}"
+    );
+
+    // Host a received agent 2's frames through its gateway; host b sent them.
+    let host = |n: usize| &dep["hosts"][n]["summary"];
+    let a_in = &host(0)["gateway"][0];
+    assert_eq!(a_in["direction"], "in", "{a_in}");
+    assert!(a_in["frames"].as_u64().unwrap_or(0) >= 2990, "{a_in}");
+    assert_eq!(a_in["bad"], 0);
+    println!("cross_host: host a gateway {a_in}");
+    let b_out = &host(1)["gateway"][0];
+    assert_eq!(b_out["direction"], "out", "{b_out}");
+    assert!(b_out["frames"].as_u64().unwrap_or(0) >= 2990, "{b_out}");
+    for n in 0..2 {
+        let e = &host(n)["executor"];
+        println!("cross_host: host {} executor {e}", host(n)["host"]);
+        assert_eq!(e["ticks"], 3000, "{e}");
+    }
+    assert_eq!(
+        host(0)["iceoryx2_domain"]["prefix"],
+        format!("iox2_{name}_a_")
+    );
+    assert_eq!(
+        host(1)["iceoryx2_domain"]["prefix"],
+        format!("iox2_{name}_b_")
+    );
+    // Each host's columns of the trajectory.
+    let a_traj =
+        std::fs::read_to_string(out.join("hosts/a/trajectory.csv")).expect("host a trajectory");
+    let header = a_traj.lines().next().unwrap_or_default();
+    assert!(
+        header.starts_with("t,q1_1") && header.contains("held1") && !header.contains("q0_1"),
+        "{header}"
+    );
+    assert_eq!(a_traj.lines().count(), 3001);
+
+    // The merged run replays bit for bit.
+    assert_replays("cross_host", &out);
+    // Nothing is left in either host's shared memory.
+    let left = shm_files_with(&format!("iox2_{name}_"));
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    drop(links);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_same_tick_split_is_refused_before_any_host_starts() {
+    let dir = temp_dir("cross-host-same-tick");
+    std::fs::write(dir.join("paper.toml"), scenario_text("paper")).expect("scenario");
+    let file = dir.join("deployment.toml");
+    std::fs::write(
+        &file,
+        "name = \"st\"\nscenario = \"paper.toml\"\n[[hosts]]\nname = \"a\"\nagents = [1]\n\
+         listen = [\"tcp/127.0.0.1:17999\"]\n[[hosts]]\nname = \"b\"\nleader = true\nagents = [2]\n\
+         connect = [\"tcp/127.0.0.1:17999\"]\n",
+    )
+    .expect("deployment");
+    let (ok, _, stderr) = deploy(&file, &dir.join("report"), 1.0);
+    assert!(!ok, "a same-tick split must be refused");
+    assert!(
+        stderr.contains("exchange")
+            && stderr.contains("agent 2 -> agent 1")
+            && stderr.contains("previous-tick"),
+        "{stderr}"
+    );
+    assert!(!dir.join("report/hosts").exists(), "no host started");
+    let _ = std::fs::remove_dir_all(&dir);
+}
