@@ -73,7 +73,12 @@ enum Links {
     Loopback(String),
 }
 
+/// Namespaces if they can be made; `ARMADA_CROSS_HOST_LOOPBACK=1` asks
+/// for loopback (to exercise the fallback where namespaces work).
 fn links() -> Links {
+    if std::env::var_os("ARMADA_CROSS_HOST_LOOPBACK").is_some_and(|v| v == "1") {
+        return Links::Loopback("ARMADA_CROSS_HOST_LOOPBACK=1".into());
+    }
     match Netns::create() {
         Ok(ns) => Links::Netns(ns),
         Err(why) => Links::Loopback(why),
@@ -167,6 +172,7 @@ fn the_paper_split_over_two_hosts_tracks_identifies_and_replays() {
     let port = 17_000 + (std::process::id() % 20_000) as u16;
     let file = write_split(&dir, &links, &name, port);
     let out = dir.join("report");
+    armada_bin(); // built before the clock starts
     let started = Instant::now();
     let (ok, stdout, stderr) = deploy(&file, &out, 3.0);
     println!(
