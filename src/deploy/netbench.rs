@@ -42,6 +42,16 @@ pub struct BenchConfig {
     pub rt: RtMode,
 }
 
+/// CPU time of this process so far (every thread, Zenoh's included), ms.
+fn process_cpu_ms() -> f64 {
+    // SAFETY: getrusage writes into the zeroed struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_SELF with a valid pointer.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let ms = |t: libc::timeval| t.tv_sec as f64 * 1e3 + t.tv_usec as f64 / 1e3;
+    ms(u.ru_utime) + ms(u.ru_stime)
+}
+
 /// The tick of the last frame: it tells the receiver to stop.
 const LAST: u64 = u64::MAX;
 
@@ -99,7 +109,12 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
                 }
                 let Some(slot) = slots.first() else { continue };
                 if slot.tick == LAST {
-                    return Ok(json!({ "zenoh": percentiles(&h), "key": cfg.key }));
+                    return Ok(json!({
+                        "zenoh": percentiles(&h),
+                        "key": cfg.key,
+                        "process_cpu_ms": process_cpu_ms(),
+                        "poller_cpu_ms": armada_runtime::clock::thread_cpu_time() as f64 / 1e6,
+                    }));
                 }
                 h.saturating_record(now.saturating_sub(slot.sent_ns));
             }
@@ -135,7 +150,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         .map_err(|e| e.to_string())?;
     let stop = Arc::new(AtomicBool::new(false));
     let (stop2, run_id2) = (stop.clone(), run_id.clone());
-    let reader = std::thread::spawn(move || -> Result<Histogram<u64>, String> {
+    let reader = std::thread::spawn(move || -> Result<(Histogram<u64>, u64), String> {
         let bus = IpcBus::new(&run_id2).map_err(|e| e.to_string())?;
         let mut sub = bus
             .frame_subscriber::<Slot>("bench/local", &qos)
@@ -155,7 +170,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
                 std::thread::sleep(POLL);
             }
         }
-        Ok(h)
+        Ok((h, armada_runtime::clock::thread_cpu_time()))
     });
     loop {
         if Instant::now() >= limit {
@@ -205,7 +220,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         std::thread::sleep(Duration::from_millis(20));
     }
     stop.store(true, Ordering::SeqCst);
-    let h = reader.join().map_err(|_| "reader panicked".to_string())??;
+    let (h, reader_cpu) = reader.join().map_err(|_| "reader panicked".to_string())??;
     drop(local);
     drop(bus);
     Ok(json!({
@@ -213,5 +228,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         "sender_wakeup_late": percentiles(&late),
         "rt": granted,
         "key": cfg.key,
+        "process_cpu_ms": process_cpu_ms(),
+        "local_poller_cpu_ms": reader_cpu as f64 / 1e6,
     }))
 }
