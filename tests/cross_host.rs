@@ -289,3 +289,100 @@ fn a_same_tick_split_is_refused_before_any_host_starts() {
     assert!(!dir.join("report/hosts").exists(), "no host started");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The pids of `armada run --deployment <file> --host <host>` processes.
+fn host_pids(file: &Path, host: &str) -> Vec<u32> {
+    let file = file.to_string_lossy().into_owned();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().parse::<u32>().ok())
+        .filter(|pid| {
+            let Ok(raw) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+                return false;
+            };
+            let args: Vec<String> = raw
+                .split(|b| *b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            let has = |a: &str, b: &str| args.windows(2).any(|w| w[0] == a && w[1] == b);
+            args.iter().any(|a| a == "run")
+                && has("--host", host)
+                && args.iter().any(|a| a.ends_with(&file))
+        })
+        .collect()
+}
+
+#[test]
+fn a_host_killed_mid_run_is_reported_and_the_other_stopped() {
+    let links = links();
+    if let Links::Loopback(why) = &links {
+        println!("cross_host: network namespaces unavailable ({why}); falling back to loopback");
+    }
+    let dir = temp_dir("cross-host-kill");
+    let name = format!("kill{}", std::process::id() % 100_000);
+    let port = 19_000 + (std::process::id() % 20_000) as u16;
+    let file = write_split(&dir, &links, &name, port);
+    let file = std::fs::canonicalize(&file).expect("canonical path");
+    let out = dir.join("report");
+    armada_bin();
+    let started = Instant::now();
+    let runner = {
+        let (file, out) = (file.clone(), out.clone());
+        std::thread::spawn(move || deploy(&file, &out, 5.0))
+    };
+    // Kill host a with SIGKILL once both hosts have run for a while.
+    let mut killed = None;
+    while started.elapsed() < Duration::from_secs(30) && killed.is_none() {
+        std::thread::sleep(Duration::from_millis(100));
+        let tick_file = out.join("hosts/a/records.bin");
+        let running = std::fs::metadata(&tick_file).is_ok_and(|m| m.len() > 0);
+        if running && started.elapsed() > Duration::from_secs(2) {
+            let pids = host_pids(&file, "a");
+            for pid in &pids {
+                let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+            }
+            if !pids.is_empty() {
+                killed = Some(started.elapsed());
+            }
+        }
+    }
+    let killed = killed.expect("host a was found running and killed");
+    let (ok, stdout, stderr) = runner.join().expect("deploy thread");
+    let ended = started.elapsed();
+    println!(
+        "cross_host: host a killed at {:.1} s, deploy ended at {:.1} s\n{stderr}",
+        killed.as_secs_f64(),
+        ended.as_secs_f64()
+    );
+    assert!(!ok, "deploy must fail when a host dies:\n{stdout}");
+    assert!(stderr.contains("host \"a\" died (signal 9)"), "{stderr}");
+    assert!(
+        ended - killed < Duration::from_secs(4),
+        "the other host was stopped within 4 s of the death"
+    );
+    assert!(host_pids(&file, "b").is_empty(), "host b still runs");
+    let s = summary_json(&out);
+    assert!(
+        s["failed"]
+            .as_str()
+            .is_some_and(|f| f.contains("host \"a\" died")),
+        "{}",
+        s["failed"]
+    );
+    let rows = s["ticks"].as_u64().unwrap_or(0);
+    assert!(
+        rows > 500 && rows < 5000,
+        "merged the ticks both hosts recorded: {rows}"
+    );
+    let b = summary_json(&out.join("hosts/b"));
+    assert!(
+        b["executor"]["ticks"].as_u64().unwrap_or(0) < 5000,
+        "host b stopped early: {b}"
+    );
+    let left = shm_files_with(&format!("iox2_{name}_"));
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    drop(links);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -7,7 +7,9 @@
 //! ends unsuccessfully while others still run is reported by name; the
 //! others get SIGTERM (they stop within five ticks and write their files)
 //! and SIGKILL 3 s later if they have not ended. The whole deployment is
-//! bounded: the run's length plus the start time-out plus 30 s.
+//! bounded: the run's length plus the start time-out plus 30 s. Once every
+//! host has ended, the files of every host's iceoryx2 domain that are still
+//! there (those of a killed host) are removed.
 //!
 //! The report directory then holds, besides `hosts/<name>/` (each host's
 //! own files plus its columns of the trajectory, `trajectory.csv`):
@@ -174,6 +176,12 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
             )));
             break;
         }
+    }
+    // Every host has ended: what a host that was killed left in its
+    // iceoryx2 domain goes now (a host that ended cleanly removed its own).
+    for h in &d.hosts {
+        let (prefix, root) = super::host::ipc_domain(&d.name, &h.name);
+        armada_runtime::bus::ipc::remove_domain(&prefix, &root);
     }
     let summary = merge(d, &cfg.out, died.as_ref().map(ToString::to_string))?;
     match died {
