@@ -386,3 +386,72 @@ fn a_host_killed_mid_run_is_reported_and_the_other_stopped() {
     drop(links);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
+    let links = links();
+    if let Links::Loopback(why) = &links {
+        println!("cross_host: network namespaces unavailable ({why}); falling back to loopback");
+    }
+    let dir = temp_dir("cross-host-faults");
+    let name = format!("lossy{}", std::process::id() % 100_000);
+    let port = 21_000 + (std::process::id() % 20_000) as u16;
+    let file = write_split(&dir, &links, &name, port);
+    let mut text = std::fs::read_to_string(&file).expect("deployment");
+    text.push_str("\n[link_faults]\nseed = 1\ndelay_ms = 2.0\nloss = 0.01\n");
+    std::fs::write(&file, text).expect("deployment with faults");
+    let out = dir.join("report");
+    armada_bin();
+    let (ok, stdout, stderr) = deploy(&file, &out, 3.0);
+    println!("{stdout}");
+    assert!(ok, "armada deploy failed:\n{stdout}\n{stderr}");
+    let s = summary_json(&out);
+    let dep = &s["deployment"];
+    let a_in = &dep["hosts"][0]["summary"]["gateway"][0];
+    println!("cross_host: host a gateway under faults {a_in}");
+    let frames = a_in["frames"].as_u64().unwrap_or(0);
+    let dropped = a_in["fault_dropped"].as_u64().unwrap_or(0);
+    assert!(frames >= 2990, "{a_in}");
+    assert!(
+        (5..=80).contains(&dropped),
+        "about 1 % of {frames} frames dropped: {a_in}"
+    );
+    assert_eq!(
+        a_in["fault_delayed"].as_u64(),
+        Some(frames - dropped),
+        "{a_in}"
+    );
+    let edge = &dep["staleness_ticks"]["2->1"];
+    let ages = edge["ages"].as_object().expect("ages");
+    let count = |k: &str| ages.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
+    println!(
+        "cross_host: edge 2->1 ages under 2 ms delay and 1 % loss {ages:?}, over budget {}",
+        edge["over_budget_ticks"]
+    );
+    println!("cross_host: graph health {}", dep["graph_health"]);
+    // A 2 ms delay makes the previous tick's state at least one tick late.
+    assert!(
+        count("0") * 10 < 3000,
+        "the delay shows in the ages: {ages:?}"
+    );
+    assert!(count("1") + count("2") + count("3") > 2500, "{ages:?}");
+    for a in s["agents"].as_array().expect("agents") {
+        println!(
+            "cross_host: agent {} under faults: tracking within 1e-2 rad after {} s, masses within 2 % after {} s, final tracking error {} rad",
+            a["id"],
+            a["track_settle_s_1e-2"],
+            a["mass_settle_s_2pct"],
+            a["final_tracking_error_rad"]
+        );
+        assert!(
+            a["final_tracking_error_rad"]
+                .as_f64()
+                .is_some_and(|e| e < 1e-2),
+            "{a}"
+        );
+    }
+    // What the link did is in the data flow: the run replays bit for bit.
+    assert_replays("cross_host faults", &out);
+    drop(links);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -22,6 +22,13 @@
 //! sender's stamp is kept only to measure the latency, which is meaningful
 //! where both ends read one clock (hosts rehearsed on one machine).
 //!
+//! A deployment's `[link_faults]` (seed, `delay_ms`, `loss`) are injected
+//! here, on the receiving side, before a frame is published: a frame the
+//! seeded plan drops (a function of the seed, the frame and its tick) is
+//! counted and not published; every other frame is held for `delay_ms`
+//! first. What the engine then saw is in the run's data flow, so `armada
+//! replay` reproduces it.
+//!
 //! Zenoh's subscriber queue is a ring of [`ZENOH_QUEUE`] frames: when the
 //! gateway falls behind, the oldest frames are dropped and Zenoh's own
 //! threads are never blocked. Zenoh publishers are `express` (not batched)
@@ -127,6 +134,10 @@ pub struct FrameStats {
     pub send_errors: u64,
     /// Inbound: sender's stamp → published here, ns (one clock only).
     pub latency: Histogram<u64>,
+    /// Inbound: frames the link-fault plan dropped.
+    pub dropped: u64,
+    /// Inbound: frames the link-fault plan held back before publishing.
+    pub delayed: u64,
 }
 
 impl FrameStats {
@@ -138,6 +149,8 @@ impl FrameStats {
             bad: 0,
             send_errors: 0,
             latency: new_histogram(),
+            dropped: 0,
+            delayed: 0,
         }
     }
 
@@ -152,6 +165,10 @@ impl FrameStats {
             "bad": self.bad,
             "send_errors": self.send_errors,
         });
+        if self.direction == "in" {
+            v["fault_dropped"] = serde_json::json!(self.dropped);
+            v["fault_delayed"] = serde_json::json!(self.delayed);
+        }
         if self.direction == "in" && !h.is_empty() {
             v["latency_us"] = serde_json::json!({
                 "p50": us(0.5), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3,
@@ -172,6 +189,8 @@ pub struct Plan {
     pub outbound: Vec<FrameId>,
     /// Remote frames read on this host.
     pub inbound: Vec<FrameId>,
+    /// Faults injected on inbound frames (`[link_faults]`).
+    pub faults: Option<super::LinkFaults>,
 }
 
 impl Plan {
@@ -193,6 +212,7 @@ impl Plan {
             run_id: run_id.to_owned(),
             outbound,
             inbound,
+            faults: None,
         }
     }
 }
@@ -250,6 +270,27 @@ struct In {
     publisher: FramePublisher<Slot>,
     slots: usize,
     stats: FrameStats,
+    name: String,
+    /// Frames the fault plan holds back: (due, slots), oldest first.
+    held: std::collections::VecDeque<(u64, Vec<Slot>)>,
+}
+
+impl In {
+    /// Publishes `slots` into the local service, stamped `now`.
+    fn publish(&mut self, slots: &[Slot], now: u64) {
+        let sent = slots.first().map_or(0, |s| s.sent_ns);
+        let restamped = |k: usize| Slot {
+            sent_ns: now,
+            ..slots[k]
+        };
+        if self.publisher.send_from_fn(restamped).is_err() {
+            self.stats.send_errors += 1;
+            return;
+        }
+        if sent > 0 && now >= sent {
+            self.stats.latency.saturating_record(now - sent);
+        }
+    }
 }
 
 /// Makes timed sleeps of this (normal-priority) thread end close to when
@@ -307,6 +348,8 @@ fn run(
                 publisher,
                 slots,
                 stats: FrameStats::new(f, "in"),
+                name: f.service(),
+                held: std::collections::VecDeque::new(),
             });
         }
         Ok((bus, outs, ins))
@@ -355,17 +398,20 @@ fn run(
                     continue;
                 }
                 let now = monotonic_now_abs();
-                let sent = slots.first().map_or(0, |s| s.sent_ns);
-                let restamped = |k: usize| Slot {
-                    sent_ns: now,
-                    ..slots[k]
-                };
-                if i.publisher.send_from_fn(restamped).is_err() {
-                    i.stats.send_errors += 1;
-                    continue;
+                let tick = slots.first().map_or(0, |s| s.frame);
+                match &plan.faults {
+                    Some(f) if f.drops(&i.name, tick) => i.stats.dropped += 1,
+                    Some(f) if f.delay_ns > 0 => {
+                        i.stats.delayed += 1;
+                        i.held.push_back((now + f.delay_ns, slots.clone()));
+                    }
+                    _ => i.publish(&slots, now),
                 }
-                if sent > 0 && now >= sent {
-                    i.stats.latency.saturating_record(now - sent);
+            }
+            let now = monotonic_now_abs();
+            while i.held.front().is_some_and(|(due, _)| *due <= now) {
+                if let Some((_, s)) = i.held.pop_front() {
+                    i.publish(&s, now);
                 }
             }
         }

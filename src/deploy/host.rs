@@ -149,7 +149,8 @@ fn run<const N: usize>(
     let session = zenoh::open(zc)
         .wait()
         .map_err(|e| fail(format!("zenoh session: {e}")))?;
-    let plan = Plan::for_executor(&topo, me, &d.name, &run_id);
+    let mut plan = Plan::for_executor(&topo, me, &d.name, &run_id);
+    plan.faults = d.link_faults;
     let gateway = Gateway::start(session.clone(), topo.clone(), plan.clone()).map_err(fail)?;
 
     let locked = lock_memory(cfg.rt).map_err(|e| fail(format!("real-time setup: {e}")))?;
@@ -287,6 +288,9 @@ fn run<const N: usize>(
         "start": start_note,
         "memory_locked": locked.to_string(),
         "iceoryx2_domain": { "prefix": prefix, "root": root },
+        "link_faults": d.link_faults.map(|f| json!({
+            "seed": f.seed, "delay_ms": f.delay_ns as f64 / 1e6, "loss": f.loss,
+        })),
         "zenoh": {
             "mode": "peer", "multicast_scouting": false, "gossip": false,
             "listen": host.listen, "connect": host.connect,

@@ -85,8 +85,46 @@ struct RawDeployment {
     scenario: Option<String>,
     staleness_budget_ticks: Option<u64>,
     start_delay_ms: Option<u64>,
+    link_faults: Option<RawLinkFaults>,
     #[serde(default)]
     hosts: Vec<RawHost>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLinkFaults {
+    seed: Option<u64>,
+    delay_ms: Option<f64>,
+    loss: Option<f64>,
+}
+
+/// Faults every gateway injects on the frames it receives from other
+/// hosts (`[link_faults]`): a seeded plan, so the frames dropped are a
+/// function of the seed and the frame's tick alone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkFaults {
+    pub seed: u64,
+    /// Every received frame is held this long before it is published, ns.
+    pub delay_ns: u64,
+    /// Probability that a received frame is dropped.
+    pub loss: f64,
+}
+
+impl LinkFaults {
+    /// Whether the plan drops the frame of tick `tick` on the frame named
+    /// `key` (`frame/<executor>/<port>`).
+    pub fn drops(&self, key: &str, tick: u64) -> bool {
+        if self.loss <= 0.0 {
+            return false;
+        }
+        let h = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+        });
+        let mut r = crate::scenario::SplitMix64::new(
+            self.seed ^ h ^ tick.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        r.uniform(0.0, 1.0) < self.loss
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -156,6 +194,8 @@ pub struct Deployment {
     /// The leader's host starts tick 0 this long after every host is ready.
     pub start_delay_ms: u64,
     pub cross_edges: Vec<CrossEdge>,
+    /// Link faults the gateways inject (`[link_faults]`), if any.
+    pub link_faults: Option<LinkFaults>,
 }
 
 /// Default of `start_delay_ms`.
@@ -170,6 +210,31 @@ pub fn parse_endpoint(s: &str) -> Result<SocketAddr, String> {
     };
     addr.parse::<SocketAddr>().map_err(|_| {
         format!("{s:?} is not tcp/<ip>:<port>: {addr:?} is not an IP address and port")
+    })
+}
+
+fn link_faults(r: RawLinkFaults) -> Result<LinkFaults, DeployError> {
+    let seed = r
+        .seed
+        .ok_or_else(|| field("link_faults.seed", "missing (the plan is seeded)"))?;
+    let delay_ms = r.delay_ms.unwrap_or(0.0);
+    if !(delay_ms.is_finite() && (0.0..=1000.0).contains(&delay_ms)) {
+        return Err(field(
+            "link_faults.delay_ms",
+            format!("{delay_ms}: must be in 0..=1000 ms"),
+        ));
+    }
+    let loss = r.loss.unwrap_or(0.0);
+    if !(loss.is_finite() && (0.0..1.0).contains(&loss)) {
+        return Err(field(
+            "link_faults.loss",
+            format!("{loss}: must be a probability in [0, 1)"),
+        ));
+    }
+    Ok(LinkFaults {
+        seed,
+        delay_ns: (delay_ms * 1e6).round() as u64,
+        loss,
     })
 }
 
@@ -218,7 +283,8 @@ impl Deployment {
                 path: scenario_path.display().to_string(),
                 source,
             })?;
-        Self::validate(
+        let link_faults = raw.link_faults.map(link_faults).transpose()?;
+        let mut d = Self::validate(
             name,
             scenario_path,
             scenario_toml,
@@ -226,7 +292,9 @@ impl Deployment {
             raw.hosts,
             raw.staleness_budget_ticks,
             raw.start_delay_ms,
-        )
+        )?;
+        d.link_faults = link_faults;
+        Ok(d)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -420,6 +488,7 @@ impl Deployment {
             staleness_budget_ticks,
             start_delay_ms: start_delay_ms.unwrap_or(DEFAULT_START_DELAY_MS),
             cross_edges,
+            link_faults: None,
         })
     }
 
@@ -687,6 +756,39 @@ connect = ["tcp/10.77.0.1:7447"]
         assert!(err_of("").contains("`name`"));
         assert!(err_of("name = \"x\"\nscenario = \"s.toml\"").contains("no [[hosts]]"));
         assert!(err_of("name = 3").contains("not valid TOML"));
+    }
+
+    #[test]
+    fn link_faults_are_validated_and_seeded() {
+        let with = |t: &str| format!("{GOOD}\n{t}\n");
+        let d = load(&with(
+            "[link_faults]\nseed = 7\ndelay_ms = 2.0\nloss = 0.01",
+        ))
+        .expect("valid");
+        let f = d.link_faults.expect("faults");
+        assert_eq!((f.seed, f.delay_ns, f.loss), (7, 2_000_000, 0.01));
+        let dropped = (0..100_000)
+            .filter(|&k| f.drops("frame/1/control", k))
+            .count();
+        assert!(
+            (800..1200).contains(&dropped),
+            "about 1 % of 100000: {dropped}"
+        );
+        let again = (0..100_000)
+            .filter(|&k| f.drops("frame/1/control", k))
+            .count();
+        assert_eq!(dropped, again, "a function of the seed and the tick");
+        for (t, want) in [
+            ("[link_faults]\ndelay_ms = 2.0", "link_faults.seed"),
+            ("[link_faults]\nseed = 1\nloss = 1.0", "link_faults.loss"),
+            (
+                "[link_faults]\nseed = 1\ndelay_ms = -1.0",
+                "link_faults.delay_ms",
+            ),
+        ] {
+            let e = err_of(&with(t));
+            assert!(e.contains(want), "{t}: {e}");
+        }
     }
 
     #[test]
