@@ -223,6 +223,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
     let (h, reader_cpu) = reader.join().map_err(|_| "reader panicked".to_string())??;
     drop(local);
     drop(bus);
+    armada_runtime::bus::ipc::remove_domain(&prefix, &root);
     Ok(json!({
         "iceoryx2_local": percentiles(&h),
         "sender_wakeup_late": percentiles(&late),
