@@ -102,17 +102,25 @@ pub fn joined_misses(
     // Misses travel with the records; a full queue drops them, never blocks.
     t.truncated = (recorded.len() as u64) < t.task_misses;
     let mut all: Vec<(TaskName, Miss)> = recorded.to_vec();
-    let baseline_stalled = |m: &Miss| {
+    // Whether the bare baseline loop was stalled for `need` ns in a row
+    // around miss `m`'s tick.
+    let baseline_stalled = |m: &Miss, need: u64| {
         let start = host.t0_abs + m.tick * host.period_ns;
         let end = start + host.deadline_ns + m.lateness_ns;
         host.baseline
-            .stalled_within(start.saturating_sub(host.period_ns), end, m.lateness_ns)
+            .stalled_within(start.saturating_sub(host.period_ns), end, need)
     };
-    // An overrun of the task's own (not of its inputs) during which the
-    // bare baseline loop beside it was stalled at least as long as the
-    // overrun's lateness is the host's.
+    // An overrun of the task's own (not of its inputs) is the host's when
+    // the baseline beside it was stalled at least as long as the part of
+    // the lateness that the task's own evidence (its late wake-up, the
+    // stalls it saw) leaves unexplained.
     for (_, m) in all.iter_mut() {
-        if m.class == MissClass::Overrun && m.cause != MissCause::LateInputs && baseline_stalled(m)
+        let unexplained = m
+            .lateness_ns
+            .saturating_sub(m.wakeup_ns.saturating_add(m.stalled_ns));
+        if m.class == MissClass::Overrun
+            && m.cause != MissCause::LateInputs
+            && baseline_stalled(m, unexplained)
         {
             m.cause = MissCause::HostStall;
             m.class = MissClass::Preempted;
@@ -138,7 +146,7 @@ pub fn joined_misses(
             m.class = MissClass::Preempted;
         } else if m.cause == MissCause::LateInputs
             && !up.iter().any(|&u| in_tick(&missed, u, m.tick))
-            && baseline_stalled(m)
+            && baseline_stalled(m, m.lateness_ns)
         {
             // Late inputs that no upstream miss explains: the host's if the
             // baseline was stalled as long meanwhile. Those an upstream
@@ -392,6 +400,35 @@ mod tests {
         assert_eq!(all[0].3, MissCause::HostStall, "{all:?}");
         assert_eq!(all[1].3, MissCause::UpstreamPreempted, "{all:?}");
         assert_eq!((t.missed, t.preempted), (1, 1));
+    }
+
+    #[test]
+    fn only_what_a_late_wake_up_leaves_unexplained_is_weighed_against_the_baseline() {
+        // Tick 3125: the control executor woke 2 819 µs late and agent 1
+        // finished 3 082 µs late, with no stall of its own seen: 263 µs are
+        // its own, as it was measured.
+        let mut m = miss(3125, MissCause::SlowExecution, 3_082_000);
+        m.wakeup_ns = 2_819_000;
+        let recorded = [(name(Role::Agent, 1), m)];
+        let at = 3125 * MS;
+        // The baseline stalled 400 µs meanwhile: the host's.
+        let (all, t) = join(&recorded, vec![(at + 100_000, at + 500_000)]);
+        assert_eq!(
+            (all[0].2, all[0].3),
+            (MissClass::Preempted, MissCause::HostStall)
+        );
+        assert_eq!(t.overruns, 0);
+        // 100 µs, less than the 263 µs to explain: an overrun.
+        let (all, _) = join(&recorded, vec![(at + 100_000, at + 200_000)]);
+        assert_eq!(all[0].2, MissClass::Overrun, "{all:?}");
+        // Seen stalls count as explained too: 200 µs seen, 63 µs left.
+        let mut m = m;
+        m.stalled_ns = 200_000;
+        let (all, _) = join(
+            &[(name(Role::Agent, 1), m)],
+            vec![(at + 100_000, at + 200_000)],
+        );
+        assert_eq!(all[0].3, MissCause::HostStall, "{all:?}");
     }
 
     #[test]
