@@ -422,7 +422,6 @@ mod tests {
         let (all, _) = join(&recorded, vec![(at + 100_000, at + 200_000)]);
         assert_eq!(all[0].2, MissClass::Overrun, "{all:?}");
         // Seen stalls count as explained too: 200 µs seen, 63 µs left.
-        let mut m = m;
         m.stalled_ns = 200_000;
         let (all, _) = join(
             &[(name(Role::Agent, 1), m)],
