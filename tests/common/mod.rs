@@ -187,6 +187,10 @@ pub fn temp_dir(label: &str) -> TempDir {
 }
 
 /// The `armada` binary of this test binary's profile, built once.
+///
+/// It is built as `cargo test --workspace` builds it (`--workspace --tests`),
+/// so that the dev-dependencies' features are the same and the build after
+/// the README's test command is a no-op, not a second build of the tree.
 pub fn armada_bin() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
@@ -202,7 +206,7 @@ pub fn armada_bin() -> &'static Path {
             .unwrap_or_else(|| panic!("no target dir above {}", profile_dir.display()));
         let mut cmd = Command::new(env!("CARGO"));
         cmd.current_dir(root())
-            .args(["build", "-p", "armada-tools", "--bin", "armada"])
+            .args(["build", "--workspace", "--tests"])
             .arg("--target-dir")
             .arg(target_dir);
         if !cfg!(debug_assertions) {
