@@ -32,6 +32,8 @@ pub enum SimError {
     Plant(#[from] PlantError),
     #[error(transparent)]
     Topology(#[from] TopologyError),
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
     #[error("frame engine: {0}")]
     Engine(String),
     /// A replay met a recording it cannot follow.
@@ -50,6 +52,71 @@ impl From<FrameError> for SimError {
 
 /// Progress callback: (ticks done, ticks total).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
+
+/// Every arm's and estimator's state after a lockstep run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinalState {
+    /// Per arm (0 = the leader's): q, then q̇.
+    pub arms: Vec<(Vec<f64>, Vec<f64>)>,
+    /// Per agent: Θ̂, then the estimator's W (column-major).
+    pub estimators: Vec<(Vec<f64>, Vec<f64>)>,
+}
+
+/// Runs `scenario` for `ticks` frames in lockstep, whatever its dof; records
+/// go to `recorder` when given. The one entry that is not generic over the
+/// dof: `sim`, `sweep` and the tests call it, so the engine is compiled
+/// for every dof once, in this crate.
+pub fn simulate_scenario(
+    scenario: &crate::scenario::Scenario,
+    ticks: u64,
+    recorder: Option<&mut Recorder>,
+    progress: Option<Progress<'_>>,
+) -> Result<FinalState, SimError> {
+    struct Simulate<'r, 'p> {
+        ticks: u64,
+        recorder: Option<&'r mut Recorder>,
+        progress: Option<Progress<'p>>,
+    }
+    impl crate::system::DofVisitor for Simulate<'_, '_> {
+        type Output = Result<FinalState, SimError>;
+
+        fn visit<const N: usize>(
+            self,
+            s: &crate::scenario::Scenario,
+        ) -> Result<FinalState, SimError> {
+            let mut system = System::<N>::new(s)?;
+            system.simulate(self.ticks, self.recorder, self.progress)?;
+            let arms = system
+                .plants
+                .iter()
+                .map(|p| {
+                    let st = p.arm().state();
+                    (st.q.as_slice().to_vec(), st.dq.as_slice().to_vec())
+                })
+                .collect();
+            let estimators = system
+                .agents
+                .iter()
+                .map(|a| {
+                    let est = a.controller().estimator();
+                    (
+                        est.theta().as_slice().to_vec(),
+                        est.state().w.as_slice().to_vec(),
+                    )
+                })
+                .collect();
+            Ok(FinalState { arms, estimators })
+        }
+    }
+    crate::system::with_dof(
+        scenario,
+        Simulate {
+            ticks,
+            recorder,
+            progress,
+        },
+    )
+}
 
 /// Where a lockstep run's records go: straight into the recorder (or
 /// nowhere), or in batches to a writer thread that owns the recorder

@@ -11,8 +11,8 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use armada::record::Recorder;
 use armada::scenario::Scenario;
+use armada::sim::simulate_scenario;
 use armada::summary::Summary;
-use armada::system::{DofVisitor, System, with_dof};
 
 /// The workspace root (the root package's manifest directory).
 pub fn root() -> PathBuf {
@@ -75,51 +75,29 @@ pub struct Run {
     pub final_bits: Vec<u64>,
 }
 
-struct Simulate {
-    csv: Option<SharedBuf>,
-}
-
-impl DofVisitor for Simulate {
-    type Output = Run;
-
-    fn visit<const N: usize>(self, s: &Scenario) -> Run {
-        let mut system = System::<N>::new(s).unwrap_or_else(|e| panic!("System::new: {e}"));
-        let writer = self
-            .csv
-            .clone()
-            .map(|b| Box::new(b) as Box<dyn Write + Send>);
-        let mut recorder = Recorder::new(s, writer).unwrap_or_else(|e| panic!("recorder: {e}"));
-        system
-            .simulate(s.ticks(), Some(&mut recorder), None)
-            .unwrap_or_else(|e| panic!("simulate: {e}"));
-        let summary = recorder.finish(s).unwrap_or_else(|e| panic!("finish: {e}"));
-        let mut final_bits = Vec::new();
-        for p in &system.plants {
-            let st = p.arm().state();
-            final_bits.extend(st.q.iter().chain(st.dq.iter()).map(|x| x.to_bits()));
-        }
-        for a in &system.agents {
-            let est = a.controller().estimator();
-            final_bits.extend(est.theta().iter().map(|x| x.to_bits()));
-            final_bits.extend(est.state().w.iter().map(|x| x.to_bits()));
-        }
-        Run {
-            summary,
-            csv: self.csv.map(|b| b.bytes()).unwrap_or_default(),
-            final_bits,
-        }
-    }
-}
-
 /// Runs `scenario` for its whole duration in process, recording metrics
 /// and, when `csv` is true, the trajectory.
 pub fn run(scenario: &Scenario, csv: bool) -> Run {
-    with_dof(
-        scenario,
-        Simulate {
-            csv: csv.then(SharedBuf::default),
-        },
-    )
+    let buf = csv.then(SharedBuf::default);
+    let writer = buf.clone().map(|b| Box::new(b) as Box<dyn Write + Send>);
+    let mut recorder = Recorder::new(scenario, writer).unwrap_or_else(|e| panic!("recorder: {e}"));
+    let end = simulate_scenario(scenario, scenario.ticks(), Some(&mut recorder), None)
+        .unwrap_or_else(|e| panic!("simulate: {e}"));
+    let summary = recorder
+        .finish(scenario)
+        .unwrap_or_else(|e| panic!("finish: {e}"));
+    let mut final_bits = Vec::new();
+    for (q, dq) in &end.arms {
+        final_bits.extend(q.iter().chain(dq).map(|x| x.to_bits()));
+    }
+    for (theta, w) in &end.estimators {
+        final_bits.extend(theta.iter().chain(w).map(|x| x.to_bits()));
+    }
+    Run {
+        summary,
+        csv: buf.map(|b| b.bytes()).unwrap_or_default(),
+        final_bits,
+    }
 }
 
 /// Prints one line per agent of a summary (visible with `--nocapture`).

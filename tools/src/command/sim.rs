@@ -6,9 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use armada::output;
 use armada::record::Recorder;
-use armada::scenario::Scenario;
 use armada::summary::Summary;
-use armada::system::{DofVisitor, System, with_dof};
 
 use super::{load_scenario, print_table, with_duration};
 use crate::cli::SimArgs;
@@ -28,13 +26,21 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let csv = output::trajectory_writer(&dir)?;
     let mut recorder = Recorder::new(&scenario, Some(csv))?;
     let show = std::io::stdout().is_terminal() && scenario.duration > 1.0 && !args.output.json;
-    with_dof(
-        &scenario,
-        Simulate {
-            recorder: &mut recorder,
-            progress: show,
-        },
-    )?;
+    let mut bar = |done: u64, total: u64| {
+        let width = 40;
+        let filled = (done * width / total.max(1)) as usize;
+        print!(
+            "\r[{}{}] {done}/{total} ticks",
+            "#".repeat(filled),
+            " ".repeat(width as usize - filled)
+        );
+        if done == total {
+            println!();
+        }
+        let _ = std::io::stdout().flush();
+    };
+    let progress: Option<armada::sim::Progress<'_>> = if show { Some(&mut bar) } else { None };
+    armada::sim::simulate_scenario(&scenario, scenario.ticks(), Some(&mut recorder), progress)?;
     let summary = recorder.finish(&scenario)?;
     output::write_summary(&dir, &summary)?;
     if args.output.report {
@@ -52,34 +58,4 @@ pub fn print_summary(summary: &Summary, json: bool, dir: &str) -> Result<()> {
         print_table(summary);
     }
     Ok(())
-}
-
-struct Simulate<'a> {
-    recorder: &'a mut Recorder,
-    progress: bool,
-}
-
-impl DofVisitor for Simulate<'_> {
-    type Output = Result<()>;
-
-    fn visit<const N: usize>(self, s: &Scenario) -> Result<()> {
-        let mut system = System::<N>::new(s)?;
-        let mut bar = |done: u64, total: u64| {
-            let width = 40;
-            let filled = (done * width / total.max(1)) as usize;
-            print!(
-                "\r[{}{}] {done}/{total} ticks",
-                "#".repeat(filled),
-                " ".repeat(width as usize - filled)
-            );
-            if done == total {
-                println!();
-            }
-            let _ = std::io::stdout().flush();
-        };
-        let progress: Option<armada::sim::Progress<'_>> =
-            if self.progress { Some(&mut bar) } else { None };
-        system.simulate(s.ticks(), Some(self.recorder), progress)?;
-        Ok(())
-    }
 }

@@ -16,8 +16,8 @@ use anyhow::{Context, Result, bail};
 use armada::output;
 use armada::record::Recorder;
 use armada::scenario::Scenario;
+use armada::sim::SimError;
 use armada::summary::AgentSummary;
-use armada::system::{DofVisitor, System, with_dof};
 
 use super::{load_scenario, with_duration};
 use crate::cli::SweepArgs;
@@ -160,7 +160,7 @@ pub fn run_case(base: &Scenario, varies: &[Vary], seed: u64, case: u64) -> Case 
     let (scenario, values) = vary::perturb(base, varies, seed, case);
     let (agents, error) = match scenario.check_agents() {
         Err(e) => (None, Some(e.to_string())),
-        Ok(()) => match catch_unwind(AssertUnwindSafe(|| with_dof(&scenario, Lockstep))) {
+        Ok(()) => match catch_unwind(AssertUnwindSafe(|| lockstep(&scenario))) {
             Ok(outcome) => outcome,
             Err(panic) => {
                 let why = panic
@@ -181,26 +181,19 @@ pub fn run_case(base: &Scenario, varies: &[Vary], seed: u64, case: u64) -> Case 
 }
 
 /// One lockstep run without CSV: the per-agent summary, and the error.
-struct Lockstep;
-
-impl DofVisitor for Lockstep {
-    type Output = (Option<Vec<AgentSummary>>, Option<String>);
-
-    fn visit<const N: usize>(self, s: &Scenario) -> Self::Output {
-        let mut system = match System::<N>::new(s) {
-            Ok(system) => system,
-            Err(e) => return (None, Some(e.to_string())),
-        };
-        let mut recorder = match Recorder::new(s, None) {
-            Ok(r) => r,
-            Err(e) => return (None, Some(format!("recorder: {e}"))),
-        };
-        let run = system.simulate(s.ticks(), Some(&mut recorder), None);
-        match (recorder.finish(s), run) {
-            (Ok(summary), Ok(())) => (Some(summary.agents), None),
-            (Ok(summary), Err(e)) => (Some(summary.agents), Some(e.to_string())),
-            (Err(e), _) => (None, Some(format!("summary: {e}"))),
-        }
+fn lockstep(s: &Scenario) -> (Option<Vec<AgentSummary>>, Option<String>) {
+    let mut recorder = match Recorder::new(s, None) {
+        Ok(r) => r,
+        Err(e) => return (None, Some(format!("recorder: {e}"))),
+    };
+    let run = armada::sim::simulate_scenario(s, s.ticks(), Some(&mut recorder), None);
+    if let Err(SimError::Scenario(e)) = &run {
+        return (None, Some(e.to_string()));
+    }
+    match (recorder.finish(s), run) {
+        (Ok(summary), Ok(_)) => (Some(summary.agents), None),
+        (Ok(summary), Err(e)) => (Some(summary.agents), Some(e.to_string())),
+        (Err(e), _) => (None, Some(format!("summary: {e}"))),
     }
 }
 
