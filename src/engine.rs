@@ -879,6 +879,9 @@ struct Got {
 struct AgentInputs {
     fresh: bool,
     stale: bool,
+    /// An input is older than `safety.input_loss_ms` (or none came for
+    /// that long since tick 0): the agent withholds its command.
+    lost: bool,
     lag: u64,
     leader: Option<crate::messages::LeaderState>,
     flow: FlowOut,
@@ -1230,11 +1233,31 @@ impl<const N: usize> Frames<N> {
             }
             return Ok(());
         }
-        let ins = self.agent_inputs(c, until, looked_from, lag, t, system.stale_input_ticks)?;
+        let bounds = (system.stale_input_ticks, system.input_loss_ticks);
+        let ins = self.agent_inputs(c, until, looked_from, lag, t, bounds)?;
         if !ins.fresh {
             *t.held_inputs += 1;
         }
         ctx.inputs_ready(monitor);
+        if ins.lost {
+            // Lost inputs: no step and no slot, as without a sample, so the
+            // plant's watchdog stops the arm. Decided from the recorded
+            // ages alone, so a replay withholds in the same ticks.
+            ins.flow.finish(t.records);
+            ctx.note_stall(monitor, t.gc.stalled());
+            ctx.end(monitor);
+            if t.records.enabled() {
+                let mut r = self.controls[c].last.at_tick(k);
+                if let Record::Agent {
+                    frozen, withheld, ..
+                } = &mut r
+                {
+                    (*frozen, *withheld) = (true, true);
+                }
+                t.records.record(r);
+            }
+            return Ok(());
+        }
         let stalled_waiting = t.gc.stalled();
         let job = &mut self.controls[c];
         let Role::Agent(task) = &mut job.role else {
@@ -1280,6 +1303,7 @@ impl<const N: usize> Frames<N> {
                 theta: pack(&out.theta),
                 e_a: pack(&out.e_a),
                 frozen: ins.stale,
+                withheld: false,
                 held: 0,
             };
             t.records.record(job.last);
@@ -1294,7 +1318,8 @@ impl<const N: usize> Frames<N> {
 
     /// Agent `c`'s leader and neighbour inputs of tick `t.k`, each waited
     /// for until `until`: whether all were fresh, whether one is older
-    /// than `bound` (or never came), the latest a fresh one was seen (from
+    /// than `bounds.0` (or never came), whether one is older than
+    /// `bounds.1` (counting one that never came from tick 0), the latest a fresh one was seen (from
     /// `lag`), the leader's state, and their ages. Inlined into its one
     /// caller: the result is built in place, not moved.
     #[inline(always)]
@@ -1305,12 +1330,13 @@ impl<const N: usize> Frames<N> {
         looked_from: u64,
         mut lag: u64,
         t: &Tick<'_, '_, C, S>,
-        bound: u64,
+        (bound, loss): (u64, u64),
     ) -> Result<AgentInputs, BusError> {
         let k = t.k;
         let mut ins = AgentInputs {
             fresh: true,
             stale: false,
+            lost: false,
             lag,
             leader: None,
             flow: FlowOut::new(k, self.controls[c].name, true),
@@ -1344,6 +1370,7 @@ impl<const N: usize> Frames<N> {
                 self.controls[c].inputs[input - first] = state;
             }
             ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
+            ins.lost |= crate::record::held_for(age, nt) > loss;
             ins.flow.push(age, t.records);
         }
         ins.lag = lag;

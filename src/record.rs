@@ -34,7 +34,9 @@ pub enum Record {
         flags: PlantFlags,
     },
     /// Agent `agent` (1-based): τ_c, Θ̂ after the tick's update, e_A,
-    /// whether adaptation was frozen (an input older than its bound), and
+    /// whether adaptation was frozen (an input older than its bound),
+    /// whether its command was withheld (an input older than
+    /// `safety.input_loss_ms`: the agent computed nothing), and
     /// how many ticks before `tick` these outputs were computed: 0 when the
     /// agent computed in `tick`, more when it held its last outputs,
     /// [`NOT_COMPUTED`] before its first computed tick (the values are then
@@ -46,6 +48,7 @@ pub enum Record {
         theta: Joints,
         e_a: Joints,
         frozen: bool,
+        withheld: bool,
         held: u32,
     },
     /// A missed deadline of task `task`.
@@ -66,7 +69,10 @@ pub enum Record {
 }
 
 /// [`Record::Agent::held`] of an agent that has not computed yet.
-pub const NOT_COMPUTED: u32 = (1 << 31) - 1;
+pub const NOT_COMPUTED: u32 = (1 << 30) - 1;
+
+/// Bit of an agent record's flags: its command was withheld.
+const WITHHELD: u32 = 1 << 31;
 
 /// Input ages one [`Record::Flow`] carries; a controller with more inputs
 /// sends several.
@@ -77,6 +83,16 @@ pub const AGE_NEVER: u16 = u16::MAX;
 
 /// The largest age told (older ones are told as this).
 pub const AGE_MAX: u16 = u16::MAX - 1;
+
+/// How long an input of age `age` (relative to the needed tick `nt`) has
+/// been held, ticks; one that never came counts from tick 0.
+pub fn held_for(age: u16, nt: u64) -> u64 {
+    if age == AGE_NEVER {
+        nt.saturating_add(1)
+    } else {
+        u64::from(age)
+    }
+}
 
 /// A task's name as plain data: `plant/<i>`, `sample/<i>`, `leader/0`, `agent/<i>`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -188,6 +204,7 @@ impl Record {
             theta: [f64::NAN; MAX_DOF],
             e_a: [f64::NAN; MAX_DOF],
             frozen: false,
+            withheld: false,
             held: NOT_COMPUTED,
         }
     }
@@ -274,13 +291,16 @@ impl Record {
                 theta,
                 e_a,
                 frozen,
+                withheld,
                 held,
             } => (
                 1u8,
                 *tick,
                 *agent,
                 [tau_c, theta, e_a],
-                u32::from(*frozen) | (held.min(&NOT_COMPUTED) << 1),
+                u32::from(*frozen)
+                    | (held.min(&NOT_COMPUTED) << 1)
+                    | if *withheld { WITHHELD } else { 0 },
             ),
             Record::Miss { .. } | Record::Flow { .. } => return b, // encoded above
         };
@@ -330,7 +350,8 @@ impl Record {
                 theta: joints(1),
                 e_a: joints(2),
                 frozen: flags & 1 != 0,
-                held: flags >> 1,
+                withheld: flags & WITHHELD != 0,
+                held: (flags >> 1) & NOT_COMPUTED,
             }),
             3 => {
                 let role = role_from(b[13])?;
@@ -376,6 +397,7 @@ struct Row {
     agents: Vec<Option<[Joints; 3]>>,
     plant_flags: Vec<PlantFlags>,
     frozen: Vec<bool>,
+    withheld: Vec<bool>,
     held: Vec<u32>,
     missing: usize,
 }
@@ -387,6 +409,7 @@ impl Row {
             agents: vec![None; agents],
             plant_flags: vec![PlantFlags::default(); agents + 1],
             frozen: vec![false; agents],
+            withheld: vec![false; agents],
             held: vec![NOT_COMPUTED; agents],
             missing: 2 * agents + 1,
         }
@@ -398,6 +421,7 @@ impl Row {
         self.agents.fill(None);
         self.plant_flags.fill(PlantFlags::default());
         self.frozen.fill(false);
+        self.withheld.fill(false);
         self.held.fill(NOT_COMPUTED);
         self.missing = self.plants.len() + self.agents.len();
     }
@@ -540,12 +564,16 @@ impl Recorder {
                 theta,
                 e_a,
                 frozen,
+                withheld,
                 held,
                 ..
             } => {
                 let i = (agent as usize).wrapping_sub(1);
                 if let Some(f) = row.frozen.get_mut(i) {
                     *f = frozen;
+                }
+                if let Some(w) = row.withheld.get_mut(i) {
+                    *w = withheld;
                 }
                 if let Some(h) = row.held.get_mut(i) {
                     *h = held;
@@ -581,7 +609,8 @@ impl Recorder {
         agents.clear();
         agents.extend(row.agents.iter().flatten());
         self.metrics.add(tick, plants, agents);
-        self.safety.add(tick, &row.plant_flags, &row.frozen);
+        self.safety
+            .add(tick, &row.plant_flags, &row.frozen, &row.withheld);
         let Some(out) = self.out.as_mut() else {
             return Ok(());
         };
@@ -694,6 +723,7 @@ mod tests {
             theta: q,
             e_a: q,
             frozen: true,
+            withheld: true,
             held: 5,
         };
         let d = Record::decode(&a.encode());
@@ -703,6 +733,7 @@ mod tests {
                 Some(Record::Agent {
                     tick: 1,
                     frozen: true,
+                    withheld: true,
                     held: 5,
                     ..
                 })
@@ -748,6 +779,7 @@ mod tests {
             theta: [1.25; MAX_DOF],
             e_a: [0.75; MAX_DOF],
             frozen: false,
+            withheld: false,
             held: 0,
         };
         // Agent 1 computes in ticks 0 and 1 and holds in 2 and 3; agent 2

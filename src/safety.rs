@@ -42,6 +42,9 @@ pub struct SafetySpec {
     pub max_safe_stop_ms: f64,
     /// An agent input older than this many ticks (>= 1) freezes adaptation.
     pub stale_input_ticks: u64,
+    /// An agent input older than this (ms) withholds the agent's command, so
+    /// that its plant's watchdog stops the arm; `None` = never.
+    pub input_loss_ms: Option<f64>,
 }
 
 impl SafetySpec {
@@ -66,12 +69,20 @@ impl SafetySpec {
             slew_rate: None,
             max_safe_stop_ms: Self::DEFAULT_MAX_SAFE_STOP_MS,
             stale_input_ticks: Self::DEFAULT_STALE_INPUT_TICKS,
+            input_loss_ms: None,
         }
     }
 
     /// Watchdog length in ticks: ⌈watchdog_ms / T⌉ (at least 1) for period `period_s`.
     pub fn watchdog_ticks(&self, period_s: f64) -> u64 {
         ms_to_ticks(self.watchdog_ms, period_s)
+    }
+
+    /// Input age in ticks beyond which an agent withholds its command:
+    /// ⌈input_loss_ms / T⌉ (at least 1); `u64::MAX` when not set.
+    pub fn input_loss_ticks(&self, period_s: f64) -> u64 {
+        self.input_loss_ms
+            .map_or(u64::MAX, |ms| ms_to_ticks(ms, period_s))
     }
 
     /// Longest allowed safe stop in ticks: ⌈max_safe_stop_ms / T⌉ (at least 1).
@@ -478,6 +489,8 @@ pub struct AgentSafety {
     pub id: u32,
     /// Ticks adaptation was frozen on stale inputs.
     pub frozen_ticks: u64,
+    /// Ticks its command was withheld on lost inputs.
+    pub withheld_ticks: u64,
 }
 
 /// A change of safety state, for the run's timeline.
@@ -497,6 +510,8 @@ pub struct SafetySummary {
     pub torque_limit: Option<Vec<f64>>,
     pub slew_rate: Option<Vec<f64>>,
     pub stale_input_ticks: u64,
+    /// `safety.input_loss_ms`, if set.
+    pub input_loss_ms: Option<f64>,
     pub plants: Vec<PlantSafety>,
     pub agents: Vec<AgentSafety>,
     /// The first [`MAX_SAFETY_EVENTS`] changes, in tick order.
@@ -513,9 +528,10 @@ pub const MAX_SAFETY_EVENTS: usize = 1000;
 pub struct SafetyTally {
     plants: Vec<PlantSafety>,
     agents: Vec<AgentSafety>,
-    /// Current safe-stop run per plant, and frozen state per agent.
+    /// Current safe-stop run per plant, and frozen and withheld state per agent.
     stopped_for: Vec<u64>,
     frozen: Vec<bool>,
+    withheld: Vec<bool>,
     events: Vec<SafetyEvent>,
     events_dropped: u64,
 }
@@ -536,10 +552,12 @@ impl SafetyTally {
                 .map(|id| AgentSafety {
                     id,
                     frozen_ticks: 0,
+                    withheld_ticks: 0,
                 })
                 .collect(),
             stopped_for: vec![0; agents + 1],
             frozen: vec![false; agents],
+            withheld: vec![false; agents],
             events: Vec::new(),
             events_dropped: 0,
         }
@@ -553,8 +571,8 @@ impl SafetyTally {
         }
     }
 
-    /// One row: each plant's flags, each agent's frozen state.
-    pub fn add(&mut self, tick: u64, plants: &[PlantFlags], frozen: &[bool]) {
+    /// One row: each plant's flags, each agent's frozen and withheld state.
+    pub fn add(&mut self, tick: u64, plants: &[PlantFlags], frozen: &[bool], withheld: &[bool]) {
         for (i, f) in plants.iter().enumerate().take(self.plants.len()) {
             let p = &mut self.plants[i];
             for j in 0..p.saturated_ticks.len() {
@@ -595,6 +613,18 @@ impl SafetyTally {
                 self.event(tick, format!("agent/{}", i + 1), what);
             }
         }
+        for (i, &w) in withheld.iter().enumerate().take(self.agents.len()) {
+            self.agents[i].withheld_ticks += u64::from(w);
+            if w != self.withheld[i] {
+                self.withheld[i] = w;
+                let what = if w {
+                    "command withheld: an input is older than safety.input_loss_ms"
+                } else {
+                    "commanding again: every input within safety.input_loss_ms"
+                };
+                self.event(tick, format!("agent/{}", i + 1), what);
+            }
+        }
     }
 
     pub fn summary(&self, s: &crate::scenario::Scenario) -> SafetySummary {
@@ -605,6 +635,7 @@ impl SafetyTally {
             torque_limit: spec.torque_limit.clone(),
             slew_rate: spec.slew_rate.clone(),
             stale_input_ticks: spec.stale_input_ticks,
+            input_loss_ms: spec.input_loss_ms,
             plants: self.plants.clone(),
             agents: self.agents.clone(),
             events: self.events.clone(),

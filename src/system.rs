@@ -91,7 +91,10 @@ pub enum SafeStopCause {
 impl std::fmt::Display for SafeStopCause {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Missing => write!(f, "its commands stopped coming"),
+            Self::Missing => write!(
+                f,
+                "its commands stopped coming (late, gone, or withheld on lost inputs)"
+            ),
             Self::NotFinite(k) => write!(
                 f,
                 "its commands are not finite (the last refused in tick {k}): \
@@ -361,6 +364,9 @@ pub struct System<const N: usize> {
     pub plants: Vec<PlantTask<N>>,
     /// An agent input older than this many ticks freezes its adaptation.
     pub stale_input_ticks: u64,
+    /// An agent input older than this many ticks withholds its command
+    /// (`u64::MAX`: never; docs/safety.md).
+    pub input_loss_ticks: u64,
 }
 
 fn geometry<const N: usize>(s: &Scenario) -> Result<Geometry<N>, ScenarioError> {
@@ -517,6 +523,7 @@ impl<const N: usize> System<N> {
             agents,
             plants,
             stale_input_ticks: s.safety.stale_input_ticks,
+            input_loss_ticks: s.safety.input_loss_ticks(s.period),
         })
     }
 }

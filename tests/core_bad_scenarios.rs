@@ -239,3 +239,33 @@ fn a_placement_estimated_past_its_deadline_is_refused_unless_forced() {
     assert!(!stdout.contains("warning: placement estimated"), "{stdout}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn input_loss_not_longer_than_the_staleness_bound_is_refused_naming_both() {
+    let text = paper_with(
+        "stale_input_ticks = 10",
+        "stale_input_ticks = 10\ninput_loss_ms = 8.0",
+    );
+    refused(
+        "input-loss-short",
+        &text,
+        &[
+            "safety.input_loss_ms",
+            "8 ticks",
+            "safety.stale_input_ticks (10)",
+        ],
+    );
+}
+
+#[test]
+fn negative_input_loss_is_refused_naming_it() {
+    let text = paper_with(
+        "stale_input_ticks = 10",
+        "stale_input_ticks = 10\ninput_loss_ms = -5.0",
+    );
+    refused(
+        "input-loss-negative",
+        &text,
+        &["safety.input_loss_ms", "-5"],
+    );
+}

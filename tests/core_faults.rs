@@ -262,3 +262,69 @@ fn a_50ms_drop_window_on_2_to_1_freezes_agent_1s_adaptation_and_restarts_its_fil
         s.agents[0]
     );
 }
+
+#[test]
+fn lost_inputs_withhold_the_commands_and_the_watchdogs_stop_both_arms_until_the_leader_is_back() {
+    // The HIL rehearsal on the simulated clock: the leader falls silent over
+    // ticks 2000..2300, and an input older than 50 ms withholds a command.
+    let text = common::replace_once(
+        armada::scenario::PAPER_TOML,
+        "stale_input_ticks = 10",
+        "stale_input_ticks = 10\ninput_loss_ms = 50.0",
+    );
+    let s = common::parse(&text);
+    let specs = ["leader-loss:at=2.0,ms=300".to_string()];
+    let plan = armada::hil::fault::FaultPlan::parse(&specs, 1, &s).expect("plan");
+    let dir = common::temp_dir("input-loss");
+    let r = armada::hil::lockstep::rehearse_dir(&s, &text, &plan, &dir).expect("rehearsal");
+    assert!(r.ended_with.is_none(), "{:?}", r.ended_with);
+    let sum = &r.summary;
+    let (frozen, withheld, back, resumed) = (
+        "adaptation frozen: an input is older than safety.stale_input_ticks",
+        "command withheld: an input is older than safety.input_loss_ms",
+        "commanding again: every input within safety.input_loss_ms",
+        "adaptation resumed, filters restarted",
+    );
+    // Agent 2 last heard the leader in tick 1999: frozen past 10 ticks,
+    // withholding past 50, until the leader's tick 2300 comes.
+    assert_eq!(
+        events(sum, "agent/2"),
+        [
+            (2010, frozen),
+            (2050, withheld),
+            (2300, resumed),
+            (2300, back)
+        ]
+    );
+    // Agent 1 listens to agent 2, whose last output is of tick 2049.
+    assert_eq!(
+        events(sum, "agent/1"),
+        [
+            (2060, frozen),
+            (2100, withheld),
+            (2300, resumed),
+            (2300, back)
+        ]
+    );
+    // A plant takes its controller's command of the previous tick; 20 ticks
+    // without one trip the watchdog, 10 fresh ones end the safe stop.
+    let (stop, end) = (
+        "safe stop: commands stopped coming",
+        "safe stop ended: commands fresh again",
+    );
+    assert_eq!(events(sum, "plant/2"), [(2070, stop), (2310, end)]);
+    assert_eq!(events(sum, "plant/1"), [(2120, stop), (2310, end)]);
+    assert!(events(sum, "plant/0").is_empty());
+    let safety = sum.safety.as_ref().expect("safety");
+    let withheld_ticks: Vec<u64> = safety.agents.iter().map(|a| a.withheld_ticks).collect();
+    assert_eq!(withheld_ticks, [200, 250]);
+    // The team tracks and identifies again after the loss.
+    for a in &sum.agents {
+        assert!(a.final_tracking_error_rad < 1e-2, "{a:?}");
+        assert!(a.final_mass_error_pct.iter().all(|e| *e < 2.0), "{a:?}");
+    }
+    // Withheld ticks are reproduced by a replay of the rehearsal's own
+    // trajectory: the decision is the recorded ages'.
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).expect("csv");
+    assert_eq!(csv.lines().count() as u64, TICKS + 1);
+}

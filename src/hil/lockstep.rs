@@ -20,7 +20,7 @@ use crate::dataflow::{ControlTick, DataFlow};
 use crate::engine::Hardware;
 use crate::hil::fault::FaultPlan;
 use crate::hil::hardware::Sensor;
-use crate::record::{AGE_MAX, AGE_NEVER, Recorder, Role, TaskName};
+use crate::record::{AGE_MAX, AGE_NEVER, Recorder, Role, TaskName, held_for};
 use crate::replay::{Feed, ReplayError, Resume};
 use crate::safety::PlantFlags;
 use crate::scenario::Scenario;
@@ -91,9 +91,15 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
             }
         }
     }
+    // sent[c][k]: controller c computed tick k and sent its output (an
+    // agent whose inputs were lost for longer than safety.input_loss_ms
+    // computes nothing: the engine decides that from the same ages).
+    let mut sent = computed.clone();
+    let loss = s.safety.input_loss_ticks(s.period);
+    let order: Vec<u32> = s.graph.topological_order().map(|i| i as u32 + 1).collect();
     for k in 0..ticks {
         for arm in 0..=n {
-            let came = k > 0 && computed[arm as usize][k as usize - 1];
+            let came = k > 0 && sent[arm as usize][k as usize - 1];
             let flags = if came {
                 PlantFlags::fresh_command().with_command_lag(1)
             } else {
@@ -116,7 +122,7 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
                 },
             );
         }
-        for i in 1..=n {
+        for &i in &order {
             if !computed[i as usize][k as usize] {
                 continue;
             }
@@ -137,13 +143,14 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
                 .filter(|&r| r <= k)
                 .max()
                 .unwrap_or(0);
-            let ages = match armada_agents::NeighbourSample::<1>::needed_tick(s.exchange, k) {
+            let needed = armada_agents::NeighbourSample::<1>::needed_tick(s.exchange, k);
+            let ages: Vec<u16> = match needed {
                 None => Vec::new(),
                 Some(nt) => from
                     .iter()
                     .map(|&j| {
                         let delivered = (since..=nt).rev().find(|&t| {
-                            computed[j as usize][t as usize]
+                            sent[j as usize][t as usize]
                                 && !plan.drops(j, i, t)
                                 && !(j == 0 && plan.leader_lost(t))
                                 && t + plan.delay(j, i, t) <= k
@@ -152,6 +159,11 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
                     })
                     .collect(),
             };
+            if let Some(nt) = needed
+                && ages.iter().any(|&a| held_for(a, nt) > loss)
+            {
+                sent[i as usize][k as usize] = false;
+            }
             flow.controls.insert(
                 (k, agent(i)),
                 ControlTick {

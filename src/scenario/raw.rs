@@ -172,6 +172,7 @@ pub struct RawSafety {
     pub slew_rate: Option<PerJoint>,
     pub max_safe_stop_ms: Option<f64>,
     pub stale_input_ticks: Option<u64>,
+    pub input_loss_ms: Option<f64>,
 }
 
 impl RawGains {

@@ -248,7 +248,7 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
     };
 
     let hil = hil(&raw.hil)?;
-    let safety = safety(&raw.safety, dof)?;
+    let safety = safety(&raw.safety, dof, period)?;
 
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "unnamed".into()),
@@ -343,7 +343,7 @@ fn hil(h: &RawHil) -> Result<HilSpec> {
 }
 
 /// The `[safety]` table; an absent field takes its [`SafetySpec`] default.
-fn safety(r: &RawSafety, dof: usize) -> Result<SafetySpec> {
+fn safety(r: &RawSafety, dof: usize, period_s: f64) -> Result<SafetySpec> {
     let d = SafetySpec::defaults(dof);
     let watchdog_ms = match r.watchdog_ms {
         Some(v) => positive("safety.watchdog_ms", v)?,
@@ -387,6 +387,35 @@ fn safety(r: &RawSafety, dof: usize) -> Result<SafetySpec> {
         Some(n) => n,
         None => d.stale_input_ticks,
     };
+    let input_loss_ms = r
+        .input_loss_ms
+        .map(|v| positive("safety.input_loss_ms", v))
+        .transpose()?;
+    if let Some(ms) = input_loss_ms {
+        let probe = SafetySpec {
+            input_loss_ms,
+            ..SafetySpec::defaults(dof)
+        };
+        let ticks = probe.input_loss_ticks(period_s);
+        if ticks <= stale_input_ticks {
+            return err(
+                "safety.input_loss_ms",
+                format!(
+                    "{ms} ms is {ticks} ticks, not more than safety.stale_input_ticks \
+                     ({stale_input_ticks}): adaptation must freeze before the command is withheld"
+                ),
+            );
+        }
+        if ticks > u64::from(crate::record::AGE_MAX) {
+            return err(
+                "safety.input_loss_ms",
+                format!(
+                    "{ms} ms is {ticks} ticks, more than the {} an input age can count",
+                    crate::record::AGE_MAX
+                ),
+            );
+        }
+    }
     Ok(SafetySpec {
         watchdog_ms,
         resume,
@@ -395,6 +424,7 @@ fn safety(r: &RawSafety, dof: usize) -> Result<SafetySpec> {
         slew_rate: joints("safety.slew_rate", &r.slew_rate)?,
         max_safe_stop_ms,
         stale_input_ticks,
+        input_loss_ms,
     })
 }
 
