@@ -314,8 +314,24 @@ fn host_pids(file: &Path, host: &str) -> Vec<u32> {
         .collect()
 }
 
+/// `(tick, event)` of `task` in a `safety` section's timeline.
+fn events_of(safety: &serde_json::Value, task: &str) -> Vec<(u64, String)> {
+    safety["events"]
+        .as_array()
+        .map(|ev| {
+            ev.iter()
+                .filter(|e| e["task"] == task)
+                .map(|e| {
+                    let tick = e["tick"].as_u64().unwrap_or(u64::MAX);
+                    (tick, e["event"].as_str().unwrap_or("").to_owned())
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 #[test]
-fn a_host_killed_mid_run_is_reported_and_the_other_stopped() {
+fn a_killed_host_stops_the_arms_that_need_it_and_nothing_is_left_in_shared_memory() {
     let links = links();
     if let Links::Loopback(why) = &links {
         println!("cross_host: network namespaces unavailable ({why}); falling back to loopback");
@@ -330,16 +346,17 @@ fn a_host_killed_mid_run_is_reported_and_the_other_stopped() {
     let started = Instant::now();
     let runner = {
         let (file, out) = (file.clone(), out.clone());
-        std::thread::spawn(move || deploy(&file, &out, 5.0))
+        std::thread::spawn(move || deploy(&file, &out, 8.0))
     };
-    // Kill host a with SIGKILL once both hosts have run for a while.
+    // Kill host b (the leader and agent 2) with SIGKILL once both hosts
+    // have run for a while: agent 1 on host a loses every input.
     let mut killed = None;
     while started.elapsed() < Duration::from_secs(30) && killed.is_none() {
         std::thread::sleep(Duration::from_millis(100));
-        let tick_file = out.join("hosts/a/records.bin");
+        let tick_file = out.join("hosts/b/records.bin");
         let running = std::fs::metadata(&tick_file).is_ok_and(|m| m.len() > 0);
         if running && started.elapsed() > Duration::from_secs(2) {
-            let pids = host_pids(&file, "a");
+            let pids = host_pids(&file, "b");
             for pid in &pids {
                 let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
             }
@@ -348,38 +365,84 @@ fn a_host_killed_mid_run_is_reported_and_the_other_stopped() {
             }
         }
     }
-    let killed = killed.expect("host a was found running and killed");
+    let killed = killed.expect("host b was found running and killed");
     let (ok, stdout, stderr) = runner.join().expect("deploy thread");
     let ended = started.elapsed();
     println!(
-        "cross_host: host a killed at {:.1} s, deploy ended at {:.1} s\n{stderr}",
+        "cross_host: host b killed at {:.1} s, deploy ended at {:.1} s\n{stderr}",
         killed.as_secs_f64(),
         ended.as_secs_f64()
     );
     assert!(!ok, "deploy must fail when a host dies:\n{stdout}");
-    assert!(stderr.contains("host \"a\" died (signal 9)"), "{stderr}");
+    assert!(stderr.contains("host \"b\" died (signal 9)"), "{stderr}");
     assert!(
-        ended - killed < Duration::from_secs(4),
-        "the other host was stopped within 4 s of the death"
+        stderr.contains("host \"a\" exited with code"),
+        "host a ends with its plant's safe stop: {stderr}"
     );
-    assert!(host_pids(&file, "b").is_empty(), "host b still runs");
-    let s = summary_json(&out);
     assert!(
-        s["failed"]
+        stderr.contains("plant 1 has been in safe stop"),
+        "host a names its plant: {stderr}"
+    );
+    assert!(host_pids(&file, "a").is_empty(), "host a still runs");
+    // Host a ran on alone: agent 1 froze, then withheld its command once
+    // its inputs were older than input_loss_ms (the deployment's default,
+    // 100 ms); plant 1's watchdog (20 ms) put the arm in safe stop and the
+    // run ended after max_safe_stop_ms (1000 ms) of it.
+    let a = summary_json(&out.join("hosts/a"));
+    println!("cross_host: host a after b died: failed {}", a["failed"]);
+    assert!(
+        a["failed"]
             .as_str()
-            .is_some_and(|f| f.contains("host \"a\" died")),
+            .is_some_and(|f| f.contains("plant 1 has been in safe stop")),
         "{}",
-        s["failed"]
+        a["failed"]
     );
+    // The merged report covers the ticks both hosts recorded; host a's own
+    // safety timeline covers every tick it ran.
+    let s = summary_json(&out);
+    let a_safety = &s["deployment"]["hosts"][0]["safety"];
+    assert_eq!(s["deployment"]["hosts"][0]["name"], "a");
+    assert_eq!(
+        a_safety["input_loss_ms"].as_f64(),
+        Some(100.0),
+        "{a_safety}"
+    );
+    let agent = events_of(a_safety, "agent/1");
+    let plant = events_of(a_safety, "plant/1");
+    println!("cross_host: host a agent 1 {agent:?}\ncross_host: host a plant 1 {plant:?}");
+    let at = |ev: &[(u64, String)], what: &str| {
+        ev.iter()
+            .find(|(_, e)| e.starts_with(what))
+            .map(|(t, _)| *t)
+            .unwrap_or_else(|| panic!("no {what:?} in {ev:?}"))
+    };
+    let frozen = at(&agent, "adaptation frozen");
+    let withheld = at(&agent, "command withheld");
+    let stop = at(&plant, "safe stop");
+    // Ages count from the last frame that came: freeze after more than 10
+    // ticks, withhold after more than 100; the watchdog trips 20 ticks
+    // after the last command sent, the tick before the first withheld one.
+    assert!(
+        (85..=100).contains(&(withheld - frozen)),
+        "frozen at {frozen}, withheld at {withheld}"
+    );
+    assert!(
+        (19..=20).contains(&(stop - withheld)),
+        "withheld at {withheld}, safe stop at {stop}"
+    );
+    let plant1 = &a_safety["plants"][0];
+    assert_eq!(plant1["arm"], 1, "{a_safety}");
+    let longest = plant1["longest_safe_stop_ticks"].as_u64().unwrap_or(0);
+    assert!((1000..=1001).contains(&longest), "{plant1}");
     let rows = s["ticks"].as_u64().unwrap_or(0);
     assert!(
-        rows > 500 && rows < 5000,
-        "merged the ticks both hosts recorded: {rows}"
+        rows < frozen && rows > 500,
+        "merged the {rows} ticks both hosts recorded, before host a froze at {frozen}"
     );
-    let b = summary_json(&out.join("hosts/b"));
+    let failed = s["failed"].as_str().unwrap_or("");
     assert!(
-        b["executor"]["ticks"].as_u64().unwrap_or(0) < 5000,
-        "host b stopped early: {b}"
+        failed.contains("host \"b\" died") && failed.contains("host \"a\" exited"),
+        "{failed}"
     );
     let left = shm_files_with(&format!("iox2_{name}_"));
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");

@@ -60,10 +60,28 @@ pub enum DeployRunError {
     Deploy(#[from] DeployError),
     #[error(transparent)]
     Host(#[from] HostError),
-    #[error("host {host:?} {how}; the other hosts were stopped")]
-    HostDied { host: String, how: String },
+    /// Hosts that ended with an error or died, in the order they ended.
+    /// The others were not stopped: they ran on under their safety layer.
+    #[error("{}", ended_badly(.0))]
+    HostsFailed(Vec<HostFailure>),
     #[error("{0}")]
     Other(String),
+}
+
+/// A host that did not end cleanly.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostFailure {
+    pub host: String,
+    /// `died (signal 9)`, `exited with code 1`.
+    pub how: String,
+}
+
+fn ended_badly(f: &[HostFailure]) -> String {
+    let each: Vec<String> = f
+        .iter()
+        .map(|h| format!("host {:?} {}", h.host, h.how))
+        .collect();
+    each.join("; ")
 }
 
 fn describe(st: std::process::ExitStatus) -> String {
@@ -97,7 +115,11 @@ fn terminate(children: &mut [(String, Child)]) {
 }
 
 /// Runs every host of `cfg.deployment` on this machine and merges their
-/// run directories into `cfg.out`; `stop` stops them all.
+/// run directories into `cfg.out`; `stop` stops them all, as does the
+/// deployment running 30 s past its length. A host that dies does not stop
+/// the others: they run on, and what their plants do without it is their
+/// safety layer's decision (an agent that loses its inputs withholds its
+/// command, its plant's watchdog stops the arm), as on separate machines.
 pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRunError> {
     let d = &cfg.deployment;
     output::create_dir(&cfg.out).map_err(|e| DeployRunError::Other(e.to_string()))?;
@@ -145,26 +167,39 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
     let secs = cfg.duration.unwrap_or(d.scenario.duration);
     let limit =
         Instant::now() + Duration::from_secs_f64(secs) + START_TIMEOUT + Duration::from_secs(30);
+    let mut ended = vec![false; children.len()];
+    let mut failed: Vec<HostFailure> = Vec::new();
     let mut died: Option<DeployRunError> = None;
     loop {
         std::thread::sleep(Duration::from_millis(10));
-        let mut running = 0;
-        for (name, c) in children.iter_mut() {
+        for ((name, c), done) in children.iter_mut().zip(ended.iter_mut()) {
+            if *done {
+                continue;
+            }
             match c.try_wait() {
-                Ok(Some(st)) if !st.success() => {
-                    died.get_or_insert_with(|| DeployRunError::HostDied {
+                Ok(Some(st)) => {
+                    *done = true;
+                    if !st.success() {
+                        failed.push(HostFailure {
+                            host: name.clone(),
+                            how: describe(st),
+                        });
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    *done = true;
+                    failed.push(HostFailure {
                         host: name.clone(),
-                        how: describe(st),
+                        how: format!("cannot be waited for: {e}"),
                     });
                 }
-                Ok(Some(_)) => {}
-                _ => running += 1,
             }
         }
-        if running == 0 {
+        if ended.iter().all(|&d| d) {
             break;
         }
-        if died.is_some() || stop.load(Ordering::SeqCst) {
+        if stop.load(Ordering::SeqCst) {
             terminate(&mut children);
             break;
         }
@@ -172,10 +207,13 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
             terminate(&mut children);
             died = Some(DeployRunError::Other(format!(
                 "the deployment did not end within {:.0} s; every host was stopped",
-                (limit - Instant::now()).as_secs_f64()
+                secs + (START_TIMEOUT + Duration::from_secs(30)).as_secs_f64()
             )));
             break;
         }
+    }
+    if died.is_none() && !failed.is_empty() {
+        died = Some(DeployRunError::HostsFailed(failed));
     }
     // Every host has ended: what a host that was killed left in its
     // iceoryx2 domain goes now (a host that ended cleanly removed its own).
@@ -223,6 +261,68 @@ fn read_records(path: &Path) -> Vec<Record> {
     out
 }
 
+/// The safety timeline of host `h`'s own plants and agents over every tick
+/// it recorded: the merged `safety` section covers only the ticks every
+/// host recorded, so what a host did after another died is told here.
+fn host_safety(
+    s: &crate::scenario::Scenario,
+    h: &super::Host,
+    records: &[Record],
+) -> crate::safety::SafetySummary {
+    use crate::safety::{PlantFlags, SafetyTally};
+    let agents = s.agent_count();
+    // Per tick: plant flags, agent frozen, agent withheld.
+    type Flags = (Vec<PlantFlags>, Vec<bool>, Vec<bool>);
+    let mut rows: BTreeMap<u64, Flags> = BTreeMap::new();
+    let empty = || {
+        (
+            vec![PlantFlags::default(); agents + 1],
+            vec![false; agents],
+            vec![false; agents],
+        )
+    };
+    for r in records {
+        match *r {
+            Record::Plant {
+                tick, arm, flags, ..
+            } => {
+                if let Some(f) = rows
+                    .entry(tick)
+                    .or_insert_with(empty)
+                    .0
+                    .get_mut(arm as usize)
+                {
+                    *f = flags;
+                }
+            }
+            Record::Agent {
+                tick,
+                agent,
+                frozen,
+                withheld,
+                ..
+            } => {
+                let row = rows.entry(tick).or_insert_with(empty);
+                let i = (agent as usize).wrapping_sub(1);
+                if let (Some(f), Some(w)) = (row.1.get_mut(i), row.2.get_mut(i)) {
+                    (*f, *w) = (frozen, withheld);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut tally = SafetyTally::new(s);
+    for (tick, (plants, frozen, withheld)) in &rows {
+        tally.add(*tick, plants, frozen, withheld);
+    }
+    let mut summary = tally.summary(s);
+    summary
+        .plants
+        .retain(|p| h.runs(crate::realtime::placement::TaskRef::Plant(p.arm)));
+    summary.agents.retain(|a| h.agents.contains(&a.id));
+    summary
+}
+
 /// Merges the hosts' run directories under `out/hosts/` into `out`.
 pub fn merge(
     d: &Deployment,
@@ -257,7 +357,13 @@ pub fn merge(
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or(Value::Null);
-        hosts.push(json!({ "name": h.name, "records": records.len(), "summary": host_summary }));
+        let own_safety = host_safety(&s, h, &records);
+        hosts.push(json!({
+            "name": h.name,
+            "records": records.len(),
+            "summary": host_summary,
+            "safety": own_safety,
+        }));
         for r in records {
             if let Record::Flow {
                 tick,

@@ -10,6 +10,7 @@
 //! name = "paper-split"
 //! scenario = "paper-previous-tick.toml"   # relative to this file
 //! staleness_budget_ticks = 10             # default: safety.stale_input_ticks
+//! input_loss_ms = 100.0                   # default: safety.input_loss_ms, else 10 budgets
 //!
 //! [[hosts]]
 //! name = "a"
@@ -84,6 +85,7 @@ struct RawDeployment {
     name: Option<String>,
     scenario: Option<String>,
     staleness_budget_ticks: Option<u64>,
+    input_loss_ms: Option<f64>,
     start_delay_ms: Option<u64>,
     link_faults: Option<RawLinkFaults>,
     #[serde(default)]
@@ -191,6 +193,10 @@ pub struct Deployment {
     /// Ticks a cross-host input may be older than asked for before the
     /// receiving agent freezes adaptation and the graph counts as unhealthy.
     pub staleness_budget_ticks: u64,
+    /// Input age (ms) beyond which an agent withholds its command, so its
+    /// plant goes to safe stop when a host or a link dies
+    /// (`safety.input_loss_ms` of every host's scenario).
+    pub input_loss_ms: f64,
     /// The leader's host starts tick 0 this long after every host is ready.
     pub start_delay_ms: u64,
     pub cross_edges: Vec<CrossEdge>,
@@ -290,7 +296,7 @@ impl Deployment {
             scenario_toml,
             scenario,
             raw.hosts,
-            raw.staleness_budget_ticks,
+            (raw.staleness_budget_ticks, raw.input_loss_ms),
             raw.start_delay_ms,
         )?;
         d.link_faults = link_faults;
@@ -304,7 +310,7 @@ impl Deployment {
         scenario_toml: String,
         scenario: Scenario,
         raw_hosts: Vec<RawHost>,
-        budget: Option<u64>,
+        (budget, input_loss_ms): (Option<u64>, Option<f64>),
         start_delay_ms: Option<u64>,
     ) -> Result<Self, DeployError> {
         let n = scenario.agent_count() as u32;
@@ -479,6 +485,7 @@ impl Deployment {
             Some(b) => b,
             None => scenario.safety.stale_input_ticks,
         };
+        let input_loss_ms = input_loss(&scenario, staleness_budget_ticks, input_loss_ms)?;
         Ok(Self {
             name,
             scenario_path,
@@ -486,6 +493,7 @@ impl Deployment {
             scenario,
             hosts,
             staleness_budget_ticks,
+            input_loss_ms,
             start_delay_ms: start_delay_ms.unwrap_or(DEFAULT_START_DELAY_MS),
             cross_edges,
             link_faults: None,
@@ -553,10 +561,14 @@ impl Deployment {
     }
 
     /// The scenario text with `safety.stale_input_ticks` set to the
-    /// deployment's staleness budget (what every host runs and what
-    /// `armada replay` reads from a run directory).
+    /// deployment's staleness budget and `safety.input_loss_ms` to its
+    /// input-loss bound (what every host runs and what `armada replay`
+    /// reads from a run directory).
     pub fn effective_scenario(&self) -> Result<(Scenario, String), DeployError> {
-        if self.staleness_budget_ticks == self.scenario.safety.stale_input_ticks {
+        let safety = &self.scenario.safety;
+        if self.staleness_budget_ticks == safety.stale_input_ticks
+            && safety.input_loss_ms == Some(self.input_loss_ms)
+        {
             return Ok((self.scenario.clone(), self.scenario_toml.clone()));
         }
         let mut t: toml::Table =
@@ -568,6 +580,10 @@ impl Deployment {
             s.insert(
                 "stale_input_ticks".into(),
                 toml::Value::Integer(self.staleness_budget_ticks as i64),
+            );
+            s.insert(
+                "input_loss_ms".into(),
+                toml::Value::Float(self.input_loss_ms),
             );
         }
         let text = toml::to_string(&t).map_err(|e| DeployError::Parse(e.to_string()))?;
@@ -582,6 +598,46 @@ impl Deployment {
     pub fn host_names(&self) -> Vec<&str> {
         self.hosts.iter().map(|h| h.name.as_str()).collect()
     }
+}
+
+/// The deployment's input-loss bound: `input_loss_ms` if given, else the
+/// scenario's `safety.input_loss_ms`, else ten staleness budgets. It must
+/// cover more ticks than the budget (adaptation freezes first) and no more
+/// than an input age counts.
+fn input_loss(scenario: &Scenario, budget: u64, given: Option<f64>) -> Result<f64, DeployError> {
+    let period_ms = scenario.period * 1e3;
+    let (ms, key) = match (given, scenario.safety.input_loss_ms) {
+        (Some(v), _) => (v, "input_loss_ms"),
+        (None, Some(v)) => (v, "safety.input_loss_ms"),
+        (None, None) => (10.0 * budget as f64 * period_ms, "input_loss_ms"),
+    };
+    if !(ms.is_finite() && ms > 0.0) {
+        return Err(field(key, format!("must be finite and > 0, got {ms}")));
+    }
+    let probe = crate::safety::SafetySpec {
+        input_loss_ms: Some(ms),
+        ..scenario.safety.clone()
+    };
+    let ticks = probe.input_loss_ticks(scenario.period);
+    if ticks <= budget {
+        return Err(field(
+            key,
+            format!(
+                "{ms} ms is {ticks} ticks, not more than staleness_budget_ticks ({budget}): \
+                 adaptation must freeze before the command is withheld"
+            ),
+        ));
+    }
+    if ticks > u64::from(crate::record::AGE_MAX) {
+        return Err(field(
+            key,
+            format!(
+                "{ms} ms is {ticks} ticks, more than the {} an input age can count",
+                crate::record::AGE_MAX
+            ),
+        ));
+    }
+    Ok(ms)
 }
 
 #[cfg(test)]
@@ -819,5 +875,33 @@ connect = ["tcp/10.77.0.1:7447"]
             "name = \"split\"\nstaleness_budget_ticks = 0",
         );
         assert!(err_of(&z).contains("staleness_budget_ticks"));
+    }
+
+    #[test]
+    fn the_input_loss_bound_defaults_to_ten_budgets_and_goes_into_every_host() {
+        let with = |t: &str| GOOD.replace("name = \"split\"", &format!("name = \"split\"\n{t}"));
+        let d = load(GOOD).expect("valid");
+        assert_eq!(d.input_loss_ms, 100.0, "ten budgets of 10 ticks at 1 ms");
+        let (s, _) = d.effective_scenario().expect("scenario");
+        assert_eq!(s.safety.input_loss_ms, Some(100.0));
+        let d = load(&with("staleness_budget_ticks = 4\ninput_loss_ms = 30.0")).expect("valid");
+        let (s, text) = d.effective_scenario().expect("scenario");
+        assert_eq!(
+            (s.safety.stale_input_ticks, s.safety.input_loss_ms),
+            (4, Some(30.0))
+        );
+        let again = Scenario::from_toml(&text).expect("reparses");
+        assert_eq!(again.safety.input_loss_ms, Some(30.0));
+        for (t, want) in [
+            (
+                "input_loss_ms = 10.0",
+                "not more than staleness_budget_ticks (10)",
+            ),
+            ("input_loss_ms = -1.0", "must be finite and > 0, got -1"),
+            ("input_loss_ms = 70000.0", "more than the 65534"),
+        ] {
+            let e = err_of(&with(t));
+            assert!(e.contains("input_loss_ms") && e.contains(want), "{t}: {e}");
+        }
     }
 }
