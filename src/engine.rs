@@ -1233,7 +1233,9 @@ impl<const N: usize> Frames<N> {
             }
             return Ok(());
         }
-        let bounds = (system.stale_input_ticks, system.input_loss_ticks);
+        // Agent i's bounds, input by input in the recorded order.
+        let i = (self.controls[c].name.id as usize).wrapping_sub(1);
+        let bounds = system.input_bounds.get(i).map_or(&[][..], Vec::as_slice);
         let ins = self.agent_inputs(c, until, looked_from, lag, t, bounds)?;
         if !ins.fresh {
             *t.held_inputs += 1;
@@ -1318,8 +1320,9 @@ impl<const N: usize> Frames<N> {
 
     /// Agent `c`'s leader and neighbour inputs of tick `t.k`, each waited
     /// for until `until`: whether all were fresh, whether one is older
-    /// than `bounds.0` (or never came), whether one is older than
-    /// `bounds.1` (counting one that never came from tick 0), the latest a fresh one was seen (from
+    /// than its stale bound `bounds[input].0` (or never came), whether one
+    /// is older than its loss bound `bounds[input].1` (counting one that
+    /// never came from tick 0), the latest a fresh one was seen (from
     /// `lag`), the leader's state, and their ages. Inlined into its one
     /// caller: the result is built in place, not moved.
     #[inline(always)]
@@ -1330,7 +1333,7 @@ impl<const N: usize> Frames<N> {
         looked_from: u64,
         mut lag: u64,
         t: &Tick<'_, '_, C, S>,
-        (bound, loss): (u64, u64),
+        bounds: &[(u64, u64)],
     ) -> Result<AgentInputs, BusError> {
         let k = t.k;
         let mut ins = AgentInputs {
@@ -1369,6 +1372,9 @@ impl<const N: usize> Frames<N> {
             } else if let Some(state) = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff)) {
                 self.controls[c].inputs[input - first] = state;
             }
+            // Built from the same graph, so always there; a missing bound
+            // would count its input as lost, never as fresh.
+            let (bound, loss) = bounds.get(input).copied().unwrap_or((0, 0));
             ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
             ins.lost |= crate::record::held_for(age, nt) > loss;
             ins.flow.push(age, t.records);

@@ -45,6 +45,19 @@ pub struct SafetySpec {
     /// An agent input older than this (ms) withholds the agent's command, so
     /// that its plant's watchdog stops the arm; `None` = never.
     pub input_loss_ms: Option<f64>,
+    /// Bounds of single input edges (`[[safety.edges]]`), overriding the
+    /// two above for that input.
+    pub edges: Vec<EdgeBounds>,
+}
+
+/// The staleness bounds of one input edge: agent `to`'s input from `from`
+/// (0: the leader).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EdgeBounds {
+    pub from: u32,
+    pub to: u32,
+    pub stale_input_ticks: u64,
+    pub input_loss_ms: Option<f64>,
 }
 
 impl SafetySpec {
@@ -70,6 +83,7 @@ impl SafetySpec {
             max_safe_stop_ms: Self::DEFAULT_MAX_SAFE_STOP_MS,
             stale_input_ticks: Self::DEFAULT_STALE_INPUT_TICKS,
             input_loss_ms: None,
+            edges: Vec::new(),
         }
     }
 
@@ -83,6 +97,21 @@ impl SafetySpec {
     pub fn input_loss_ticks(&self, period_s: f64) -> u64 {
         self.input_loss_ms
             .map_or(u64::MAX, |ms| ms_to_ticks(ms, period_s))
+    }
+
+    /// The bounds of agent `to`'s input from `from` (0: the leader), in
+    /// ticks: (age beyond which adaptation freezes, age beyond which the
+    /// command is withheld, `u64::MAX` for never).
+    pub fn edge_ticks(&self, from: u32, to: u32, period_s: f64) -> (u64, u64) {
+        match self.edges.iter().find(|e| e.from == from && e.to == to) {
+            Some(e) => (
+                e.stale_input_ticks,
+                e.input_loss_ms
+                    .or(self.input_loss_ms)
+                    .map_or(u64::MAX, |ms| ms_to_ticks(ms, period_s)),
+            ),
+            None => (self.stale_input_ticks, self.input_loss_ticks(period_s)),
+        }
     }
 
     /// Longest allowed safe stop in ticks: ⌈max_safe_stop_ms / T⌉ (at least 1).
@@ -512,6 +541,8 @@ pub struct SafetySummary {
     pub stale_input_ticks: u64,
     /// `safety.input_loss_ms`, if set.
     pub input_loss_ms: Option<f64>,
+    /// `[[safety.edges]]`: the edges bounded on their own.
+    pub edges: Vec<EdgeBounds>,
     pub plants: Vec<PlantSafety>,
     pub agents: Vec<AgentSafety>,
     /// The first [`MAX_SAFETY_EVENTS`] changes, in tick order.
@@ -636,6 +667,7 @@ impl SafetyTally {
             slew_rate: spec.slew_rate.clone(),
             stale_input_ticks: spec.stale_input_ticks,
             input_loss_ms: spec.input_loss_ms,
+            edges: spec.edges.clone(),
             plants: self.plants.clone(),
             agents: self.agents.clone(),
             events: self.events.clone(),
@@ -732,6 +764,101 @@ mod tests {
             assert_eq!(e.field_name(), field, "{table}: {e}");
             assert!(e.to_string().contains(&format!("`{field}`")), "{e}");
         }
+    }
+
+    #[test]
+    fn an_edge_bound_overrides_the_table_for_that_input_only() {
+        // The paper graph: agent 1 listens to agent 2, agent 2 to the leader.
+        let s = with_safety(
+            "stale_input_ticks = 10\ninput_loss_ms = 100.0\n\
+             [[safety.edges]]\nfrom = 2\nto = 1\nstale_input_ticks = 3\ninput_loss_ms = 20.0",
+        )
+        .expect("valid");
+        let spec = &s.safety;
+        assert_eq!(spec.edge_ticks(2, 1, 1e-3), (3, 20));
+        assert_eq!(spec.edge_ticks(0, 2, 1e-3), (10, 100));
+        assert_eq!(
+            crate::system::input_bounds(&s),
+            vec![vec![(3, 20)], vec![(10, 100)]],
+            "agent 1's one input is agent 2's, agent 2's the leader's"
+        );
+        // An edge that sets only its staleness keeps the table's loss bound.
+        let s = with_safety(
+            "input_loss_ms = 50.0\n[[safety.edges]]\nfrom = 0\nto = 2\nstale_input_ticks = 2",
+        )
+        .expect("valid");
+        assert_eq!(s.safety.edge_ticks(0, 2, 1e-3), (2, 50));
+    }
+
+    #[test]
+    fn bad_edge_bounds_are_refused_naming_the_entry() {
+        let edge = |body: &str| with_safety(&format!("[[safety.edges]]\n{body}"));
+        for (body, field, why) in [
+            (
+                "to = 1\nstale_input_ticks = 3",
+                "safety.edges[0].from",
+                "missing",
+            ),
+            (
+                "from = 2\nstale_input_ticks = 3",
+                "safety.edges[0].to",
+                "missing",
+            ),
+            (
+                "from = 2\nto = 3\nstale_input_ticks = 3",
+                "safety.edges[0].to",
+                "does not exist",
+            ),
+            (
+                "from = 1\nto = 2\nstale_input_ticks = 3",
+                "safety.edges[0].from",
+                "agent 2 does not listen to agent 1",
+            ),
+            (
+                "from = 0\nto = 1\nstale_input_ticks = 3",
+                "safety.edges[0].from",
+                "agent 1 does not listen to the leader",
+            ),
+            (
+                "from = 2\nto = 1",
+                "safety.edges[0].stale_input_ticks",
+                "bounds nothing",
+            ),
+            (
+                "from = 2\nto = 1\nstale_input_ticks = 0",
+                "safety.edges[0].stale_input_ticks",
+                ">= 1",
+            ),
+            (
+                "from = 2\nto = 1\nstale_input_ticks = 30\ninput_loss_ms = 20.0",
+                "safety.edges[0].input_loss_ms",
+                "not more than safety.edges[0].stale_input_ticks (30)",
+            ),
+            (
+                "from = 2\nto = 1\nstale_input_ticks = 3\n\
+                 [[safety.edges]]\nfrom = 2\nto = 1\nstale_input_ticks = 4",
+                "safety.edges[1].from",
+                "bounded twice",
+            ),
+            ("from = 2\nto = 1\nwhen = 3", "", "unknown field `when`"),
+        ] {
+            let e = edge(body).unwrap_err();
+            if !field.is_empty() {
+                assert_eq!(e.field_name(), field, "{body}: {e}");
+            }
+            assert!(e.to_string().contains(why), "{body}: {e}");
+        }
+        // The table's loss bound must also exceed an edge's staleness.
+        let e = with_safety(
+            "input_loss_ms = 20.0\n[[safety.edges]]\nfrom = 2\nto = 1\nstale_input_ticks = 30",
+        )
+        .unwrap_err();
+        assert_eq!(e.field_name(), "safety.input_loss_ms", "{e}");
+        assert!(
+            e.to_string()
+                .contains("safety.edges[0].stale_input_ticks (30)"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -362,11 +362,27 @@ pub struct System<const N: usize> {
     pub agents: Vec<AgentTask<N>>,
     /// `plants[0]` is the leader's arm, `plants[i]` agent i's.
     pub plants: Vec<PlantTask<N>>,
-    /// An agent input older than this many ticks freezes its adaptation.
-    pub stale_input_ticks: u64,
-    /// An agent input older than this many ticks withholds its command
-    /// (`u64::MAX`: never; docs/safety.md).
-    pub input_loss_ticks: u64,
+    /// `input_bounds[i][j]`: agent i+1's input j, in the recorded order
+    /// (the leader if pinned, then the in-neighbours), is stale when older
+    /// than `.0` ticks (adaptation freezes) and lost when older than `.1`
+    /// (the command is withheld; `u64::MAX`: never; docs/safety.md).
+    pub input_bounds: Vec<Vec<(u64, u64)>>,
+}
+
+/// Every agent's input bounds in the recorded input order.
+pub fn input_bounds(s: &Scenario) -> Vec<Vec<(u64, u64)>> {
+    (0..s.agent_count())
+        .map(|i| {
+            let to = i as u32 + 1;
+            let leader = (s.graph.pinning(i) > 0.0).then_some(0u32);
+            let neighbours = s.graph.in_neighbours(i).iter().map(|&(j, _)| j as u32 + 1);
+            leader
+                .into_iter()
+                .chain(neighbours)
+                .map(|from| s.safety.edge_ticks(from, to, s.period))
+                .collect()
+        })
+        .collect()
 }
 
 fn geometry<const N: usize>(s: &Scenario) -> Result<Geometry<N>, ScenarioError> {
@@ -522,8 +538,7 @@ impl<const N: usize> System<N> {
             },
             agents,
             plants,
-            stale_input_ticks: s.safety.stale_input_ticks,
-            input_loss_ticks: s.safety.input_loss_ticks(s.period),
+            input_bounds: input_bounds(s),
         })
     }
 }

@@ -212,28 +212,48 @@ fn the_paper_split_over_two_hosts_tracks_identifies_and_replays() {
         "cross_host: edge 2->1 ages {ages:?}, over budget {}",
         edge["over_budget_ticks"]
     );
-    assert!(used >= 2990, "agent 1 used agent 2's state in {used} ticks");
-    assert!(
-        on_time * 100 >= used * 99,
-        "at most 1 % of agent 1's ticks used a held value of agent 2: {ages:?}"
+    // How often the link was late depends on the host; that every late
+    // frame was seen as missing at its deadline, and held, does not.
+    let held = used - on_time;
+    let missing =
+        dep["hosts"][0]["summary"]["executor"]["rejected_inputs"]["agent/1 <- agent/2"]["missing"]
+            .as_u64();
+    println!(
+        "cross_host: agent 1 used a held value of agent 2 in {held} of {used} ticks ({:.2} %)",
+        held as f64 * 100.0 / used as f64
+    );
+    assert_eq!(
+        missing,
+        Some(held),
+        "every tick that used a held value of agent 2 found its frame missing: {ages:?}, {}",
+        dep["hosts"][0]["summary"]["executor"]
     );
     let health = &dep["graph_health"];
     println!("cross_host: graph health {health}");
-    assert!(
-        health["all_reachable_ticks"].as_u64().unwrap_or(0) >= 2990,
-        "{health}"
-    );
+    assert_eq!(health["ticks"], 3000, "{health}");
 
     // Host a received agent 2's frames through its gateway; host b sent them.
     let host = |n: usize| &dep["hosts"][n]["summary"];
     let a_in = &host(0)["gateway"][0];
     assert_eq!(a_in["direction"], "in", "{a_in}");
-    assert!(a_in["frames"].as_u64().unwrap_or(0) >= 2990, "{a_in}");
     assert_eq!(a_in["bad"], 0);
     println!("cross_host: host a gateway {a_in}");
     let b_out = &host(1)["gateway"][0];
     assert_eq!(b_out["direction"], "out", "{b_out}");
-    assert!(b_out["frames"].as_u64().unwrap_or(0) >= 2990, "{b_out}");
+    // How many frames a loaded host loses on the way is its own; every
+    // frame agent 1 needed (ticks 0..2998) that did not come shows as a
+    // held input, and none arrives that was not sent.
+    let (came, sent) = (
+        a_in["frames"].as_u64().unwrap_or(0),
+        b_out["frames"].as_u64().unwrap_or(0),
+    );
+    println!("cross_host: frames sent by host b {sent}, received by host a {came}");
+    assert!(came > 0 && came <= sent && sent <= 3000, "{a_in} {b_out}");
+    assert!(
+        held >= 2999u64.saturating_sub(came),
+        "{held} held ticks for {} frames that never came",
+        2999u64.saturating_sub(came)
+    );
     for n in 0..2 {
         let e = &host(n)["executor"];
         println!("cross_host: host {} executor {e}", host(n)["host"]);
@@ -474,9 +494,10 @@ fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
     println!("cross_host: host a gateway under faults {a_in}");
     let frames = a_in["frames"].as_u64().unwrap_or(0);
     let dropped = a_in["fault_dropped"].as_u64().unwrap_or(0);
-    assert!(frames >= 2990, "{a_in}");
+    // The plan drops about 1 % of the frames that came (a function of the
+    // seed and each frame's tick).
     assert!(
-        (5..=80).contains(&dropped),
+        dropped * 1000 >= frames * 3 && dropped * 1000 <= frames * 25,
         "about 1 % of {frames} frames dropped: {a_in}"
     );
     assert_eq!(
@@ -497,7 +518,19 @@ fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
         count("0") * 10 < 3000,
         "the delay shows in the ages: {ages:?}"
     );
-    assert!(count("1") + count("2") + count("3") > 2500, "{ages:?}");
+    // Every tick that used a held value of agent 2 found its frame missing.
+    let held: u64 = ages
+        .iter()
+        .filter(|(k, _)| k.as_str() != "0")
+        .filter_map(|(_, v)| v.as_u64())
+        .sum();
+    assert!(held > 0, "{ages:?}");
+    assert_eq!(
+        dep["hosts"][0]["summary"]["executor"]["rejected_inputs"]["agent/1 <- agent/2"]["missing"]
+            .as_u64(),
+        Some(held),
+        "{ages:?}"
+    );
     for a in s["agents"].as_array().expect("agents") {
         println!(
             "cross_host: agent {} under faults: tracking within 1e-2 rad after {} s, masses within 2 % after {} s, final tracking error {} rad",
@@ -515,6 +548,134 @@ fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
     }
     // What the link did is in the data flow: the run replays bit for bit.
     assert_replays("cross_host faults", &out);
+    drop(links);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() {
+    let links = links();
+    if let Links::Loopback(why) = &links {
+        println!("cross_host: network namespaces unavailable ({why}); falling back to loopback");
+    }
+    let dir = temp_dir("cross-host-stall");
+    let name = format!("stall{}", std::process::id() % 100_000);
+    let port = 23_000 + (std::process::id() % 20_000) as u16;
+    let file = write_split(&dir, &links, &name, port);
+    let mut text = std::fs::read_to_string(&file).expect("deployment");
+    // The cross-host edge has bounds of its own, tighter than the
+    // deployment's (10 ticks, 100 ms).
+    text.push_str(
+        "\n[link_faults]\nseed = 1\nstall_at_s = 1.5\nstall_ms = 300.0\n\
+         \n[[edges]]\nfrom = 2\nto = 1\nstaleness_budget_ticks = 5\ninput_loss_ms = 60.0\n",
+    );
+    std::fs::write(&file, text).expect("deployment with a stall");
+    let out = dir.join("report");
+    armada_bin();
+    let (ok, stdout, stderr) = deploy(&file, &out, 4.0);
+    println!("{stdout}");
+    assert!(ok, "armada deploy failed:\n{stdout}\n{stderr}");
+    let s = summary_json(&out);
+    let dep = &s["deployment"];
+    let a_in = &dep["hosts"][0]["summary"]["gateway"][0];
+    println!("cross_host: host a gateway with a 300 ms link stall {a_in}");
+    // The stall covers the frames of ticks 1500..1800 (less any the
+    // sending gateway lost, as in a run without faults).
+    let stalled = a_in["fault_stalled"].as_u64().unwrap_or(0);
+    assert!((290..=300).contains(&stalled), "{a_in}");
+    assert_eq!(a_in["fault_dropped"].as_u64(), Some(0), "{a_in}");
+    // Agent 1's only input is agent 2's state of the previous tick, over
+    // the link: the newest it has through the stall is tick 1499's.
+    let safety = &s["safety"];
+    let agent = events_of(safety, "agent/1");
+    let plant = events_of(safety, "plant/1");
+    println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
+    // The stall's events (a late frame before it, on a loaded host, may
+    // freeze adaptation for a few ticks too).
+    let at = |ev: &[(u64, String)], what: &str| {
+        ev.iter()
+            .find(|(t, e)| *t >= 1495 && e.starts_with(what))
+            .map(|(t, _)| *t)
+            .unwrap_or_else(|| panic!("no {what:?} from tick 1495 on in {ev:?}"))
+    };
+    let within = |got: u64, range: std::ops::RangeInclusive<u64>, what: &str| {
+        assert!(
+            range.contains(&got),
+            "{what} at tick {got}, expected {range:?}"
+        );
+    };
+    // Age over the edge's 5 ticks freezes, over its 60 ms withholds (from
+    // the last frame's tick stamp: earlier only if the last frames before
+    // the stall came late); the watchdog (20 ms) trips 20 ticks after the
+    // last command.
+    let frozen = at(&agent, "adaptation frozen");
+    within(frozen, 1500..=1506, "frozen");
+    let withheld = at(&agent, "command withheld");
+    within(withheld, frozen + 55..=frozen + 55, "withheld");
+    within(
+        at(&plant, "safe stop"),
+        withheld + 19..=withheld + 20,
+        "safe stop",
+    );
+    // The stall ends with the frame of tick 1800, which releases the
+    // backlog ahead of it; the agent commands again and the plant resumes after
+    // resume_after (10) fresh commands. When exactly depends on when the
+    // frames came, which the replay below checks tick for tick.
+    let again = at(&agent, "commanding again");
+    within(again, 1800..=1830, "commanding again");
+    let resumed = at(&plant, "safe stop ended");
+    within(resumed, again + 9..=again + 40, "safe stop ended");
+    assert!(
+        events_of(safety, "plant/2").is_empty(),
+        "host b's arm never stopped"
+    );
+    let edge = &dep["staleness_ticks"]["2->1"];
+    assert_eq!(edge["budget_ticks"], 5, "{edge}");
+    let over = edge["over_budget_ticks"].as_u64().unwrap_or(0);
+    println!(
+        "cross_host: edge 2->1 over budget {over} ticks; graph health {}",
+        dep["graph_health"]
+    );
+    assert!((290..400).contains(&over), "the stall's ~295 ticks: {edge}");
+    // The graph health sees the edge over its budget from the freeze to
+    // the first fresh frame.
+    let health = dep["graph_health"]["events"]
+        .as_array()
+        .expect("health events");
+    let lost = health
+        .iter()
+        .find(|e| e["event"] == "graph unhealthy" && e["tick"].as_u64() == Some(frozen));
+    let back = health.iter().find(|e| {
+        e["event"] == "graph recovered" && e["unhealthy_since_tick"].as_u64() == Some(frozen)
+    });
+    assert!(lost.is_some(), "graph unhealthy at {frozen}: {health:?}");
+    assert_eq!(
+        back.and_then(|e| e["tick"].as_u64()),
+        Some(again),
+        "graph recovered when agent 1 commands again: {health:?}"
+    );
+    for a in s["agents"].as_array().expect("agents") {
+        println!(
+            "cross_host: agent {} after the stall: final tracking error {} rad, masses within 2 % after {} s",
+            a["id"], a["final_tracking_error_rad"], a["mass_settle_s_2pct"]
+        );
+        assert!(
+            a["final_tracking_error_rad"]
+                .as_f64()
+                .is_some_and(|e| e < 1e-2),
+            "{a}"
+        );
+        let masses = a["final_mass_error_pct"].as_array().expect("mass errors");
+        assert!(
+            masses
+                .iter()
+                .all(|e| e.as_f64().is_some_and(|e| e.abs() < 2.0)),
+            "{a}"
+        );
+    }
+    assert_replays("cross_host stall", &out);
+    let left = shm_files_with(&format!("iox2_{name}_"));
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
     drop(links);
     let _ = std::fs::remove_dir_all(&dir);
 }

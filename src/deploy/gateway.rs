@@ -26,7 +26,9 @@
 //! here, on the receiving side, before a frame is published: a frame the
 //! seeded plan drops (a function of the seed, the frame and its tick) is
 //! counted and not published; every other frame is held for `delay_ms`
-//! first. What the engine then saw is in the run's data flow, so `armada
+//! first. The frames of a link stall (`stall_at_s`, `stall_ms`, by their
+//! tick) are held until the first frame after the stall comes, then
+//! released in order behind it. What the engine then saw is in the run's data flow, so `armada
 //! replay` reproduces it.
 //!
 //! Zenoh's subscriber queue is a ring of [`ZENOH_QUEUE`] frames: when the
@@ -138,6 +140,8 @@ pub struct FrameStats {
     pub dropped: u64,
     /// Inbound: frames the link-fault plan held back before publishing.
     pub delayed: u64,
+    /// Inbound: frames held by the plan's link stall.
+    pub stalled: u64,
 }
 
 impl FrameStats {
@@ -151,6 +155,7 @@ impl FrameStats {
             latency: new_histogram(),
             dropped: 0,
             delayed: 0,
+            stalled: 0,
         }
     }
 
@@ -168,6 +173,7 @@ impl FrameStats {
         if self.direction == "in" {
             v["fault_dropped"] = serde_json::json!(self.dropped);
             v["fault_delayed"] = serde_json::json!(self.delayed);
+            v["fault_stalled"] = serde_json::json!(self.stalled);
         }
         if self.direction == "in" && !h.is_empty() {
             v["latency_us"] = serde_json::json!({
@@ -264,6 +270,9 @@ struct Out {
     publisher: zenoh::pubsub::Publisher<'static>,
     stats: FrameStats,
 }
+
+/// The due time of a frame held by a link stall until the stall ends.
+const STALLED: u64 = u64::MAX;
 
 struct In {
     sub: ZSub,
@@ -401,11 +410,27 @@ fn run(
                 let tick = slots.first().map_or(0, |s| s.frame);
                 match &plan.faults {
                     Some(f) if f.drops(&i.name, tick) => i.stats.dropped += 1,
-                    Some(f) if f.delay_ns > 0 => {
-                        i.stats.delayed += 1;
-                        i.held.push_back((now + f.delay_ns, slots.clone()));
+                    Some(f) if f.stalls(tick) => {
+                        i.stats.stalled += 1;
+                        i.held.push_back((STALLED, slots.clone()));
                     }
-                    _ => i.publish(&slots, now),
+                    Some(f) => {
+                        // The first frame after a stall releases its
+                        // backlog, in order, ahead of itself.
+                        let due = now + f.delay_ns;
+                        for h in i.held.iter_mut().filter(|h| h.0 == STALLED) {
+                            h.0 = due;
+                        }
+                        if f.delay_ns > 0 {
+                            i.stats.delayed += 1;
+                        }
+                        if i.held.is_empty() && f.delay_ns == 0 {
+                            i.publish(&slots, now);
+                        } else {
+                            i.held.push_back((due, slots.clone()));
+                        }
+                    }
+                    None => i.publish(&slots, now),
                 }
             }
             let now = monotonic_now_abs();

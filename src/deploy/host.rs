@@ -290,6 +290,7 @@ fn run<const N: usize>(
         "iceoryx2_domain": { "prefix": prefix, "root": root },
         "link_faults": d.link_faults.map(|f| json!({
             "seed": f.seed, "delay_ms": f.delay_ns as f64 / 1e6, "loss": f.loss,
+            "stall": f.stall.map(|st| json!({ "first_tick": st.first, "ticks": st.ticks })),
         })),
         "zenoh": {
             "mode": "peer", "multicast_scouting": false, "gossip": false,

@@ -347,7 +347,8 @@ pub fn merge(
     let budget = d.staleness_budget_ticks;
     let mut staleness: BTreeMap<(u32, u32), BTreeMap<String, u64>> = BTreeMap::new();
     let mut over_budget: BTreeMap<(u32, u32), u64> = BTreeMap::new();
-    // Per tick, the edges whose input was within the budget.
+    // Per tick, the edges whose input was within its own budget
+    // (`[[edges]]`, else the deployment's).
     let mut fresh: BTreeMap<u64, Vec<(u32, u32)>> = BTreeMap::new();
     let mut hosts = Vec::new();
     for h in &d.hosts {
@@ -388,7 +389,8 @@ pub fn merge(
                     };
                     let edge = (from, task.id);
                     *staleness.entry(edge).or_default().entry(key).or_default() += 1;
-                    if age != AGE_NEVER && u64::from(age) <= budget {
+                    let edge_budget = s.safety.edge_ticks(from, task.id, s.period).0;
+                    if age != AGE_NEVER && u64::from(age) <= edge_budget {
                         fresh.entry(tick).or_default().push(edge);
                     } else {
                         *over_budget.entry(edge).or_default() += 1;
@@ -453,6 +455,7 @@ pub fn merge(
                 format!("{f}->{t}"),
                 json!({
                     "cross_host": cross.contains(&(f, t)),
+                    "budget_ticks": s.safety.edge_ticks(f, t, s.period).0,
                     "ages": h,
                     "over_budget_ticks": over_budget.get(&(f, t)).copied().unwrap_or(0),
                 }),

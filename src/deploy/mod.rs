@@ -12,6 +12,12 @@
 //! staleness_budget_ticks = 10             # default: safety.stale_input_ticks
 //! input_loss_ms = 100.0                   # default: safety.input_loss_ms, else 10 budgets
 //!
+//! [[edges]]                               # optional: one edge's own bounds
+//! from = 2                                # 0: the leader
+//! to = 1
+//! staleness_budget_ticks = 3
+//! input_loss_ms = 50.0
+//!
 //! [[hosts]]
 //! name = "a"
 //! agents = [1]
@@ -89,7 +95,19 @@ struct RawDeployment {
     start_delay_ms: Option<u64>,
     link_faults: Option<RawLinkFaults>,
     #[serde(default)]
+    edges: Vec<RawEdge>,
+    #[serde(default)]
     hosts: Vec<RawHost>,
+}
+
+/// One `[[edges]]` entry: bounds of one input edge.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEdge {
+    from: Option<u32>,
+    to: Option<u32>,
+    staleness_budget_ticks: Option<u64>,
+    input_loss_ms: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -98,6 +116,8 @@ struct RawLinkFaults {
     seed: Option<u64>,
     delay_ms: Option<f64>,
     loss: Option<f64>,
+    stall_at_s: Option<f64>,
+    stall_ms: Option<f64>,
 }
 
 /// Faults every gateway injects on the frames it receives from other
@@ -110,6 +130,17 @@ pub struct LinkFaults {
     pub delay_ns: u64,
     /// Probability that a received frame is dropped.
     pub loss: f64,
+    /// A stall of the link: the frames of ticks `first..first + ticks`
+    /// are held until the first frame after them comes, then released in
+    /// order (as a link that stops and resumes delivers its backlog).
+    pub stall: Option<LinkStall>,
+}
+
+/// A stall of every cross-host link (`stall_at_s`, `stall_ms`), in ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkStall {
+    pub first: u64,
+    pub ticks: u64,
 }
 
 impl LinkFaults {
@@ -126,6 +157,12 @@ impl LinkFaults {
             self.seed ^ h ^ tick.wrapping_mul(0x9e37_79b9_7f4a_7c15),
         );
         r.uniform(0.0, 1.0) < self.loss
+    }
+
+    /// Whether the frame of tick `tick` falls in the plan's link stall.
+    pub fn stalls(&self, tick: u64) -> bool {
+        self.stall
+            .is_some_and(|s| tick >= s.first && tick - s.first < s.ticks)
     }
 }
 
@@ -197,6 +234,9 @@ pub struct Deployment {
     /// plant goes to safe stop when a host or a link dies
     /// (`safety.input_loss_ms` of every host's scenario).
     pub input_loss_ms: f64,
+    /// Edges with bounds of their own (`[[edges]]`), which become
+    /// `[[safety.edges]]` of every host's scenario.
+    pub edge_bounds: Vec<crate::safety::EdgeBounds>,
     /// The leader's host starts tick 0 this long after every host is ready.
     pub start_delay_ms: u64,
     pub cross_edges: Vec<CrossEdge>,
@@ -219,7 +259,7 @@ pub fn parse_endpoint(s: &str) -> Result<SocketAddr, String> {
     })
 }
 
-fn link_faults(r: RawLinkFaults) -> Result<LinkFaults, DeployError> {
+fn link_faults(r: RawLinkFaults, period_s: f64) -> Result<LinkFaults, DeployError> {
     let seed = r
         .seed
         .ok_or_else(|| field("link_faults.seed", "missing (the plan is seeded)"))?;
@@ -237,10 +277,38 @@ fn link_faults(r: RawLinkFaults) -> Result<LinkFaults, DeployError> {
             format!("{loss}: must be a probability in [0, 1)"),
         ));
     }
+    let stall = match (r.stall_at_s, r.stall_ms) {
+        (None, None) => None,
+        (Some(_), None) => {
+            return Err(field("link_faults.stall_ms", "missing (stall_at_s is set)"));
+        }
+        (None, Some(_)) => {
+            return Err(field("link_faults.stall_at_s", "missing (stall_ms is set)"));
+        }
+        (Some(at), Some(ms)) => {
+            if !(at.is_finite() && at >= 0.0) {
+                return Err(field(
+                    "link_faults.stall_at_s",
+                    format!("{at}: must be finite and >= 0"),
+                ));
+            }
+            if !(ms.is_finite() && ms > 0.0 && ms <= 60_000.0) {
+                return Err(field(
+                    "link_faults.stall_ms",
+                    format!("{ms}: must be in (0, 60000] ms"),
+                ));
+            }
+            Some(LinkStall {
+                first: (at / period_s).round() as u64,
+                ticks: ((ms * 1e-3 / period_s) - 1e-9).ceil().max(1.0) as u64,
+            })
+        }
+    };
     Ok(LinkFaults {
         seed,
         delay_ns: (delay_ms * 1e6).round() as u64,
         loss,
+        stall,
     })
 }
 
@@ -289,7 +357,10 @@ impl Deployment {
                 path: scenario_path.display().to_string(),
                 source,
             })?;
-        let link_faults = raw.link_faults.map(link_faults).transpose()?;
+        let link_faults = raw
+            .link_faults
+            .map(|f| link_faults(f, scenario.period))
+            .transpose()?;
         let mut d = Self::validate(
             name,
             scenario_path,
@@ -300,6 +371,9 @@ impl Deployment {
             raw.start_delay_ms,
         )?;
         d.link_faults = link_faults;
+        d.edge_bounds = edge_bounds(&d, raw.edges)?;
+        // Every host runs this scenario: refuse here what it would refuse.
+        d.effective_scenario()?;
         Ok(d)
     }
 
@@ -494,6 +568,7 @@ impl Deployment {
             hosts,
             staleness_budget_ticks,
             input_loss_ms,
+            edge_bounds: Vec::new(),
             start_delay_ms: start_delay_ms.unwrap_or(DEFAULT_START_DELAY_MS),
             cross_edges,
             link_faults: None,
@@ -561,13 +636,15 @@ impl Deployment {
     }
 
     /// The scenario text with `safety.stale_input_ticks` set to the
-    /// deployment's staleness budget and `safety.input_loss_ms` to its
-    /// input-loss bound (what every host runs and what `armada replay`
-    /// reads from a run directory).
+    /// deployment's staleness budget, `safety.input_loss_ms` to its
+    /// input-loss bound and its `[[edges]]` among `[[safety.edges]]` (what
+    /// every host runs and what `armada replay` reads from a run
+    /// directory).
     pub fn effective_scenario(&self) -> Result<(Scenario, String), DeployError> {
         let safety = &self.scenario.safety;
         if self.staleness_budget_ticks == safety.stale_input_ticks
             && safety.input_loss_ms == Some(self.input_loss_ms)
+            && self.edge_bounds.is_empty()
         {
             return Ok((self.scenario.clone(), self.scenario_toml.clone()));
         }
@@ -585,6 +662,32 @@ impl Deployment {
                 "input_loss_ms".into(),
                 toml::Value::Float(self.input_loss_ms),
             );
+            if !self.edge_bounds.is_empty() {
+                let mut edges: Vec<toml::Value> = s
+                    .get("edges")
+                    .and_then(|e| e.as_array())
+                    .cloned()
+                    .unwrap_or_default();
+                let same = |e: &toml::Value, b: &crate::safety::EdgeBounds| {
+                    e.get("from").and_then(toml::Value::as_integer) == Some(i64::from(b.from))
+                        && e.get("to").and_then(toml::Value::as_integer) == Some(i64::from(b.to))
+                };
+                for b in &self.edge_bounds {
+                    edges.retain(|e| !same(e, b));
+                    let mut e = toml::Table::new();
+                    e.insert("from".into(), toml::Value::Integer(i64::from(b.from)));
+                    e.insert("to".into(), toml::Value::Integer(i64::from(b.to)));
+                    e.insert(
+                        "stale_input_ticks".into(),
+                        toml::Value::Integer(b.stale_input_ticks as i64),
+                    );
+                    if let Some(ms) = b.input_loss_ms {
+                        e.insert("input_loss_ms".into(), toml::Value::Float(ms));
+                    }
+                    edges.push(toml::Value::Table(e));
+                }
+                s.insert("edges".into(), toml::Value::Array(edges));
+            }
         }
         let text = toml::to_string(&t).map_err(|e| DeployError::Parse(e.to_string()))?;
         let s = Scenario::from_toml(&text).map_err(|source| DeployError::Scenario {
@@ -600,6 +703,86 @@ impl Deployment {
     }
 }
 
+/// `[[edges]]`: each names an edge of the scenario's graph once, with a
+/// budget of at least one tick and an input-loss bound above it (default:
+/// the deployment's).
+fn edge_bounds(
+    d: &Deployment,
+    raw: Vec<RawEdge>,
+) -> Result<Vec<crate::safety::EdgeBounds>, DeployError> {
+    let g = &d.scenario.graph;
+    let n = g.agents() as u32;
+    let mut out: Vec<crate::safety::EdgeBounds> = Vec::new();
+    for (i, e) in raw.into_iter().enumerate() {
+        let at = |f: &str| format!("edges[{i}].{f}");
+        let to =
+            e.to.ok_or_else(|| field(at("to"), "missing (an agent, 1-based)"))?;
+        let from = e
+            .from
+            .ok_or_else(|| field(at("from"), "missing (0: the leader, else an agent)"))?;
+        if to == 0 || to > n {
+            return Err(field(
+                at("to"),
+                format!("agent {to} does not exist (agents are 1..={n})"),
+            ));
+        }
+        let listens = if from == 0 {
+            g.pinning(to as usize - 1) > 0.0
+        } else {
+            g.in_neighbours(to as usize - 1)
+                .iter()
+                .any(|&(j, _)| j as u32 + 1 == from)
+        };
+        if !listens {
+            let source = if from == 0 {
+                "the leader".to_owned()
+            } else {
+                format!("agent {from}")
+            };
+            return Err(field(
+                at("from"),
+                format!("agent {to} does not listen to {source}"),
+            ));
+        }
+        if out.iter().any(|b| b.from == from && b.to == to) {
+            return Err(field(
+                at("from"),
+                format!("edge {from} -> {to} is bounded twice"),
+            ));
+        }
+        let budget = match e.staleness_budget_ticks {
+            Some(0) => {
+                return Err(field(
+                    at("staleness_budget_ticks"),
+                    "must be >= 1 tick, got 0",
+                ));
+            }
+            Some(b) => b,
+            None => d.staleness_budget_ticks,
+        };
+        let ms = e.input_loss_ms.unwrap_or(d.input_loss_ms);
+        let key = if e.input_loss_ms.is_some() {
+            at("input_loss_ms")
+        } else {
+            "input_loss_ms".to_owned()
+        };
+        check_loss(
+            &key,
+            ms,
+            budget,
+            d.scenario.period,
+            &at("staleness_budget_ticks"),
+        )?;
+        out.push(crate::safety::EdgeBounds {
+            from,
+            to,
+            stale_input_ticks: budget,
+            input_loss_ms: Some(ms),
+        });
+    }
+    Ok(out)
+}
+
 /// The deployment's input-loss bound: `input_loss_ms` if given, else the
 /// scenario's `safety.input_loss_ms`, else ten staleness budgets. It must
 /// cover more ticks than the budget (adaptation freezes first) and no more
@@ -611,19 +794,33 @@ fn input_loss(scenario: &Scenario, budget: u64, given: Option<f64>) -> Result<f6
         (None, Some(v)) => (v, "safety.input_loss_ms"),
         (None, None) => (10.0 * budget as f64 * period_ms, "input_loss_ms"),
     };
+    check_loss(key, ms, budget, scenario.period, "staleness_budget_ticks")?;
+    Ok(ms)
+}
+
+/// An input-loss bound of `ms` (named `key`) must be positive, cover more
+/// ticks than the staleness budget `budget` (named `budget_key`:
+/// adaptation freezes first) and no more than an input age counts.
+fn check_loss(
+    key: &str,
+    ms: f64,
+    budget: u64,
+    period_s: f64,
+    budget_key: &str,
+) -> Result<(), DeployError> {
     if !(ms.is_finite() && ms > 0.0) {
         return Err(field(key, format!("must be finite and > 0, got {ms}")));
     }
     let probe = crate::safety::SafetySpec {
         input_loss_ms: Some(ms),
-        ..scenario.safety.clone()
+        ..crate::safety::SafetySpec::defaults(1)
     };
-    let ticks = probe.input_loss_ticks(scenario.period);
+    let ticks = probe.input_loss_ticks(period_s);
     if ticks <= budget {
         return Err(field(
             key,
             format!(
-                "{ms} ms is {ticks} ticks, not more than staleness_budget_ticks ({budget}): \
+                "{ms} ms is {ticks} ticks, not more than {budget_key} ({budget}): \
                  adaptation must freeze before the command is withheld"
             ),
         ));
@@ -637,7 +834,7 @@ fn input_loss(scenario: &Scenario, budget: u64, given: Option<f64>) -> Result<f6
             ),
         ));
     }
-    Ok(ms)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -834,12 +1031,42 @@ connect = ["tcp/10.77.0.1:7447"]
             .filter(|&k| f.drops("frame/1/control", k))
             .count();
         assert_eq!(dropped, again, "a function of the seed and the tick");
+        assert!(!f.stalls(1500), "no stall unless asked");
+        let d = load(&with(
+            "[link_faults]\nseed = 7\nstall_at_s = 1.5\nstall_ms = 300.0",
+        ))
+        .expect("valid");
+        let f = d.link_faults.expect("faults");
+        assert_eq!(
+            f.stall,
+            Some(LinkStall {
+                first: 1500,
+                ticks: 300
+            })
+        );
+        assert!(!f.stalls(1499) && f.stalls(1500) && f.stalls(1799) && !f.stalls(1800));
         for (t, want) in [
             ("[link_faults]\ndelay_ms = 2.0", "link_faults.seed"),
             ("[link_faults]\nseed = 1\nloss = 1.0", "link_faults.loss"),
             (
                 "[link_faults]\nseed = 1\ndelay_ms = -1.0",
                 "link_faults.delay_ms",
+            ),
+            (
+                "[link_faults]\nseed = 1\nstall_at_s = 1.0",
+                "link_faults.stall_ms",
+            ),
+            (
+                "[link_faults]\nseed = 1\nstall_ms = 10.0",
+                "link_faults.stall_at_s",
+            ),
+            (
+                "[link_faults]\nseed = 1\nstall_at_s = -1.0\nstall_ms = 10.0",
+                "link_faults.stall_at_s",
+            ),
+            (
+                "[link_faults]\nseed = 1\nstall_at_s = 1.0\nstall_ms = 0.0",
+                "link_faults.stall_ms",
             ),
         ] {
             let e = err_of(&with(t));
@@ -902,6 +1129,68 @@ connect = ["tcp/10.77.0.1:7447"]
         ] {
             let e = err_of(&with(t));
             assert!(e.contains("input_loss_ms") && e.contains(want), "{t}: {e}");
+        }
+    }
+
+    #[test]
+    fn edge_bounds_go_into_every_host_and_bad_ones_are_refused_naming_the_entry() {
+        let with = |t: &str| format!("{GOOD}\n{t}\n");
+        let d = load(&with(
+            "[[edges]]\nfrom = 2\nto = 1\nstaleness_budget_ticks = 5\ninput_loss_ms = 60.0",
+        ))
+        .expect("valid");
+        let (s, text) = d.effective_scenario().expect("scenario");
+        assert_eq!(s.safety.edge_ticks(2, 1, s.period), (5, 60));
+        assert_eq!(
+            s.safety.edge_ticks(0, 2, s.period),
+            (10, 100),
+            "the others keep the deployment's"
+        );
+        let again = Scenario::from_toml(&text).expect("reparses");
+        assert_eq!(again.safety.edges, s.safety.edges);
+        // Without its own loss bound an edge takes the deployment's.
+        let d = load(&with(
+            "[[edges]]\nfrom = 2\nto = 1\nstaleness_budget_ticks = 5",
+        ))
+        .expect("valid");
+        assert_eq!(
+            d.effective_scenario()
+                .expect("scenario")
+                .0
+                .safety
+                .edge_ticks(2, 1, 1e-3),
+            (5, 100)
+        );
+        for (t, key, why) in [
+            ("[[edges]]\nto = 1", "edges[0].from", "missing"),
+            (
+                "[[edges]]\nfrom = 1\nto = 2",
+                "edges[0].from",
+                "agent 2 does not listen to agent 1",
+            ),
+            (
+                "[[edges]]\nfrom = 2\nto = 9",
+                "edges[0].to",
+                "does not exist",
+            ),
+            (
+                "[[edges]]\nfrom = 2\nto = 1\nstaleness_budget_ticks = 0",
+                "edges[0].staleness_budget_ticks",
+                ">= 1",
+            ),
+            (
+                "[[edges]]\nfrom = 2\nto = 1\nstaleness_budget_ticks = 200",
+                "input_loss_ms",
+                "not more than edges[0].staleness_budget_ticks (200)",
+            ),
+            (
+                "[[edges]]\nfrom = 2\nto = 1\n[[edges]]\nfrom = 2\nto = 1",
+                "edges[1].from",
+                "bounded twice",
+            ),
+        ] {
+            let e = err_of(&with(t));
+            assert!(e.contains(key) && e.contains(why), "{t}: {e}");
         }
     }
 }

@@ -95,7 +95,7 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
     // agent whose inputs were lost for longer than safety.input_loss_ms
     // computes nothing: the engine decides that from the same ages).
     let mut sent = computed.clone();
-    let loss = s.safety.input_loss_ticks(s.period);
+    let bounds = crate::system::input_bounds(s);
     let order: Vec<u32> = s.graph.topological_order().map(|i| i as u32 + 1).collect();
     for k in 0..ticks {
         for arm in 0..=n {
@@ -160,7 +160,10 @@ pub fn planned_flow(s: &Scenario, plan: &FaultPlan, ticks: u64) -> (DataFlow, Ve
                     .collect(),
             };
             if let Some(nt) = needed
-                && ages.iter().any(|&a| held_for(a, nt) > loss)
+                && ages
+                    .iter()
+                    .zip(&bounds[idx])
+                    .any(|(&a, &(_, loss))| held_for(a, nt) > loss)
             {
                 sent[i as usize][k as usize] = false;
             }

@@ -173,6 +173,19 @@ pub struct RawSafety {
     pub max_safe_stop_ms: Option<f64>,
     pub stale_input_ticks: Option<u64>,
     pub input_loss_ms: Option<f64>,
+    /// `[[safety.edges]]`: bounds of one input edge.
+    #[serde(default)]
+    pub edges: Vec<RawEdgeBounds>,
+}
+
+/// One `[[safety.edges]]` entry.
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RawEdgeBounds {
+    pub from: Option<u32>,
+    pub to: Option<u32>,
+    pub stale_input_ticks: Option<u64>,
+    pub input_loss_ms: Option<f64>,
 }
 
 impl RawGains {

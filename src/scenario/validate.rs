@@ -11,7 +11,7 @@ use super::{
     AgentSpec, ArmSpec, EstimatorSpec, GainSpec, LeaderSpec, Scenario, ScenarioError, SineSpec,
 };
 use crate::hil::hardware::HilSpec;
-use crate::safety::{ResumePolicy, SafetySpec};
+use crate::safety::{EdgeBounds, ResumePolicy, SafetySpec};
 
 type Result<T> = std::result::Result<T, ScenarioError>;
 
@@ -248,7 +248,7 @@ pub fn validate(raw: RawScenario) -> Result<Scenario> {
     };
 
     let hil = hil(&raw.hil)?;
-    let safety = safety(&raw.safety, dof, period)?;
+    let safety = safety(&raw.safety, dof, period, &graph)?;
 
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "unnamed".into()),
@@ -343,7 +343,7 @@ fn hil(h: &RawHil) -> Result<HilSpec> {
 }
 
 /// The `[safety]` table; an absent field takes its [`SafetySpec`] default.
-fn safety(r: &RawSafety, dof: usize, period_s: f64) -> Result<SafetySpec> {
+fn safety(r: &RawSafety, dof: usize, period_s: f64, graph: &Graph) -> Result<SafetySpec> {
     let d = SafetySpec::defaults(dof);
     let watchdog_ms = match r.watchdog_ms {
         Some(v) => positive("safety.watchdog_ms", v)?,
@@ -392,29 +392,85 @@ fn safety(r: &RawSafety, dof: usize, period_s: f64) -> Result<SafetySpec> {
         .map(|v| positive("safety.input_loss_ms", v))
         .transpose()?;
     if let Some(ms) = input_loss_ms {
-        let probe = SafetySpec {
-            input_loss_ms,
-            ..SafetySpec::defaults(dof)
+        loss_bound(
+            "safety.input_loss_ms",
+            ms,
+            stale_input_ticks,
+            period_s,
+            "safety.stale_input_ticks",
+        )?;
+    }
+    let mut edges: Vec<EdgeBounds> = Vec::new();
+    for (i, e) in r.edges.iter().enumerate() {
+        let at = |f: &str| format!("safety.edges[{i}].{f}");
+        let to =
+            e.to.ok_or_else(|| ScenarioError::field(at("to"), "missing (an agent, 1-based)"))?;
+        let from = e.from.ok_or_else(|| {
+            ScenarioError::field(at("from"), "missing (0: the leader, else an agent)")
+        })?;
+        let n = graph.agents() as u32;
+        if to == 0 || to > n {
+            return err(
+                at("to"),
+                format!("agent {to} does not exist (agents are 1..={n})"),
+            );
+        }
+        let listens = if from == 0 {
+            graph.pinning(to as usize - 1) > 0.0
+        } else {
+            graph
+                .in_neighbours(to as usize - 1)
+                .iter()
+                .any(|&(j, _)| j as u32 + 1 == from)
         };
-        let ticks = probe.input_loss_ticks(period_s);
-        if ticks <= stale_input_ticks {
+        if !listens {
+            let source = if from == 0 {
+                "the leader".to_owned()
+            } else {
+                format!("agent {from}")
+            };
             return err(
-                "safety.input_loss_ms",
-                format!(
-                    "{ms} ms is {ticks} ticks, not more than safety.stale_input_ticks \
-                     ({stale_input_ticks}): adaptation must freeze before the command is withheld"
-                ),
+                at("from"),
+                format!("agent {to} does not listen to {source}"),
             );
         }
-        if ticks > u64::from(crate::record::AGE_MAX) {
+        if edges.iter().any(|x| x.from == from && x.to == to) {
+            return err(at("from"), format!("edge {from} -> {to} is bounded twice"));
+        }
+        if e.stale_input_ticks.is_none() && e.input_loss_ms.is_none() {
             return err(
-                "safety.input_loss_ms",
-                format!(
-                    "{ms} ms is {ticks} ticks, more than the {} an input age can count",
-                    crate::record::AGE_MAX
-                ),
+                at("stale_input_ticks"),
+                "neither stale_input_ticks nor input_loss_ms is set: the entry bounds nothing",
             );
         }
+        let stale = match e.stale_input_ticks {
+            Some(0) => return err(at("stale_input_ticks"), "must be >= 1 tick, got 0"),
+            Some(t) => t,
+            None => stale_input_ticks,
+        };
+        let loss = e
+            .input_loss_ms
+            .map(|v| positive(&at("input_loss_ms"), v))
+            .transpose()?;
+        if let Some(ms) = loss.or(input_loss_ms) {
+            let key = if loss.is_some() {
+                at("input_loss_ms")
+            } else {
+                "safety.input_loss_ms".into()
+            };
+            let stale_key = if e.stale_input_ticks.is_some() {
+                at("stale_input_ticks")
+            } else {
+                "safety.stale_input_ticks".into()
+            };
+            loss_bound(&key, ms, stale, period_s, &stale_key)?;
+        }
+        edges.push(EdgeBounds {
+            from,
+            to,
+            stale_input_ticks: stale,
+            input_loss_ms: loss,
+        });
     }
     Ok(SafetySpec {
         watchdog_ms,
@@ -425,7 +481,38 @@ fn safety(r: &RawSafety, dof: usize, period_s: f64) -> Result<SafetySpec> {
         max_safe_stop_ms,
         stale_input_ticks,
         input_loss_ms,
+        edges,
     })
+}
+
+/// An input-loss bound of `ms` must cover more ticks than the staleness
+/// bound `stale` (named `stale_key`: adaptation freezes first) and no more
+/// than an input age counts.
+fn loss_bound(key: &str, ms: f64, stale: u64, period_s: f64, stale_key: &str) -> Result<()> {
+    let probe = SafetySpec {
+        input_loss_ms: Some(ms),
+        ..SafetySpec::defaults(1)
+    };
+    let ticks = probe.input_loss_ticks(period_s);
+    if ticks <= stale {
+        return err(
+            key,
+            format!(
+                "{ms} ms is {ticks} ticks, not more than {stale_key} ({stale}): adaptation \
+                 must freeze before the command is withheld"
+            ),
+        );
+    }
+    if ticks > u64::from(crate::record::AGE_MAX) {
+        return err(
+            key,
+            format!(
+                "{ms} ms is {ticks} ticks, more than the {} an input age can count",
+                crate::record::AGE_MAX
+            ),
+        );
+    }
+    Ok(())
 }
 
 /// The agents of a validated scenario, checked again field by field with
