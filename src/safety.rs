@@ -120,6 +120,63 @@ impl SafetySpec {
     }
 }
 
+/// Whether agent `to` of `graph` reads an input from `from` (0: the
+/// leader): the field at fault (`"to"` or `"from"`) and why, if not.
+pub fn check_edge(
+    graph: &armada_agents::Graph,
+    from: u32,
+    to: u32,
+) -> Result<(), (&'static str, String)> {
+    let n = graph.agents() as u32;
+    if to == 0 || to > n {
+        return Err((
+            "to",
+            format!("agent {to} does not exist (agents are 1..={n})"),
+        ));
+    }
+    let listens = if from == 0 {
+        graph.pinning(to as usize - 1) > 0.0
+    } else {
+        graph
+            .in_neighbours(to as usize - 1)
+            .iter()
+            .any(|&(j, _)| j as u32 + 1 == from)
+    };
+    if listens {
+        return Ok(());
+    }
+    let source = if from == 0 {
+        "the leader".to_owned()
+    } else {
+        format!("agent {from}")
+    };
+    Err(("from", format!("agent {to} does not listen to {source}")))
+}
+
+/// Whether an input-loss bound of `ms` can go with the staleness bound
+/// `stale` ticks (named `stale_key`) at period `period_s`: it must be
+/// finite and positive, cover more ticks than `stale` (adaptation freezes
+/// before the command is withheld) and no more than an input age counts.
+pub fn check_loss_bound(ms: f64, stale: u64, period_s: f64, stale_key: &str) -> Result<(), String> {
+    if !(ms.is_finite() && ms > 0.0) {
+        return Err(format!("must be finite and > 0, got {ms}"));
+    }
+    let ticks = ms_to_ticks(ms, period_s);
+    if ticks <= stale {
+        return Err(format!(
+            "{ms} ms is {ticks} ticks, not more than {stale_key} ({stale}): adaptation \
+             must freeze before the command is withheld"
+        ));
+    }
+    if ticks > u64::from(crate::record::AGE_MAX) {
+        return Err(format!(
+            "{ms} ms is {ticks} ticks, more than the {} an input age can count",
+            crate::record::AGE_MAX
+        ));
+    }
+    Ok(())
+}
+
 /// ⌈ms / T⌉ (at least 1), where a ratio that is an integer up to rounding
 /// error (0.3 ms / 0.1 ms) is that integer.
 fn ms_to_ticks(ms: f64, period_s: f64) -> u64 {

@@ -711,7 +711,6 @@ fn edge_bounds(
     raw: Vec<RawEdge>,
 ) -> Result<Vec<crate::safety::EdgeBounds>, DeployError> {
     let g = &d.scenario.graph;
-    let n = g.agents() as u32;
     let mut out: Vec<crate::safety::EdgeBounds> = Vec::new();
     for (i, e) in raw.into_iter().enumerate() {
         let at = |f: &str| format!("edges[{i}].{f}");
@@ -720,30 +719,7 @@ fn edge_bounds(
         let from = e
             .from
             .ok_or_else(|| field(at("from"), "missing (0: the leader, else an agent)"))?;
-        if to == 0 || to > n {
-            return Err(field(
-                at("to"),
-                format!("agent {to} does not exist (agents are 1..={n})"),
-            ));
-        }
-        let listens = if from == 0 {
-            g.pinning(to as usize - 1) > 0.0
-        } else {
-            g.in_neighbours(to as usize - 1)
-                .iter()
-                .any(|&(j, _)| j as u32 + 1 == from)
-        };
-        if !listens {
-            let source = if from == 0 {
-                "the leader".to_owned()
-            } else {
-                format!("agent {from}")
-            };
-            return Err(field(
-                at("from"),
-                format!("agent {to} does not listen to {source}"),
-            ));
-        }
+        crate::safety::check_edge(g, from, to).map_err(|(f, reason)| field(at(f), reason))?;
         if out.iter().any(|b| b.from == from && b.to == to) {
             return Err(field(
                 at("from"),
@@ -808,33 +784,7 @@ fn check_loss(
     period_s: f64,
     budget_key: &str,
 ) -> Result<(), DeployError> {
-    if !(ms.is_finite() && ms > 0.0) {
-        return Err(field(key, format!("must be finite and > 0, got {ms}")));
-    }
-    let probe = crate::safety::SafetySpec {
-        input_loss_ms: Some(ms),
-        ..crate::safety::SafetySpec::defaults(1)
-    };
-    let ticks = probe.input_loss_ticks(period_s);
-    if ticks <= budget {
-        return Err(field(
-            key,
-            format!(
-                "{ms} ms is {ticks} ticks, not more than {budget_key} ({budget}): \
-                 adaptation must freeze before the command is withheld"
-            ),
-        ));
-    }
-    if ticks > u64::from(crate::record::AGE_MAX) {
-        return Err(field(
-            key,
-            format!(
-                "{ms} ms is {ticks} ticks, more than the {} an input age can count",
-                crate::record::AGE_MAX
-            ),
-        ));
-    }
-    Ok(())
+    crate::safety::check_loss_bound(ms, budget, period_s, budget_key).map_err(|r| field(key, r))
 }
 
 #[cfg(test)]

@@ -408,32 +408,7 @@ fn safety(r: &RawSafety, dof: usize, period_s: f64, graph: &Graph) -> Result<Saf
         let from = e.from.ok_or_else(|| {
             ScenarioError::field(at("from"), "missing (0: the leader, else an agent)")
         })?;
-        let n = graph.agents() as u32;
-        if to == 0 || to > n {
-            return err(
-                at("to"),
-                format!("agent {to} does not exist (agents are 1..={n})"),
-            );
-        }
-        let listens = if from == 0 {
-            graph.pinning(to as usize - 1) > 0.0
-        } else {
-            graph
-                .in_neighbours(to as usize - 1)
-                .iter()
-                .any(|&(j, _)| j as u32 + 1 == from)
-        };
-        if !listens {
-            let source = if from == 0 {
-                "the leader".to_owned()
-            } else {
-                format!("agent {from}")
-            };
-            return err(
-                at("from"),
-                format!("agent {to} does not listen to {source}"),
-            );
-        }
+        crate::safety::check_edge(graph, from, to).or_else(|(f, reason)| err(at(f), reason))?;
         if edges.iter().any(|x| x.from == from && x.to == to) {
             return err(at("from"), format!("edge {from} -> {to} is bounded twice"));
         }
@@ -485,34 +460,10 @@ fn safety(r: &RawSafety, dof: usize, period_s: f64, graph: &Graph) -> Result<Saf
     })
 }
 
-/// An input-loss bound of `ms` must cover more ticks than the staleness
-/// bound `stale` (named `stale_key`: adaptation freezes first) and no more
-/// than an input age counts.
+/// [`crate::safety::check_loss_bound`], as an error naming `key`.
 fn loss_bound(key: &str, ms: f64, stale: u64, period_s: f64, stale_key: &str) -> Result<()> {
-    let probe = SafetySpec {
-        input_loss_ms: Some(ms),
-        ..SafetySpec::defaults(1)
-    };
-    let ticks = probe.input_loss_ticks(period_s);
-    if ticks <= stale {
-        return err(
-            key,
-            format!(
-                "{ms} ms is {ticks} ticks, not more than {stale_key} ({stale}): adaptation \
-                 must freeze before the command is withheld"
-            ),
-        );
-    }
-    if ticks > u64::from(crate::record::AGE_MAX) {
-        return err(
-            key,
-            format!(
-                "{ms} ms is {ticks} ticks, more than the {} an input age can count",
-                crate::record::AGE_MAX
-            ),
-        );
-    }
-    Ok(())
+    crate::safety::check_loss_bound(ms, stale, period_s, stale_key)
+        .or_else(|reason| err(key, reason))
 }
 
 /// The agents of a validated scenario, checked again field by field with
