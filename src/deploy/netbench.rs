@@ -11,6 +11,11 @@
 //! [`super::gateway::POLL`] when idle). Each records receive time minus
 //! the stamp: one clock only, so both ends must run on one machine (network
 //! namespaces). The histograms cover the same ticks.
+//!
+//! With `via_tunnel` the receiver instead polls the same iceoryx2 service
+//! in an iceoryx2 domain of its own, into which iceoryx2's Zenoh link
+//! tunnel (`iox2 link tunnel zenoh`, one process per side, configured by
+//! `tools/tunnel-bench.sh`) carries the sender's frames.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -40,6 +45,29 @@ pub struct BenchConfig {
     pub connect: Vec<String>,
     pub ticks: u64,
     pub rt: RtMode,
+    /// Receive through iceoryx2's Zenoh link tunnel (see the module docs).
+    pub via_tunnel: bool,
+}
+
+/// The bench's frame service and its settings (both sides, and both ends
+/// of a tunnel, open it alike). A tunnel bridges both ways: it opens a
+/// publisher and a subscriber of its own on each side.
+const BENCH_SERVICE: &str = "bench/local";
+const BENCH_QOS: IpcQos = IpcQos {
+    max_publishers: 2,
+    max_subscribers: 3,
+    buffer: 4,
+    history: 1,
+    max_nodes: 6,
+};
+
+/// The iceoryx2 domains of the sending and (through a tunnel) receiving
+/// side of bench `key`: (prefix, root).
+pub fn bench_domains(key: &str) -> [(String, String); 2] {
+    [
+        super::host::ipc_domain("bench", key),
+        super::host::ipc_domain("bench", &format!("{key}-rx")),
+    ]
 }
 
 /// CPU time of this process so far (every thread, Zenoh's included), ms.
@@ -64,6 +92,76 @@ fn percentiles(h: &Histogram<u64>) -> Value {
     })
 }
 
+/// The bus run id of bench `key` (names its service on both sides).
+fn bench_run_id(key: &str) -> String {
+    format!("bench-{key}")
+}
+
+/// The receiving side through a tunnel: polls the bench service in its own
+/// iceoryx2 domain, where the tunnel publishes what it carried, as the
+/// gateway polls; says ready over Zenoh once the service is open.
+fn receive_via_tunnel(
+    cfg: &BenchConfig,
+    session: &zenoh::Session,
+    ready: &str,
+    limit: Instant,
+) -> Result<Value, String> {
+    let [_, (prefix, root)] = bench_domains(&cfg.key);
+    set_domain(&prefix, &root).map_err(|e| e.to_string())?;
+    let bus = IpcBus::new(&bench_run_id(&cfg.key)).map_err(|e| e.to_string())?;
+    let mut sub = bus
+        .frame_subscriber::<Slot>(BENCH_SERVICE, &BENCH_QOS)
+        .map_err(|e| e.to_string())?;
+    let hello = session
+        .declare_publisher(ready)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    // SAFETY: PR_SET_TIMERSLACK affects only this thread.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong, 0, 0, 0);
+    }
+    let mut h = new_histogram();
+    let mut said = Instant::now() - Duration::from_secs(1);
+    let mut first = true;
+    let result = loop {
+        if Instant::now() >= limit {
+            break Err("receiver: no end of the run within its time limit".to_string());
+        }
+        if first && said.elapsed() >= Duration::from_millis(50) {
+            said = Instant::now();
+            let _ = hello.put("ready").wait();
+        }
+        let mut busy = false;
+        let mut ended = false;
+        while let Ok(Some((tick, sent))) =
+            sub.receive_with(|s| s.first().map_or((LAST, 0), |x| (x.tick, x.sent_ns)))
+        {
+            busy = true;
+            first = false;
+            if tick == LAST {
+                ended = true;
+                break;
+            }
+            h.saturating_record(monotonic_now_abs().saturating_sub(sent));
+        }
+        if ended {
+            break Ok(json!({
+                "tunnel": percentiles(&h),
+                "key": cfg.key,
+                "process_cpu_ms": process_cpu_ms(),
+                "poller_cpu_ms": armada_runtime::clock::thread_cpu_time() as f64 / 1e6,
+            }));
+        }
+        if !busy {
+            std::thread::sleep(POLL);
+        }
+    };
+    drop(sub);
+    drop(bus);
+    armada_runtime::bus::ipc::remove_domain(&prefix, &root);
+    result
+}
+
 /// Runs one side; its measurements as JSON.
 pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
     let zc = zconf::build(&zconf::Endpoints {
@@ -77,6 +175,9 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
     let data = format!("armada/bench/{}/frame", cfg.key);
     let ready = format!("armada/bench/{}/ready", cfg.key);
     let limit = Instant::now() + Duration::from_secs(60) + Duration::from_millis(cfg.ticks);
+    if !cfg.send && cfg.via_tunnel {
+        return receive_via_tunnel(cfg, &session, &ready, limit);
+    }
     if !cfg.send {
         let sub = session
             .declare_subscriber(&data)
@@ -134,26 +235,20 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .wait()
         .map_err(|e| e.to_string())?;
-    let (prefix, root) = super::host::ipc_domain("bench", &cfg.key);
+    let [(prefix, root), _] = bench_domains(&cfg.key);
     set_domain(&prefix, &root).map_err(|e| e.to_string())?;
-    let run_id = format!("bench-{}", std::process::id());
-    let qos = IpcQos {
-        max_publishers: 1,
-        max_subscribers: 2,
-        buffer: 4,
-        history: 1,
-        max_nodes: 4,
-    };
+    let run_id = bench_run_id(&cfg.key);
+    let qos = BENCH_QOS;
     let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
     let mut local = bus
-        .frame_publisher::<Slot>("bench/local", &qos, 1)
+        .frame_publisher::<Slot>(BENCH_SERVICE, &qos, 1)
         .map_err(|e| e.to_string())?;
     let stop = Arc::new(AtomicBool::new(false));
     let (stop2, run_id2) = (stop.clone(), run_id.clone());
     let reader = std::thread::spawn(move || -> Result<(Histogram<u64>, u64), String> {
         let bus = IpcBus::new(&run_id2).map_err(|e| e.to_string())?;
         let mut sub = bus
-            .frame_subscriber::<Slot>("bench/local", &qos)
+            .frame_subscriber::<Slot>(BENCH_SERVICE, &qos)
             .map_err(|e| e.to_string())?;
         // SAFETY: PR_SET_TIMERSLACK affects only this thread.
         unsafe {
@@ -162,9 +257,13 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         let mut h = new_histogram();
         while !stop2.load(Ordering::Relaxed) {
             let mut busy = false;
-            while let Ok(Some(sent)) = sub.receive_with(|s| s.first().map_or(0, |x| x.sent_ns)) {
+            while let Ok(Some((tick, sent))) =
+                sub.receive_with(|s| s.first().map_or((LAST, 0), |x| (x.tick, x.sent_ns)))
+            {
                 busy = true;
-                h.saturating_record(monotonic_now_abs().saturating_sub(sent));
+                if tick != LAST {
+                    h.saturating_record(monotonic_now_abs().saturating_sub(sent));
+                }
             }
             if !busy {
                 std::thread::sleep(POLL);
@@ -217,6 +316,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
     encode(&[last], &mut buf);
     for _ in 0..5 {
         let _ = publisher.put(buf.as_slice()).wait();
+        let _ = local.send_from_fn(|_| last);
         std::thread::sleep(Duration::from_millis(20));
     }
     stop.store(true, Ordering::SeqCst);

@@ -75,6 +75,10 @@ pub struct NetBenchArgs {
     pub ticks: u64,
     #[arg(long, default_value = "auto")]
     pub rt: String,
+    /// The receiver reads the frames from its own iceoryx2 domain, where
+    /// iceoryx2's Zenoh link tunnel puts them (`tools/tunnel-bench.sh`).
+    #[arg(long)]
+    pub via_tunnel: bool,
 }
 
 #[derive(Debug, Args)]

@@ -126,6 +126,7 @@ pub fn net_bench(args: &NetBenchArgs) -> Result<()> {
         connect: args.connect.clone(),
         ticks: args.ticks,
         rt,
+        via_tunnel: args.via_tunnel,
     })
     .map_err(|e| anyhow::anyhow!("net-bench {}: {e}", args.role))?;
     println!("{v}");
