@@ -152,6 +152,11 @@ pub const SAMPLE_BUDGET: Duration = Duration::from_micros(300);
 /// Frames buffered per subscriber (the newest are kept when it overflows).
 const FRAME_BUFFER: usize = 4;
 
+/// Frames a deployment's gateway buffers per frame it forwards: a gateway
+/// thread at normal priority that loses the CPU for up to this many ticks
+/// forwards the backlog in order instead of losing it.
+pub const GATEWAY_BUFFER: usize = 64;
+
 /// How long a message sat unseen while this thread was looking for it
 /// (since `looked_from`, CLOCK_MONOTONIC ns), when that is longer than a
 /// stall: the receiver, not the sender, was late. ns.
@@ -181,6 +186,11 @@ pub(crate) fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
         max_publishers: 1,
         max_subscribers: q.subscribers,
         buffer: FRAME_BUFFER,
+        max_buffer: if topo.bridged() {
+            GATEWAY_BUFFER
+        } else {
+            FRAME_BUFFER
+        },
         history: 1,
         max_nodes: q.nodes,
     }

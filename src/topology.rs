@@ -107,6 +107,9 @@ pub struct Topology {
     consumers: HashMap<FrameId, Vec<ExecutorId>>,
     /// Per executor: the executors ahead of it on its core.
     ahead: Vec<Vec<ExecutorId>>,
+    /// Frames are also read by a deployment's gateway (see
+    /// [`Topology::bridged_by_gateways`]).
+    bridged: bool,
 }
 
 impl Topology {
@@ -232,9 +235,23 @@ impl Topology {
             upstream,
             consumers,
             ahead,
+            bridged: false,
         };
         t.check_same_tick_order()?;
         Ok(t)
+    }
+
+    /// The same topology, for one host of a deployment: its frame services
+    /// let a gateway buffer more frames than an executor does, so that a
+    /// starved gateway forwards its backlog instead of losing it.
+    pub fn bridged_by_gateways(mut self) -> Self {
+        self.bridged = true;
+        self
+    }
+
+    /// Whether a deployment's gateways read these frames too.
+    pub fn bridged(&self) -> bool {
+        self.bridged
     }
 
     /// Same-tick control frames must not wait on each other in a cycle: an

@@ -638,7 +638,7 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
     );
     assert!((290..400).contains(&over), "the stall's ~295 ticks: {edge}");
     // The graph health sees the edge over its budget from the freeze to
-    // the first fresh frame.
+    // the first frame within it.
     let health = dep["graph_health"]["events"]
         .as_array()
         .expect("health events");
@@ -649,10 +649,12 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
         e["event"] == "graph recovered" && e["unhealthy_since_tick"].as_u64() == Some(frozen)
     });
     assert!(lost.is_some(), "graph unhealthy at {frozen}: {health:?}");
+    // Same bound as the freeze: the graph recovers when adaptation resumes.
+    let resumed_adapting = at(&agent, "adaptation resumed");
     assert_eq!(
         back.and_then(|e| e["tick"].as_u64()),
-        Some(again),
-        "graph recovered when agent 1 commands again: {health:?}"
+        Some(resumed_adapting),
+        "graph recovered when agent 1 resumes adapting: {health:?}"
     );
     for a in s["agents"].as_array().expect("agents") {
         println!(

@@ -325,8 +325,12 @@ fn run(
         let mut outs = Vec::new();
         for &f in &plan.outbound {
             let key = frame_key(&plan.deployment, f);
+            // The gateway's own subscriber buffers the most the service
+            // allows: starved for a while, it forwards the backlog.
+            let mut qos = frame_qos(topo, f);
+            qos.buffer = qos.max_buffer;
             let sub = bus
-                .frame_subscriber::<Slot>(&f.service(), &frame_qos(topo, f))
+                .frame_subscriber::<Slot>(&f.service(), &qos)
                 .map_err(|e| format!("gateway: {e}"))?;
             let publisher = session
                 .declare_publisher(key.clone())

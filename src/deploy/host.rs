@@ -133,7 +133,9 @@ fn run<const N: usize>(
     write("deployment.toml", &cfg.deployment_toml)?;
     let placement = d.placement();
     placement.validate(s).map_err(|e| fail(e.to_string()))?;
-    let topo = Topology::new(s, &placement).map_err(|e| fail(e.to_string()))?;
+    let topo = Topology::new(s, &placement)
+        .map_err(|e| fail(e.to_string()))?
+        .bridged_by_gateways();
     let me = ExecutorId(d.host_index(&host.name)?);
     let system = System::<N>::new(s).map_err(|e| fail(e.to_string()))?;
     let run_id = format!("{}-{}", d.name, host.name);

@@ -57,6 +57,7 @@ const BENCH_QOS: IpcQos = IpcQos {
     max_publishers: 2,
     max_subscribers: 3,
     buffer: 4,
+    max_buffer: 4,
     history: 1,
     max_nodes: 6,
 };

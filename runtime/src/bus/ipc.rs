@@ -28,6 +28,9 @@ pub struct IpcQos {
     /// Samples buffered per subscriber; when full the oldest is overwritten,
     /// so a subscriber that fell behind still finds the newest ticks.
     pub buffer: usize,
+    /// The most any subscriber of the service may buffer (>= `buffer`; a
+    /// service property, so every opener must agree on it).
+    pub max_buffer: usize,
     /// Samples a late-connecting subscriber receives from the past. 1 lets a
     /// subscriber that connected after tick k was sent still find it; stale
     /// ticks are filtered by the tick predicate anyway.
@@ -42,6 +45,7 @@ impl Default for IpcQos {
             max_publishers: 1,
             max_subscribers: 16,
             buffer: 4,
+            max_buffer: 4,
             history: 1,
             max_nodes: 32,
         }
@@ -63,7 +67,7 @@ macro_rules! open_service {
             .publish_subscribe::<$payload>()
             .max_publishers($qos.max_publishers)
             .max_subscribers($qos.max_subscribers)
-            .subscriber_max_buffer_size($qos.buffer)
+            .subscriber_max_buffer_size($qos.max_buffer.max($qos.buffer))
             .history_size($qos.history)
             .max_nodes($qos.max_nodes)
             .enable_safe_overflow(true)
