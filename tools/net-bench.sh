@@ -13,11 +13,8 @@ id=$$
 a=armada-nba-$id b=armada-nbb-$id va=nba$id vb=nbb$id
 cleanup() { ip netns del "$a" 2>/dev/null || true; ip netns del "$b" 2>/dev/null || true; }
 trap cleanup EXIT
-ip netns add "$a"; ip netns add "$b"
-ip link add "$va" type veth peer name "$vb"
-ip link set "$va" netns "$a"; ip link set "$vb" netns "$b"
-ip -n "$a" addr add 10.77.1.1/30 dev "$va"; ip -n "$b" addr add 10.77.1.2/30 dev "$vb"
-for n in "$a:$va" "$b:$vb"; do ip -n "${n%%:*}" link set "${n#*:}" up; ip -n "${n%%:*}" link set lo up; done
+. tools/netns-pair.sh
+netns_pair "$a" "$b" "$va" "$vb" 10.77.1
 echo "machine: $(nproc) CPUs, Linux $(uname -r); load before: $(cut -d' ' -f1-3 /proc/loadavg)"
 timeout $((ticks / 1000 + 90)) ip netns exec "$a" "$bin" net-bench --role receive --key nb$id \
   --listen tcp/10.77.1.1:7450 --ticks "$ticks" > "target/net-bench-receive.json" &

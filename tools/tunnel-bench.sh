@@ -34,11 +34,8 @@ cleanup() {
   rm -f /dev/shm/iox2_bench_"$key"_* /dev/shm/iox2_bench_"$key"-rx_*
 }
 trap cleanup EXIT
-ip netns add "$a"; ip netns add "$b"
-ip link add "$va" type veth peer name "$vb"
-ip link set "$va" netns "$a"; ip link set "$vb" netns "$b"
-ip -n "$a" addr add 10.77.2.1/30 dev "$va"; ip -n "$b" addr add 10.77.2.2/30 dev "$vb"
-for n in "$a:$va" "$b:$vb"; do ip -n "${n%%:*}" link set "${n#*:}" up; ip -n "${n%%:*}" link set lo up; done
+. tools/netns-pair.sh
+netns_pair "$a" "$b" "$va" "$vb" 10.77.2
 
 # One working directory per tunnel: its config/iceoryx2.toml puts it in its
 # side's iceoryx2 domain (the domains of `armada net-bench --key $key`).
