@@ -436,8 +436,16 @@ fn a_killed_host_stops_the_arms_that_need_it_and_nothing_is_left_in_shared_memor
             .map(|(t, _)| *t)
             .unwrap_or_else(|| panic!("no {what:?} in {ev:?}"))
     };
-    let frozen = at(&agent, "adaptation frozen");
     let withheld = at(&agent, "command withheld");
+    // The freeze that led to it: the last one before (start-up or a late
+    // frame on a loaded host may have frozen adaptation for a few ticks
+    // earlier in the run).
+    let frozen = agent
+        .iter()
+        .filter(|(t, e)| *t <= withheld && e.starts_with("adaptation frozen"))
+        .map(|(t, _)| *t)
+        .next_back()
+        .unwrap_or_else(|| panic!("no freeze before tick {withheld}: {agent:?}"));
     let stop = at(&plant, "safe stop");
     // Ages count from the last frame that came: freeze after more than 10
     // ticks, withhold after more than 100; the watchdog trips 20 ticks
