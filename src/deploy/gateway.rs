@@ -28,8 +28,8 @@
 //! counted and not published; every other frame is held for `delay_ms`
 //! first. The frames of a link stall (`stall_at_s`, `stall_ms`, by their
 //! tick) are held until the first frame after the stall comes, then
-//! released in order behind it. What the engine then saw is in the run's data flow, so `armada
-//! replay` reproduces it.
+//! released in order, ahead of it. What the engine then saw is in the
+//! run's data flow, so `armada replay` reproduces it.
 //!
 //! Zenoh's subscriber queue is a ring of [`ZENOH_QUEUE`] frames: when the
 //! gateway falls behind, the oldest frames are dropped and Zenoh's own
