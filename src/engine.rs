@@ -652,6 +652,20 @@ impl<const N: usize> Frames<N> {
         Ok((h.good && h.slot.tick >= want).then_some(h.slot.tick))
     }
 
+    /// Connects every port of this executor to the peers that exist now.
+    /// Call once every executor of the run has created its ports and before
+    /// tick 0: iceoryx2 otherwise connects inside the first send and
+    /// receive, creating and mapping shared memory in a tick.
+    pub fn connect(&self) -> Result<(), BusError> {
+        for out in [&self.samples_out, &self.control_out].into_iter().flatten() {
+            out.connect()?;
+        }
+        for u in &self.upstream {
+            u.sub.connect()?;
+        }
+        Ok(())
+    }
+
     /// Puts the tasks' state back into `system` (after a lockstep run).
     pub fn restore_into(self, system: &mut System<N>) {
         for p in self.plants {

@@ -227,6 +227,8 @@ pub fn run<const N: usize>(
         snapshot,
     } = built?;
     let t0 = t0.ok_or("no START from the supervisor")?;
+    // Every task's ports exist now: connect them before the first frame.
+    f.connect().map_err(|e| e.to_string())?;
     let mut ex = Executor::new(
         MonotonicClock::with_epoch(t0, Duration::from_micros(20)),
         0,

@@ -184,6 +184,8 @@ pub fn run_group<const N: usize, S: Sink>(
     // A set-up error was reported through `ready`.
     let (mut f, ex) = built.map_err(|e| GroupError::Setup(e.to_string()))?;
     let t0_abs = t0.ok_or(GroupError::Aborted)?;
+    // Every executor's ports exist now: connect them before tick 0.
+    f.connect().map_err(|e| GroupError::Setup(e.to_string()))?;
     let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
     if let Some((ledger, seat)) = core {
         ex = ex.with_core_ledger(ledger, seat);

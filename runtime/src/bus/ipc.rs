@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use iceoryx2::node::NodeCleanupFailure;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
@@ -270,6 +271,18 @@ fn port_error<E: std::fmt::Display>(
     }
 }
 
+fn connect_error<E: std::fmt::Debug>(
+    port: &'static str,
+    service: &str,
+) -> impl FnOnce(E) -> BusError {
+    let service = service.to_owned();
+    move |e| BusError::Connect {
+        port,
+        service,
+        reason: format!("{e:?}"),
+    }
+}
+
 /// The service of a frame of `T` slots.
 type FrameFactory<T> = PortFactory<ipc::Service, [T], ()>;
 
@@ -339,6 +352,15 @@ impl<T: Message + ZeroCopySend> FramePublisher<T> {
         &self.name
     }
 
+    /// Establishes the connections to every subscriber that exists now, so
+    /// the first send does not (iceoryx2 otherwise connects lazily, inside
+    /// the first send: shared memory created and mapped in a tick).
+    pub fn connect(&self) -> Result<(), BusError> {
+        self.port
+            .update_connections()
+            .map_err(connect_error("publisher", &self.name))
+    }
+
     /// Loans a frame, fills slot i with `fill(i)` in place, and sends it.
     pub fn send_from_fn<F: FnMut(usize) -> T>(&mut self, fill: F) -> Result<(), BusError> {
         let sample = self
@@ -362,6 +384,14 @@ impl<T: Message + ZeroCopySend> FrameSubscriber<T> {
     /// Full service name.
     pub fn service_name(&self) -> &str {
         &self.name
+    }
+
+    /// Establishes the connections to every publisher that exists now and
+    /// maps their data segments, so the first receive does not.
+    pub fn connect(&self) -> Result<(), BusError> {
+        self.port
+            .update_connections()
+            .map_err(connect_error("subscriber", &self.name))
     }
 
     /// Takes the oldest buffered frame and hands its slots, in shared

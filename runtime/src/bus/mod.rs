@@ -68,6 +68,16 @@ pub enum BusError {
         /// The full service name.
         service: String,
     },
+    /// The connections of a port to its peers could not be established.
+    #[error("cannot connect {port} on {service:?} to its peers: {reason}")]
+    Connect {
+        /// "publisher" or "subscriber".
+        port: &'static str,
+        /// The full service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
     /// Loaning a sample failed (hot path).
     #[error("loan failed: {0:?}")]
     Loan(iceoryx2::port::LoanError),
