@@ -197,3 +197,57 @@ fn an_abandoned_empty_segment_is_removed_before_the_cleanup()
     assert!(report.abandoned_segments >= 1, "{report:?}");
     Ok(())
 }
+
+/// The connections under `/dev/shm` of the default domain.
+fn connection_files() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("iox2_") && n.ends_with(".connection"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A connection whose two ports are both gone (neither has a port tag) is
+/// removed by the cleanup; the connections of live ports are kept.
+#[test]
+fn an_orphan_connection_is_removed_and_live_ones_are_kept() -> Result<(), Box<dyn std::error::Error>>
+{
+    let run = format!("test-orphan-{}", std::process::id());
+    let bus = IpcBus::new(&run)?;
+    let mut publisher = bus.publisher::<XMsg>("leader/0/state")?;
+    let mut subscriber = bus.subscriber::<XMsg>("leader/0/state")?;
+    publisher.publish(&XMsg::default())?;
+    assert!(subscriber.try_recv()?.is_some());
+    let suffix = format!(
+        "_{}_{}.connection",
+        publisher.port_id(),
+        subscriber.port_id()
+    );
+    let ours = connection_files()
+        .into_iter()
+        .find(|n| n.ends_with(&suffix))
+        .ok_or_else(|| format!("no connection file ends with {suffix}"))?;
+    // Port ids no port has (real ones are 128-bit values of time and pid).
+    let orphan = std::path::PathBuf::from(format!(
+        "/dev/shm/iox2_armadatest_{}_{}.connection",
+        std::process::id(),
+        u64::from(std::process::id()) + 1
+    ));
+    std::fs::write(&orphan, [0u8; 8])?;
+    let report = cleanup_dead_nodes()?;
+    println!("cleanup with an orphan connection: {report:?}");
+    let orphan_left = orphan.exists();
+    let _ = std::fs::remove_file(&orphan);
+    assert!(!orphan_left, "{} left", orphan.display());
+    assert!(report.orphan_connections >= 1, "{report:?}");
+    assert!(
+        connection_files().contains(&ours),
+        "live connection {ours} removed"
+    );
+    publisher.publish(&XMsg::default())?;
+    assert!(subscriber.try_recv()?.is_some(), "the pair still talks");
+    Ok(())
+}

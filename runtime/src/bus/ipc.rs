@@ -415,6 +415,12 @@ impl<T: Message + ZeroCopySend> IpcPublisher<T> {
     pub fn service_name(&self) -> &str {
         &self.name
     }
+
+    /// iceoryx2's id of this publisher port (as `iox2` tools and the
+    /// port's shared-memory files name it).
+    pub fn port_id(&self) -> u128 {
+        self.port.id().value()
+    }
 }
 
 impl<T: Message + ZeroCopySend> Publish<T> for IpcPublisher<T> {
@@ -452,6 +458,12 @@ impl<T: Message + ZeroCopySend> IpcSubscriber<T> {
     pub fn service_name(&self) -> &str {
         &self.name
     }
+
+    /// iceoryx2's id of this subscriber port (as `iox2` tools and the
+    /// port's shared-memory files name it).
+    pub fn port_id(&self) -> u128 {
+        self.port.id().value()
+    }
 }
 
 impl<T: Message + ZeroCopySend> Subscribe<T> for IpcSubscriber<T> {
@@ -478,6 +490,9 @@ pub struct CleanupReport {
     pub inaccessible: u32,
     /// Abandoned segments removed first (see [`cleanup_dead_nodes`]).
     pub abandoned_segments: u32,
+    /// Connections removed after the dead nodes because neither of their
+    /// two ports exists any more (see [`cleanup_dead_nodes`]).
+    pub orphan_connections: u32,
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process died
@@ -491,6 +506,13 @@ pub struct CleanupReport {
 /// Such segments of this user that are still empty and write-only after
 /// [`ABANDONED_AFTER`] (a live creator sizes its segment within
 /// microseconds) are removed first.
+///
+/// A connection between two ports lives in `/dev/shm` until one of its
+/// ports removes it. A process killed while its ports connected to those of
+/// a process that was stopping can leave one that neither port's cleanup
+/// lists. After the dead nodes, connections of this user whose sender and
+/// receiver both have no port tag in any node (every port creates its tag
+/// first and removes it last) are removed too.
 pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     cleanup_dead_nodes_until(&std::sync::atomic::AtomicBool::new(false))
 }
@@ -529,7 +551,88 @@ pub fn cleanup_dead_nodes_until(
         }
     })
     .map_err(|e| BusError::Cleanup(format!("{e:?}")))?;
+    if !stop.load(Ordering::Relaxed) {
+        report.orphan_connections = remove_orphan_connections(domain_config());
+    }
     Ok(report)
+}
+
+/// The text of an iceoryx2 file name or path.
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Ids of every port that has a tag in a node of `config`'s domain, dead or
+/// alive (`<node dir>/<node id>/<prefix><port id><port tag suffix>`).
+fn tagged_ports(config: &Config) -> std::collections::HashSet<u128> {
+    let g = &config.global;
+    let (prefix, suffix) = (
+        text(g.prefix.as_bytes()),
+        text(g.node.port_tag_suffix.as_bytes()),
+    );
+    let Ok(nodes) = std::fs::read_dir(text(g.node_dir().as_bytes())) else {
+        return Default::default();
+    };
+    nodes
+        .flatten()
+        .filter(|n| n.file_type().is_ok_and(|t| t.is_dir()))
+        .filter_map(|n| std::fs::read_dir(n.path()).ok())
+        .flat_map(|tags| tags.flatten())
+        .filter_map(|t| {
+            let name = t.file_name().to_string_lossy().into_owned();
+            name.strip_prefix(&prefix)?
+                .strip_suffix(&suffix)?
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
+/// Removes this user's connections of `config`'s domain under `/dev/shm`
+/// (`<prefix><service hash>_<sender id>_<receiver id><connection suffix>`)
+/// whose two ports
+/// have no tag (see [`cleanup_dead_nodes`]); how many.
+fn remove_orphan_connections(config: &Config) -> u32 {
+    use std::os::unix::fs::MetadataExt;
+    let g = &config.global;
+    let (prefix, suffix) = (
+        text(g.prefix.as_bytes()),
+        text(g.service.connection_suffix.as_bytes()),
+    );
+    let ports = |name: &str| -> Option<(u128, u128)> {
+        let mut ids = name
+            .strip_prefix(&prefix)?
+            .strip_suffix(&suffix)?
+            .rsplitn(3, '_');
+        let (r, s) = (ids.next()?, ids.next()?);
+        Some((s.parse().ok()?, r.parse().ok()?))
+    };
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let connections: Vec<(std::path::PathBuf, (u128, u128))> = dir
+        .flatten()
+        .filter(|e| e.metadata().is_ok_and(|m| m.uid() == me))
+        .filter_map(|e| Some((e.path(), ports(&e.file_name().to_string_lossy())?)))
+        .collect();
+    if connections.is_empty() {
+        return 0;
+    }
+    // Tags are read after the connections: a port that connected since has
+    // its tag by now.
+    let tagged = tagged_ports(config);
+    let mut removed = 0;
+    for (path, (sender, receiver)) in connections {
+        if !tagged.contains(&sender)
+            && !tagged.contains(&receiver)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// How long an empty, write-only iceoryx2 segment must stay so to count as
