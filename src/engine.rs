@@ -124,14 +124,32 @@ impl Injection {
                     .is_some_and(|e| k > self.tick && (k - self.tick).is_multiple_of(e)))
     }
 
-    /// Busy-waits (on the CPU, reading `clock`) if this is the tick and task
-    /// of a compute injection.
+    /// Computes for `busy` of running time if this is the tick and task of
+    /// a compute injection (only on a clock that advances).
+    ///
+    /// Like real work, it is lengthened by the time its thread does not run:
+    /// a gap between two clock reads longer than [`STALL_THRESHOLD`] (which
+    /// the frame's [`GapClock`] records as a stall) is not counted as work.
+    /// A busy wait until a wall-clock instant would absorb such a stall, and
+    /// the stall would then be taken for the cause of the overrun.
     fn apply<C: Clock>(&self, task: TaskRef, k: u64, clock: &C) {
-        if self.hits(task, k, InjectionKind::Compute) {
-            let until = clock.now() + self.busy.as_nanos() as u64;
-            while clock.now() < until {
-                std::hint::spin_loop();
+        if !clock.advances_while_polling() || !self.hits(task, k, InjectionKind::Compute) {
+            return;
+        }
+        let busy = self.busy.as_nanos() as u64;
+        let (mut ran, mut last, mut x) = (0, clock.now(), 1u64);
+        while ran < busy {
+            // Work, not a pause: no PAUSE instruction for the hypervisor to
+            // trap.
+            for _ in 0..16 {
+                x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
             }
+            let now = clock.now();
+            let d = now.saturating_sub(last);
+            if d <= STALL_THRESHOLD {
+                ran += d;
+            }
+            last = now;
         }
     }
 
