@@ -184,8 +184,12 @@ pub fn run_group<const N: usize, S: Sink>(
     // A set-up error was reported through `ready`.
     let (mut f, ex) = built.map_err(|e| GroupError::Setup(e.to_string()))?;
     let t0_abs = t0.ok_or(GroupError::Aborted)?;
-    // Every executor's ports exist now: connect them before tick 0.
-    f.connect().map_err(|e| GroupError::Setup(e.to_string()))?;
+    // Every executor's ports exist now: connect them before tick 0. One
+    // that cannot stops the others at their first frame, as a frame error does.
+    if let Err(e) = f.connect() {
+        stop_at.fetch_min(0, Ordering::SeqCst);
+        return Err(GroupError::Setup(e.to_string()));
+    }
     let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
     if let Some((ledger, seat)) = core {
         ex = ex.with_core_ledger(ledger, seat);

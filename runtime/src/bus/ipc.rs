@@ -590,8 +590,7 @@ fn tagged_ports(config: &Config) -> std::collections::HashSet<u128> {
 
 /// Removes this user's connections of `config`'s domain under `/dev/shm`
 /// (`<prefix><service hash>_<sender id>_<receiver id><connection suffix>`)
-/// whose two ports
-/// have no tag (see [`cleanup_dead_nodes`]); how many.
+/// whose two ports have no tag (see [`cleanup_dead_nodes`]); how many.
 fn remove_orphan_connections(config: &Config) -> u32 {
     use std::os::unix::fs::MetadataExt;
     let g = &config.global;
