@@ -1151,9 +1151,10 @@ impl<const N: usize> Frames<N> {
                 ..samples[i]
             })?;
         }
+        let (sent_at, stalled) = t.gc.read();
         for p in &self.plants {
-            ctx.note_stall(p.sample_monitor, t.gc.stalled());
-            ctx.end(p.sample_monitor);
+            ctx.note_stall(p.sample_monitor, stalled);
+            ctx.end_at(p.sample_monitor, sent_at);
         }
         Ok(())
     }
@@ -1186,10 +1187,10 @@ impl<const N: usize> Frames<N> {
         // A controller's output takes effect when its frame is sent: every
         // stall from the moment it had its inputs to the send delayed it
         // (its own computing, the controllers after it, the send).
-        let stalled = t.gc.stalled();
+        let (sent_at, stalled) = t.gc.read();
         for &(m, from) in &self.computed {
             ctx.note_stall(m, stalled - from);
-            ctx.end(m);
+            ctx.end_at(m, sent_at);
         }
         self.computed.clear();
         Ok(())
@@ -1243,8 +1244,9 @@ impl<const N: usize> Frames<N> {
             // lateness.
             *t.held_inputs += 1;
             ctx.inputs_ready(monitor);
-            ctx.note_stall(monitor, t.gc.stalled());
-            ctx.end(monitor);
+            let (at, stalled) = t.gc.read();
+            ctx.note_stall(monitor, stalled);
+            ctx.end_at(monitor, at);
             if matches!(self.controls[c].role, Role::Agent(_)) && t.records.enabled() {
                 t.records.record(self.controls[c].last.at_tick(k));
             }
@@ -1288,8 +1290,9 @@ impl<const N: usize> Frames<N> {
             // plant's watchdog stops the arm. Decided from the recorded
             // ages alone, so a replay withholds in the same ticks.
             ins.flow.finish(t.records);
-            ctx.note_stall(monitor, t.gc.stalled());
-            ctx.end(monitor);
+            let (at, stalled) = t.gc.read();
+            ctx.note_stall(monitor, stalled);
+            ctx.end_at(monitor, at);
             if t.records.enabled() {
                 let mut r = self.controls[c].last.at_tick(k);
                 if let Record::Agent {

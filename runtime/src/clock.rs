@@ -206,8 +206,15 @@ impl<'a, C: Clock> GapClock<'a, C> {
 
     /// Total stalled time since [`GapClock::new`], ns.
     pub fn stalled(&self) -> Nanos {
-        self.now();
-        self.stalled.get()
+        self.read().1
+    }
+
+    /// Reads the clock once: the time and the total stalled time up to
+    /// that same instant. A task that ends at this time has every stall
+    /// before its end in the second figure, however late the read.
+    pub fn read(&self) -> (Nanos, Nanos) {
+        let now = self.now();
+        (now, self.stalled.get())
     }
 }
 
@@ -342,6 +349,34 @@ mod tests {
         assert_eq!(b.spin_margin(), MAX_SPIN_MARGIN.as_nanos() as u64);
         let (ta, tb) = (a.now(), b.now());
         assert!(tb >= ta);
+    }
+
+    /// A clock whose successive readings are given.
+    struct Scripted(std::cell::Cell<usize>, &'static [Nanos]);
+
+    impl Clock for Scripted {
+        fn now(&self) -> Nanos {
+            let i = self.0.get();
+            self.0.set(i + 1);
+            self.1[i.min(self.1.len() - 1)]
+        }
+        fn sleep_until(&mut self, deadline: Nanos) -> Wake {
+            Wake { woke_at: deadline }
+        }
+    }
+
+    #[test]
+    fn a_read_counts_every_stall_up_to_the_time_it_returns() {
+        // 2 µs of work, then the thread loses 400 µs, then 1 µs more.
+        let c = Scripted(std::cell::Cell::new(0), &[0, 2_000, 402_000, 403_000]);
+        let gc = GapClock::since(&c, 0);
+        assert_eq!(gc.read(), (0, 0));
+        assert_eq!(gc.read(), (2_000, 0));
+        // The stall ends at this reading, and the reading's own total holds it.
+        assert_eq!(gc.read(), (402_000, 400_000));
+        // Short gaps are work, not stalls.
+        assert_eq!(gc.read(), (403_000, 400_000));
+        assert_eq!(gc.stalled(), 400_000);
     }
 
     #[test]
