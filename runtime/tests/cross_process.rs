@@ -15,6 +15,16 @@ use iceoryx2::prelude::ZeroCopySend;
 const CHILD_ENV: &str = "ARMADA_TEST_CHILD";
 const ROUNDS: u64 = 200;
 
+/// Held by the tests that run a cleanup: one test's cleanup would remove
+/// what another made to be cleaned, and its report would not count it.
+static CLEANUP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn cleanup_alone() -> std::sync::MutexGuard<'static, ()> {
+    CLEANUP
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("armada_runtime::tests::XMsg")]
@@ -144,6 +154,7 @@ fn ping_pong_with_a_child_process_and_ship_its_histogram() -> Result<(), Box<dyn
 #[test]
 fn a_killed_process_is_cleaned_up_and_its_stream_reusable() -> Result<(), Box<dyn std::error::Error>>
 {
+    let _alone = cleanup_alone();
     let run = format!("test-kill-{}", std::process::id());
     let mut child = spawn_child("hang", &run)?;
     let stdout = child.stdout.take().ok_or("no child stdout")?;
@@ -173,6 +184,7 @@ fn a_killed_process_is_cleaned_up_and_its_stream_reusable() -> Result<(), Box<dy
 #[test]
 fn an_abandoned_empty_segment_is_removed_before_the_cleanup()
 -> Result<(), Box<dyn std::error::Error>> {
+    let _alone = cleanup_alone();
     use std::os::unix::fs::PermissionsExt;
     let pid = std::process::id();
     let abandoned =
@@ -215,6 +227,7 @@ fn connection_files() -> std::collections::BTreeSet<String> {
 #[test]
 fn an_orphan_connection_is_removed_and_live_ones_are_kept() -> Result<(), Box<dyn std::error::Error>>
 {
+    let _alone = cleanup_alone();
     let run = format!("test-orphan-{}", std::process::id());
     let bus = IpcBus::new(&run)?;
     let mut publisher = bus.publisher::<XMsg>("leader/0/state")?;
@@ -249,5 +262,65 @@ fn an_orphan_connection_is_removed_and_live_ones_are_kept() -> Result<(), Box<dy
     );
     publisher.publish(&XMsg::default())?;
     assert!(subscriber.try_recv()?.is_some(), "the pair still talks");
+    Ok(())
+}
+
+/// The node directory of process `pid` in the default domain.
+fn node_dir_of(pid: u32) -> Option<std::path::PathBuf> {
+    let process = format!("process = {pid}\n");
+    std::fs::read_dir("/tmp/iceoryx2/nodes")
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .find(|d| {
+            std::fs::read_to_string(d.join("iox2_node.details")).is_ok_and(|t| t.contains(&process))
+        })
+}
+
+/// A process killed while it created a port or service tag leaves the tag
+/// read-write (unfinished), which iceoryx2's listing skips: its node's
+/// directory would never empty and its cleanup would fail at every start.
+/// The cleanup removes a dead node's unfinished tags first, so the node is
+/// cleaned; a live node's unfinished tag is kept.
+#[test]
+fn a_dead_node_with_an_unfinished_tag_is_cleaned() -> Result<(), Box<dyn std::error::Error>> {
+    let _alone = cleanup_alone();
+    use std::os::unix::fs::PermissionsExt;
+    let pid = std::process::id();
+    let run = format!("test-tag-{pid}");
+    let mut child = spawn_child("hang", &run)?;
+    let stdout = child.stdout.take().ok_or("no child stdout")?;
+    for line in BufReader::new(stdout).lines() {
+        if line?.trim_end().ends_with("READY") {
+            break;
+        }
+    }
+    let dead = node_dir_of(child.id()).ok_or("no node directory of the child")?;
+    // Tags as they are between their creation and their completion.
+    let unfinished = |dir: &std::path::Path, id: u64| -> std::io::Result<std::path::PathBuf> {
+        let tag = dir.join(format!("iox2_{id}.port_tag"));
+        std::fs::File::create(&tag)?;
+        std::fs::set_permissions(&tag, std::fs::Permissions::from_mode(0o600))?;
+        Ok(tag)
+    };
+    let dead_tag = unfinished(&dead, u64::from(pid) * 1_000 + 1)?;
+    let bus = IpcBus::new(&run)?;
+    let _publisher = bus.publisher::<XMsg>("agent/0/state")?;
+    let live = node_dir_of(pid).ok_or("no node directory of this process")?;
+    let live_tag = unfinished(&live, u64::from(pid) * 1_000 + 2)?;
+    child.kill()?; // SIGKILL
+    child.wait()?;
+    let report = cleanup_dead_nodes()?;
+    println!("cleanup of a dead node with an unfinished tag: {report:?}");
+    let live_kept = live_tag.exists();
+    let _ = std::fs::remove_file(&live_tag);
+    assert!(!dead_tag.exists(), "{} left", dead_tag.display());
+    assert!(
+        !dead.exists(),
+        "dead node's directory {} left",
+        dead.display()
+    );
+    assert!(report.unfinished_tags >= 1, "{report:?}");
+    assert!(live_kept, "live node's tag {} removed", live_tag.display());
     Ok(())
 }

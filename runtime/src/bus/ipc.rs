@@ -8,7 +8,8 @@
 use std::sync::Once;
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use iceoryx2::node::NodeCleanupFailure;
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::node::{NodeCleanupFailure, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -493,6 +494,9 @@ pub struct CleanupReport {
     /// Connections removed after the dead nodes because neither of their
     /// two ports exists any more (see [`cleanup_dead_nodes`]).
     pub orphan_connections: u32,
+    /// Tags that dead nodes never finished creating, removed before their
+    /// nodes were cleaned (see [`cleanup_dead_nodes`]).
+    pub unfinished_tags: u32,
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process died
@@ -513,6 +517,14 @@ pub struct CleanupReport {
 /// lists. After the dead nodes, connections of this user whose sender and
 /// receiver both have no port tag in any node (every port creates its tag
 /// first and removes it last) are removed too.
+///
+/// A node's port and service tags are files that iceoryx2 creates
+/// read-write and makes read-only once written; its listing skips a tag
+/// still read-write, as one being created. A process killed in between
+/// leaves such a tag in its node's directory, which then never empties:
+/// the dead node's cleanup fails at every start and its directory stays.
+/// A dead node's process can finish no tag, so its read-write tags are
+/// removed before its cleanup.
 pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
     cleanup_dead_nodes_until(&std::sync::atomic::AtomicBool::new(false))
 }
@@ -531,17 +543,20 @@ pub fn cleanup_dead_nodes_until(
     Node::<ipc::Service>::list(domain_config(), |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
-            NodeState::Dead(view) => match view.try_remove_stale_resources() {
-                Ok(()) => report.cleaned += 1,
-                Err(
-                    NodeCleanupFailure::ResourcesAlreadyCleanedUp
-                    | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode,
-                ) => report.cleaned_elsewhere += 1,
-                Err(e) => {
-                    report.failed += 1;
-                    report.last_failure = Some(e);
+            NodeState::Dead(view) => {
+                report.unfinished_tags += remove_unfinished_tags(domain_config(), view.id());
+                match view.try_remove_stale_resources() {
+                    Ok(()) => report.cleaned += 1,
+                    Err(
+                        NodeCleanupFailure::ResourcesAlreadyCleanedUp
+                        | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode,
+                    ) => report.cleaned_elsewhere += 1,
+                    Err(e) => {
+                        report.failed += 1;
+                        report.last_failure = Some(e);
+                    }
                 }
-            },
+            }
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.inaccessible += 1,
         }
         if stop.load(Ordering::Relaxed) {
@@ -560,6 +575,40 @@ pub fn cleanup_dead_nodes_until(
 /// The text of an iceoryx2 file name or path.
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Removes the tags in dead node `id`'s directory that are still
+/// read-write, i.e. never finished (see [`cleanup_dead_nodes`]); how many.
+/// Call only for a node whose monitor says it is dead.
+fn remove_unfinished_tags(config: &Config, id: &UniqueNodeId) -> u32 {
+    use std::os::unix::fs::PermissionsExt;
+    let g = &config.global;
+    let (prefix, port, service) = (
+        text(g.prefix.as_bytes()),
+        text(g.node.port_tag_suffix.as_bytes()),
+        text(g.node.service_tag_suffix.as_bytes()),
+    );
+    // The directory is named by the id's value in decimal; it displays in hex.
+    let Ok(value) = u128::from_str_radix(&id.to_string(), 16) else {
+        return 0;
+    };
+    let dir = std::path::Path::new(&text(g.node_dir().as_bytes())).join(value.to_string());
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let is_tag =
+            name.starts_with(&prefix) && (name.ends_with(&port) || name.ends_with(&service));
+        let unfinished = e
+            .metadata()
+            .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o777 == 0o600);
+        if is_tag && unfinished && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// Ids of every port that has a tag in a node of `config`'s domain, dead or
