@@ -104,9 +104,22 @@ struct Outcome {
     missed: u64,
 }
 
+/// Moves run directory `out` under `target/<under>/`; where it went.
+fn keep(out: &Path, under: &str) -> PathBuf {
+    let kept = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target")
+        .join(under)
+        .join(out.file_name().unwrap_or_default());
+    let _ = std::fs::create_dir_all(kept.parent().unwrap_or(&kept));
+    let _ = std::fs::remove_dir_all(&kept);
+    let _ = std::fs::rename(out, &kept);
+    kept
+}
+
 /// One run. A run that fails (e.g. a plant diverged) is a result, not a
 /// crash of the bench: its error is returned and its run directory kept
-/// under `target/bench-failures/` for inspection.
+/// under `target/bench-failures/` for inspection; a run with an overrun
+/// tick is kept under `target/bench-overruns/`.
 fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Result<Outcome, String> {
     let (s, text) = scenario(kind, agents, seconds, mode == Mode::PerAgentPrevious);
     let out = std::env::temp_dir().join(format!(
@@ -126,20 +139,23 @@ fn run(kind: &str, agents: u32, seconds: f64, mode: Mode, exe: &Path) -> Result<
         run_processes(&cfg, &stop)
     }
     .map_err(|e| {
-        let kept = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("target/bench-failures")
-            .join(out.file_name().unwrap_or_default());
-        let _ = std::fs::create_dir_all(kept.parent().unwrap_or(&kept));
-        let _ = std::fs::remove_dir_all(&kept);
-        let _ = std::fs::rename(&out, &kept);
-        format!("{e} (run kept in {})", kept.display())
+        format!(
+            "{e} (run kept in {})",
+            keep(&out, "bench-failures").display()
+        )
     })?;
-    let _ = std::fs::remove_dir_all(&out);
     let d = summary.deadline.expect("deadline section");
+    let overruns = d["overruns"].as_u64().unwrap_or(u64::MAX);
+    if overruns > 0 {
+        let kept = keep(&out, "bench-overruns");
+        eprintln!("{overruns} overrun ticks: run kept in {}", kept.display());
+    } else {
+        let _ = std::fs::remove_dir_all(&out);
+    }
     Ok(Outcome {
         frame: d["frame_latency"]["plants"].clone(),
         baseline: d["host_baseline"].clone(),
-        overruns: d["overruns"].as_u64().unwrap_or(u64::MAX),
+        overruns,
         missed: d["missed"].as_u64().unwrap_or(0),
     })
 }
