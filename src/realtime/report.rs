@@ -127,7 +127,7 @@ pub fn joined_misses(
         }
     }
     let missed: HashSet<(TaskName, u64)> = all.iter().map(|(n, m)| (*n, m.tick)).collect();
-    let preempted: HashSet<(TaskName, u64)> = all
+    let mut preempted: HashSet<(TaskName, u64)> = all
         .iter()
         .filter(|(_, m)| m.class == MissClass::Preempted)
         .map(|(n, m)| (*n, m.tick))
@@ -135,25 +135,38 @@ pub fn joined_misses(
     let in_tick = |set: &HashSet<(TaskName, u64)>, u: TaskName, tick: u64| {
         set.contains(&(u, tick)) || tick > 0 && set.contains(&(u, tick - 1))
     };
-    for (name, m) in all.iter_mut() {
-        let up = match m.cause {
-            MissCause::LateInputs => topo.upstream_monitors(*name),
-            MissCause::CoreBusy => core_ahead(topo, *name),
-            _ => continue,
-        };
-        if up.iter().any(|&u| in_tick(&preempted, u, m.tick)) {
-            m.cause = MissCause::UpstreamPreempted;
+    // Until nothing changes: a miss made `preempted` here explains its own
+    // consumers' late inputs in turn, down a chain of any depth and
+    // whatever the order the misses were recorded in.
+    loop {
+        let mut changed = false;
+        for (name, m) in all.iter_mut() {
+            let up = match m.cause {
+                MissCause::LateInputs => topo.upstream_monitors(*name),
+                MissCause::CoreBusy => core_ahead(topo, *name),
+                _ => continue,
+            };
+            if up.iter().any(|&u| in_tick(&preempted, u, m.tick)) {
+                m.cause = MissCause::UpstreamPreempted;
+            } else if m.cause == MissCause::LateInputs
+                && !up.iter().any(|&u| in_tick(&missed, u, m.tick))
+                && baseline_stalled(m, m.lateness_ns)
+            {
+                // Late inputs that no upstream miss explains: the host's if
+                // the baseline was stalled as long meanwhile. Those an
+                // upstream overrun explains stay overruns: that overrun's
+                // lateness, not this task's, was weighed against the
+                // baseline above.
+                m.cause = MissCause::HostStall;
+            } else {
+                continue;
+            }
             m.class = MissClass::Preempted;
-        } else if m.cause == MissCause::LateInputs
-            && !up.iter().any(|&u| in_tick(&missed, u, m.tick))
-            && baseline_stalled(m, m.lateness_ns)
-        {
-            // Late inputs that no upstream miss explains: the host's if the
-            // baseline was stalled as long meanwhile. Those an upstream
-            // overrun explains stay overruns: that overrun's lateness, not
-            // this task's, was weighed against the baseline above.
-            m.cause = MissCause::HostStall;
-            m.class = MissClass::Preempted;
+            preempted.insert((*name, m.tick));
+            changed = true;
+        }
+        if !changed {
+            break;
         }
     }
     all.sort_by_key(|(_, m)| m.tick);
@@ -446,6 +459,36 @@ mod tests {
         // A stall in another tick explains nothing.
         let (all, _) = join(&recorded, vec![(90 * MS, 90 * MS + 250_000)]);
         assert_eq!(all[0].2, MissClass::Overrun);
+    }
+
+    #[test]
+    fn a_preemption_explains_late_inputs_down_the_whole_chain_in_any_recorded_order() {
+        // Tick 9998: agent 1 woke late; agent 2, which reads it, and agent
+        // 2's plant were late for their inputs. Recorded consumers first.
+        let recorded = [
+            (
+                name(Role::Plant, 2),
+                miss(9998, MissCause::LateInputs, 150_000),
+            ),
+            (
+                name(Role::Agent, 2),
+                miss(9998, MissCause::LateInputs, 160_000),
+            ),
+            (
+                name(Role::Agent, 1),
+                miss(9998, MissCause::LateWakeup, 170_000),
+            ),
+        ];
+        let (all, t) = join(&recorded, vec![]);
+        assert!(all.iter().all(|m| m.2 == MissClass::Preempted), "{all:?}");
+        assert_eq!(all[0].3, MissCause::UpstreamPreempted, "{all:?}");
+        assert_eq!((t.missed, t.overruns), (1, 0));
+        // Rooted in an overrun of agent 1's own, the same chain stays overruns.
+        let mut own = recorded;
+        own[2].1 = miss(9998, MissCause::SlowExecution, 170_000);
+        let (all, t) = join(&own, vec![]);
+        assert!(all.iter().all(|m| m.2 == MissClass::Overrun), "{all:?}");
+        assert_eq!(t.overruns, 1);
     }
 
     #[test]
