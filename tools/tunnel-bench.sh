@@ -5,13 +5,18 @@
 # same run; for comparison with tools/net-bench.sh (Armada's gateway).
 # Each side has its own iceoryx2 domain; both tunnels run with multicast
 # scouting and gossip off and explicit endpoints only. Needs root.
-#   tools/tunnel-bench.sh [TICKS] [POLL_MS|reactive]   # default 10000, 1
+#   tools/tunnel-bench.sh [TICKS] [POLL_MS|reactive] [KILL_AT_S:RESTART_AFTER_S]
+# (default 10000, 1, no kill). With the third argument the sending side's
+# tunnel is killed with SIGKILL KILL_AT_S seconds into the run and started
+# again RESTART_AFTER_S seconds later; the receiver reports its longest
+# silence and how many frames came in all.
 # The tunnel CLI is installed into target/tunnel-cli on first use:
 #   cargo install iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0 --locked
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ticks=${1:-10000}
 wake=${2:-1}
+kill_spec=${3:-}
 bin=${ARMADA_BIN:-target/release/armada}
 [ -x "$bin" ] || cargo build --release -p armada-tools --bin armada
 tunnel=${IOX2_TUNNEL:-target/tunnel-cli/bin/iox2-link-tunnel-zenoh}
@@ -26,7 +31,8 @@ a=armada-tba-$id b=armada-tbb-$id va=tba$id vb=tbb$id
 work=$(mktemp -d /tmp/armada-tunnel-bench-XXXXXX)
 pids=()
 cleanup() {
-  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+  [ -n "${killer:-}" ] && kill "$killer" 2>/dev/null || true
+  for p in "${pids[@]}" $(cat "$work/tx.pids" 2>/dev/null); do kill "$p" 2>/dev/null || true; done
   wait 2>/dev/null || true
   for l in rx tx; do [ -s "$work/$l.log" ] && { echo "tunnel $l log (last lines):"; grep -v "^| The static storage\|Storage {" "$work/$l.log" | tail -25; }; done
   ip netns del "$a" 2>/dev/null || true; ip netns del "$b" 2>/dev/null || true
@@ -56,9 +62,26 @@ echo "machine: $(nproc) CPUs, Linux $(uname -r); tunnel wake: $wake; load before
 abs_tunnel=$(realpath "$tunnel")
 (cd "$work/rx" && exec ip netns exec "$a" "$abs_tunnel" --zenoh-config zenoh.json5 "${wake_args[@]}" \
   > "$work/rx.log" 2>&1) & pids+=($!)
-(cd "$work/tx" && exec ip netns exec "$b" "$abs_tunnel" --zenoh-config zenoh.json5 "${wake_args[@]}" \
-  > "$work/tx.log" 2>&1) & pids+=($!)
+start_tx() {
+  (cd "$work/tx" && exec ip netns exec "$b" "$abs_tunnel" --zenoh-config zenoh.json5 "${wake_args[@]}" \
+    >> "$work/tx.log" 2>&1) &
+  echo $! >> "$work/tx.pids"
+}
+start_tx
 sleep 1
+if [ -n "$kill_spec" ]; then
+  kill_at=${kill_spec%%:*} restart_after=${kill_spec##*:}
+  (
+    sleep "$kill_at"
+    kill -9 "$(tail -1 "$work/tx.pids")"
+    echo "sending tunnel killed (SIGKILL) at $(date +%T.%N | cut -c1-12)"
+    ls /dev/shm | grep -c "iox2_bench_${key}_" | sed 's/^/  shm entries of the sending domain after the kill: /'
+    sleep "$restart_after"
+    start_tx
+    echo "sending tunnel started again at $(date +%T.%N | cut -c1-12)"
+  ) &
+  killer=$!
+fi
 timeout $((ticks / 1000 + 90)) ip netns exec "$a" "$bin" net-bench --role receive --via-tunnel \
   --key "$key" --listen tcp/10.77.2.1:7451 --ticks "$ticks" > "$work/receive.json" &
 recv=$!

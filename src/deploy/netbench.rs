@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use armada_runtime::bus::ipc::IpcQos;
-use armada_runtime::bus::ipc::{IpcBus, set_domain};
+use armada_runtime::bus::ipc::{FrameSubscriber, IpcBus, set_domain};
 use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
 use armada_runtime::histogram::new_histogram;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
@@ -93,6 +93,38 @@ fn percentiles(h: &Histogram<u64>) -> Value {
     })
 }
 
+/// What a receiver saw arrive: how many frames, and its longest silence
+/// (ticks missing between two frames, the tick before it, how long it
+/// lasted), which shows how a path behaves when a peer on it dies.
+#[derive(Debug, Default)]
+struct Arrivals {
+    frames: u64,
+    last: Option<(u64, u64)>,
+    gap: (u64, u64, u64),
+}
+
+impl Arrivals {
+    /// The frame of `tick` arrived at `now` (CLOCK_MONOTONIC ns).
+    fn arrived(&mut self, tick: u64, now: u64) {
+        self.frames += 1;
+        if let Some((t, at)) = self.last {
+            let missing = tick.saturating_sub(t + 1);
+            if missing > self.gap.0 {
+                self.gap = (missing, t, now.saturating_sub(at));
+            }
+        }
+        self.last = Some((tick, now));
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "frames": self.frames,
+            "longest_gap": { "ticks": self.gap.0, "after_tick": self.gap.1,
+                             "ms": self.gap.2 as f64 / 1e6 },
+        })
+    }
+}
+
 /// The bus run id of bench `key` (names its service on both sides).
 fn bench_run_id(key: &str) -> String {
     format!("bench-{key}")
@@ -103,16 +135,17 @@ fn bench_run_id(key: &str) -> String {
 /// gateway polls; says ready over Zenoh once the service is open.
 fn receive_via_tunnel(
     cfg: &BenchConfig,
+    local: LocalPort<FrameSubscriber<Slot>>,
     session: &zenoh::Session,
     ready: &str,
     limit: Instant,
 ) -> Result<Value, String> {
-    let [_, (prefix, root)] = bench_domains(&cfg.key);
-    set_domain(&prefix, &root).map_err(|e| e.to_string())?;
-    let bus = IpcBus::new(&bench_run_id(&cfg.key)).map_err(|e| e.to_string())?;
-    let mut sub = bus
-        .frame_subscriber::<Slot>(BENCH_SERVICE, &BENCH_QOS)
-        .map_err(|e| e.to_string())?;
+    let LocalPort {
+        bus,
+        port: mut sub,
+        prefix,
+        root,
+    } = local;
     let hello = session
         .declare_publisher(ready)
         .wait()
@@ -122,6 +155,7 @@ fn receive_via_tunnel(
         libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong, 0, 0, 0);
     }
     let mut h = new_histogram();
+    let mut arrivals = Arrivals::default();
     let mut said = Instant::now() - Duration::from_secs(1);
     let mut first = true;
     let result = loop {
@@ -143,11 +177,14 @@ fn receive_via_tunnel(
                 ended = true;
                 break;
             }
-            h.saturating_record(monotonic_now_abs().saturating_sub(sent));
+            let now = monotonic_now_abs();
+            h.saturating_record(now.saturating_sub(sent));
+            arrivals.arrived(tick, now);
         }
         if ended {
             break Ok(json!({
                 "tunnel": percentiles(&h),
+                "arrivals": arrivals.json(),
                 "key": cfg.key,
                 "process_cpu_ms": process_cpu_ms(),
                 "poller_cpu_ms": armada_runtime::clock::thread_cpu_time() as f64 / 1e6,
@@ -163,8 +200,54 @@ fn receive_via_tunnel(
     result
 }
 
+/// A port of the bench service in one side's iceoryx2 domain, with its node.
+struct LocalPort<P> {
+    bus: IpcBus,
+    port: P,
+    prefix: String,
+    root: String,
+}
+
+/// Opens the bench service in side `rx`'s domain (the receiver's through a
+/// tunnel, else the sender's) and a port of it with `open`. Done before
+/// the Zenoh session, so the service exists with the bench's settings
+/// before a tunnel, which creates a service it learns of with settings of
+/// its own, can make it.
+fn open_local<P>(
+    cfg: &BenchConfig,
+    rx: bool,
+    open: impl FnOnce(&IpcBus) -> Result<P, armada_runtime::bus::BusError>,
+) -> Result<LocalPort<P>, String> {
+    let [tx_domain, rx_domain] = bench_domains(&cfg.key);
+    let (prefix, root) = if rx { rx_domain } else { tx_domain };
+    set_domain(&prefix, &root).map_err(|e| e.to_string())?;
+    let bus = IpcBus::new(&bench_run_id(&cfg.key)).map_err(|e| e.to_string())?;
+    let port = open(&bus).map_err(|e| e.to_string())?;
+    Ok(LocalPort {
+        bus,
+        port,
+        prefix,
+        root,
+    })
+}
+
 /// Runs one side; its measurements as JSON.
 pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
+    let tunnel_rx = (!cfg.send && cfg.via_tunnel)
+        .then(|| {
+            open_local(cfg, true, |b| {
+                b.frame_subscriber::<Slot>(BENCH_SERVICE, &BENCH_QOS)
+            })
+        })
+        .transpose()?;
+    let sender = cfg
+        .send
+        .then(|| {
+            open_local(cfg, false, |b| {
+                b.frame_publisher::<Slot>(BENCH_SERVICE, &BENCH_QOS, 1)
+            })
+        })
+        .transpose()?;
     let zc = zconf::build(&zconf::Endpoints {
         listen: cfg.listen.clone(),
         connect: cfg.connect.clone(),
@@ -176,8 +259,8 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
     let data = format!("armada/bench/{}/frame", cfg.key);
     let ready = format!("armada/bench/{}/ready", cfg.key);
     let limit = Instant::now() + Duration::from_secs(60) + Duration::from_millis(cfg.ticks);
-    if !cfg.send && cfg.via_tunnel {
-        return receive_via_tunnel(cfg, &session, &ready, limit);
+    if let Some(local) = tunnel_rx {
+        return receive_via_tunnel(cfg, local, &session, &ready, limit);
     }
     if !cfg.send {
         let sub = session
@@ -190,6 +273,7 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
             .wait()
             .map_err(|e| e.to_string())?;
         let mut h = new_histogram();
+        let mut arrivals = Arrivals::default();
         let mut slots = Vec::new();
         let mut said = Instant::now() - Duration::from_secs(1);
         let mut first = true;
@@ -213,12 +297,14 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
                 if slot.tick == LAST {
                     return Ok(json!({
                         "zenoh": percentiles(&h),
+                        "arrivals": arrivals.json(),
                         "key": cfg.key,
                         "process_cpu_ms": process_cpu_ms(),
                         "poller_cpu_ms": armada_runtime::clock::thread_cpu_time() as f64 / 1e6,
                     }));
                 }
                 h.saturating_record(now.saturating_sub(slot.sent_ns));
+                arrivals.arrived(slot.tick, now);
             }
             if !busy {
                 std::thread::sleep(POLL);
@@ -236,14 +322,17 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .wait()
         .map_err(|e| e.to_string())?;
-    let [(prefix, root), _] = bench_domains(&cfg.key);
-    set_domain(&prefix, &root).map_err(|e| e.to_string())?;
+    let Some(LocalPort {
+        bus,
+        port: mut local,
+        prefix,
+        root,
+    }) = sender
+    else {
+        return Err("net-bench: neither sending nor receiving".into());
+    };
     let run_id = bench_run_id(&cfg.key);
     let qos = BENCH_QOS;
-    let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
-    let mut local = bus
-        .frame_publisher::<Slot>(BENCH_SERVICE, &qos, 1)
-        .map_err(|e| e.to_string())?;
     let stop = Arc::new(AtomicBool::new(false));
     let (stop2, run_id2) = (stop.clone(), run_id.clone());
     let reader = std::thread::spawn(move || -> Result<(Histogram<u64>, u64), String> {
@@ -333,4 +422,30 @@ pub fn run(cfg: &BenchConfig) -> Result<Value, String> {
         "process_cpu_ms": process_cpu_ms(),
         "local_poller_cpu_ms": reader_cpu as f64 / 1e6,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arrivals_keep_the_longest_silence() {
+        let mut a = Arrivals::default();
+        for (tick, at_ms) in [
+            (0, 0),
+            (1, 1),
+            (2, 2),
+            (5, 9),
+            (6, 10),
+            (107, 2_000),
+            (108, 2_001),
+        ] {
+            a.arrived(tick, at_ms * 1_000_000);
+        }
+        let v = a.json();
+        assert_eq!(v["frames"], 7);
+        assert_eq!(v["longest_gap"]["ticks"], 100);
+        assert_eq!(v["longest_gap"]["after_tick"], 6);
+        assert_eq!(v["longest_gap"]["ms"], 1990.0);
+    }
 }
