@@ -821,6 +821,50 @@ fn shm_entries() -> usize {
         .unwrap_or(0)
 }
 
+/// A tree of 256 agents (threads) whose control thread is stalled for
+/// 300 ms catches up and runs to its end. Once behind, every task of a
+/// frame misses its deadline; reading the evidence of each miss (two
+/// system calls a task) used to make those frames longer than the period,
+/// so the team never caught up and the plants' safety layer ended the run.
+/// Only the catch-up is asserted: the records of ~400 frames of 257 late
+/// plants and 256 late agents, made while both CPUs run the executors,
+/// overflow the writer's queue, so neither the trajectory nor its replay
+/// is complete.
+#[test]
+fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-tree256");
+    let file = scenario_file(
+        &dir,
+        "tree256",
+        "chain8",
+        &[
+            ("kind = \"chain\"", "kind = \"tree\""),
+            ("agents = 8", "agents = 256"),
+        ],
+    );
+    let out = dir.join("run");
+    common::armada_ok(
+        &[
+            "run",
+            &file,
+            "--duration",
+            "6",
+            "--inject-stall",
+            "agent/1@2000:300000",
+        ],
+        &out,
+    );
+    let s = common::summary_json(&out);
+    report("tree256 threads, 300 ms stall", &s);
+    assert_eq!(s["deadline"]["ticks"], 6000, "ran every tick");
+    assert!(
+        s["deadline"]["missed"].as_u64() >= Some(300),
+        "the stall made the ticks it covered late: {}",
+        s["deadline"]["missed"]
+    );
+}
+
 #[test]
 fn a_star_of_64_around_one_pinned_agent_runs_2s() {
     let _m = machine();

@@ -163,7 +163,14 @@ pub struct FrameCtx<'a, C> {
     deadlines: &'a [Nanos],
     stamps: &'a mut [Stamp],
     evidence: bool,
+    /// The last evidence read in this frame: (clock ns, thread CPU time,
+    /// involuntary switches).
+    last_evidence: Option<(Nanos, Nanos, u64)>,
 }
+
+/// Late tasks that end within this long of the frame's last evidence read
+/// share it (see [`FrameCtx::end_at`]), ns.
+pub const EVIDENCE_REUSE: Nanos = 20_000;
 
 impl<C: Clock> FrameCtx<'_, C> {
     /// Tick number k.
@@ -232,14 +239,31 @@ impl<C: Clock> FrameCtx<'_, C> {
     /// a command reached its plant when it was published into shared memory,
     /// even if the plant's thread looked a little later.
     pub fn end_at(&mut self, task: TaskId, at: Nanos) {
-        let now = at.min(self.clock.now());
+        let read_at = self.clock.now();
+        let now = at.min(read_at);
         // Evidence (two system calls) is read only for a task that is
-        // missing its deadline: only a miss is classified.
+        // missing its deadline: only a miss is classified. When many miss
+        // in one frame (a frame catching up after a stall), tasks that end
+        // within EVIDENCE_REUSE of the last read share it, so the evidence
+        // costs a few reads a frame, not two system calls a task, which
+        // would keep a large team from ever catching up. The shared CPU
+        // time is raised by the time since the read (an upper bound) and
+        // the switches are those read (a lower bound): both only make
+        // `Descheduled` less likely, so sharing never hides an overrun.
         let late = now > self.frame_start.saturating_add(self.deadlines[task]);
-        let (cpu, switches) = if self.evidence && late {
-            (thread_cpu_time(), involuntary_context_switches())
-        } else {
+        let (cpu, switches) = if !(self.evidence && late) {
             (0, 0)
+        } else {
+            match self.last_evidence {
+                Some((t, cpu, sw)) if read_at.saturating_sub(t) < EVIDENCE_REUSE => {
+                    (cpu + (read_at - t), sw)
+                }
+                _ => {
+                    let e = (thread_cpu_time(), involuntary_context_switches());
+                    self.last_evidence = Some((read_at, e.0, e.1));
+                    e
+                }
+            }
         };
         let s = &mut self.stamps[task];
         if !s.begun {
@@ -492,6 +516,7 @@ impl<'l, C: Clock> Executor<'l, C> {
                 deadlines: &self.deadlines,
                 stamps: &mut self.stamps,
                 evidence: self.evidence,
+                last_evidence: None,
             };
             body(&mut ctx)
         };

@@ -171,14 +171,18 @@ pub fn joined_misses(
     }
     all.sort_by_key(|(_, m)| m.tick);
     if t.truncated {
-        for g in groups {
-            for m in g.monitors.iter().filter(|m| m.name().starts_with("plant/")) {
-                // Without every miss, classes come from the monitors' own counters.
-                t.missed += m.missed();
-                t.preempted += m.preempted();
-                t.overruns += m.overruns();
-            }
-        }
+        // Without every miss, the ticks missed are at least those of the
+        // plant that missed most, and none can be attributed to the host:
+        // each counts as an overrun.
+        t.missed = groups
+            .iter()
+            .flat_map(|g| g.monitors.iter())
+            .filter(|m| m.name().starts_with("plant/"))
+            .map(|m| m.missed())
+            .max()
+            .unwrap_or(0);
+        t.overruns = t.missed;
+        t.preempted = 0;
     } else {
         // A tick is missed when any command reached its plant late; it is an
         // overrun if any of those late arrivals is one.

@@ -116,8 +116,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
     print_table(&summary);
     if let Some(d) = &summary.deadline {
         println!(
-            "deadline: missed {} (preempted {}, overruns {}), task misses {}",
-            d["missed"], d["preempted"], d["overruns"], d["task_misses"]
+            "deadline: missed {} (preempted {}, overruns {}), task misses {}{}",
+            d["missed"],
+            d["preempted"],
+            d["overruns"],
+            d["task_misses"],
+            if d["misses_truncated"] == true {
+                " (miss list truncated: ticks missed at least, none attributed to the host)"
+            } else {
+                ""
+            }
         );
         if let Some(f) = d["frame_latency"].as_object() {
             for (name, p) in f {
