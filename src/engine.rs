@@ -25,6 +25,7 @@ mod hardware;
 use std::time::Duration;
 
 use armada_agents::NeighbourSample;
+use armada_plant::JointTrig;
 use armada_plant::math::MAX_DOF;
 use armada_runtime::bus::ipc::{FramePublisher, FrameSubscriber, IpcBus, IpcQos};
 use armada_runtime::bus::{BusError, Violation, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS};
@@ -516,6 +517,10 @@ pub struct Frames<const N: usize> {
     pub(crate) plants: Vec<PlantJob<N>>,
     controls: Vec<ControlJob<N>>,
     samples: Vec<Slot>,
+    /// Per sample slot: the sines and cosines of its `q` when that is its
+    /// plant's state as the plant keeps them (no sensor model between), so
+    /// its controller need not compute them again.
+    sample_trig: Vec<Option<JointTrig<N>>>,
     control: Vec<Slot>,
     /// The control frame of the previous tick (previous-tick exchange).
     control_prev: Vec<Slot>,
@@ -880,6 +885,7 @@ pub fn build<const N: usize>(
     let empty = Slot::default();
     Ok(Frames {
         samples: vec![empty; plants.len()],
+        sample_trig: vec![None; plants.len()],
         control: vec![empty; controls.len()],
         control_prev: vec![empty; controls.len()],
         computed: Vec::with_capacity(controls.len()),
@@ -1137,10 +1143,13 @@ impl<const N: usize> Frames<N> {
             ctx.begin(p.monitor);
             ctx.begin(p.sample_monitor);
             let mut m = p.task.measure(t.k);
+            let mut trig = p.task.arm().joint_trig().copied();
             if let Some(h) = self.hardware.as_mut() {
                 m = h.read(i, p.task.id, t.k, &m);
+                trig = None;
             }
             self.samples[p.slot] = Slot::sample(TaskRef::Plant(p.task.id).code(), &m);
+            self.sample_trig[p.slot] = trig;
         }
         if let Some(out) = self.samples_out.as_mut() {
             let now = wall(t.gc);
@@ -1235,6 +1244,10 @@ impl<const N: usize> Frames<N> {
             self.resume(c, k, system);
         }
         let sample = self.value(meas.0, k, k).map(|s| s.measurement(arm));
+        let trig = match meas.0 {
+            Src::Sample(i) => self.sample_trig[i],
+            Src::Control(_) | Src::Remote { .. } => None,
+        };
         let Some(sample) = sample.filter(|_| computed) else {
             FlowOut::new(k, name, false).finish(t.records);
             // No sample: no output this tick (the plant holds the last
@@ -1256,7 +1269,7 @@ impl<const N: usize> Frames<N> {
         if matches!(self.controls[c].role, Role::Leader) {
             ctx.inputs_ready(monitor);
             let computing_from = t.gc.stalled();
-            let (state, command) = system.leader.step(&sample);
+            let (state, command) = system.leader.step(&sample, trig.as_ref());
             if let Some(inj) = &t.inject {
                 inj.apply(TaskRef::Leader, k, t.gc);
             }
@@ -1311,8 +1324,13 @@ impl<const N: usize> Frames<N> {
             return Ok(());
         };
         let me = task.id;
-        let (command, state, out) =
-            task.step(&sample, ins.leader.as_ref(), &job.inputs, !ins.stale);
+        let (command, state, out) = task.step(
+            &sample,
+            trig.as_ref(),
+            ins.leader.as_ref(),
+            &job.inputs,
+            !ins.stale,
+        );
         if let Some(inj) = &t.inject {
             inj.apply(TaskRef::Agent(me), k, t.gc);
         }

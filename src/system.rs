@@ -10,7 +10,7 @@ use armada_agents::{
     LeaderGains, NeighbourSample, Reference, SineTerm, SlidingGains,
 };
 use armada_plant::math::{MAX_DOF, Vector};
-use armada_plant::{ArmModel, ArmState, Geometry, SimulatedArm};
+use armada_plant::{ArmModel, ArmState, Geometry, JointTrig, SimulatedArm};
 
 use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack, unpack};
 use crate::safety::{Guarded, PlantGuard};
@@ -201,10 +201,14 @@ pub struct LeaderTask<const N: usize> {
 }
 
 impl<const N: usize> LeaderTask<N> {
-    /// The leader's published state and the command for its own arm.
-    pub fn step(&self, m: &Measurement) -> (LeaderState, Command) {
+    /// The leader's published state and the command for its own arm;
+    /// `trig`: the sines and cosines of `m.q` if known
+    /// ([`JointTrig::of`], e.g. its plant's), the same bits as without.
+    pub fn step(&self, m: &Measurement, trig: Option<&JointTrig<N>>) -> (LeaderState, Command) {
         let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
-        let tau = self.leader.command(m.tick as f64 * self.period, &q, &dq);
+        let tau = self
+            .leader
+            .command_at(m.tick as f64 * self.period, &q, &dq, trig);
         let state = LeaderState {
             tick: m.tick,
             sender: 0,
@@ -284,10 +288,12 @@ impl<const N: usize> AgentTask<N> {
     ///
     /// `adapt` false freezes Θ̂ this tick (an input older than its bound);
     /// the next adapting tick restarts the estimator's filters, as after
-    /// lost samples.
+    /// lost samples. `trig`: the sines and cosines of `m.q` if known
+    /// ([`JointTrig::of`], e.g. its plant's), the same bits as without.
     pub fn step(
         &mut self,
         m: &Measurement,
+        trig: Option<&JointTrig<N>>,
         leader: Option<&LeaderState>,
         neighbours: &[NeighbourState],
         adapt: bool,
@@ -317,7 +323,7 @@ impl<const N: usize> AgentTask<N> {
         }
         let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
         let tau_prev = unpack::<N>(&m.tau_applied);
-        let out = self.controller.step(&AgentInputs {
+        let inputs = AgentInputs {
             q: &q,
             dq: &dq,
             tau_applied_prev: if first { None } else { Some(&tau_prev) },
@@ -327,7 +333,8 @@ impl<const N: usize> AgentTask<N> {
             adapt,
             leader: Some((&leader_used.q, &leader_used.dq)),
             neighbours: &self.samples,
-        });
+        };
+        let out = self.controller.step_at(&inputs, trig);
         if adapt {
             self.last_tick = Some(m.tick);
         }

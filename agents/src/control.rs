@@ -6,7 +6,7 @@
 //! τ_i = φ_vg Θ̂_i + η_i τ_ci + η_i r̃_i (eq. 41). With errors defined
 //! leader-minus-agent both terms are *added* (docs/model.md).
 
-use armada_plant::Geometry;
+use armada_plant::{Geometry, JointTrig};
 
 use crate::EstimatorError;
 use crate::estimator::{Estimator, EstimatorParams};
@@ -190,8 +190,19 @@ impl<const N: usize> AgentController<N> {
     /// [`AgentController::neighbour_count`] samples; missing ones count as
     /// absent (a caller bug, never a panic).
     pub fn step(&mut self, inputs: &AgentInputs<'_, N>) -> AgentOutput<N> {
+        self.step_at(inputs, None)
+    }
+
+    /// [`AgentController::step`] with the sines and cosines of `inputs.q`
+    /// given (`trig` = [`JointTrig::of`] `inputs.q`, e.g. its plant's):
+    /// the same bits.
+    pub fn step_at(
+        &mut self,
+        inputs: &AgentInputs<'_, N>,
+        trig: Option<&JointTrig<N>>,
+    ) -> AgentOutput<N> {
         let (q, dq) = (inputs.q, inputs.dq);
-        let regs = self.geometry.regressors(q, dq);
+        let regs = self.geometry.regressors_at(q, dq, trig);
         if inputs.adapt {
             self.estimator
                 .update_after(&regs, inputs.tau_applied_prev, inputs.gap);

@@ -2,8 +2,8 @@
 //! sinusoids with its own exact model (feedback linearisation),
 //! τ_0 = M_0(q̈_d + K_d(q̇_d − q̇_0) + K_p(q_d − q_0)) + C_0 q̇_0 + G_0.
 
-use armada_plant::ArmModel;
 use armada_plant::math::sin_cos;
+use armada_plant::{ArmModel, JointTrig};
 
 use crate::math::{Real, Vector};
 
@@ -152,8 +152,20 @@ impl<const N: usize> Leader<N> {
 
     /// τ_0 at time t (s) for the leader's measured state.
     pub fn command(&self, t: Real, q: &Vector<N>, dq: &Vector<N>) -> Vector<N> {
+        self.command_at(t, q, dq, None)
+    }
+
+    /// [`Leader::command`] with the sines and cosines of `q` given
+    /// (`trig` = [`JointTrig::of`] `q`, e.g. its plant's): the same bits.
+    pub fn command_at(
+        &self,
+        t: Real,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        trig: Option<&JointTrig<N>>,
+    ) -> Vector<N> {
         let (qd, dqd, ddqd) = self.reference.sample(t);
         let v = ddqd + (dqd - dq) * self.gains.kd + (qd - q) * self.gains.kp;
-        self.model.inverse_dynamics(q, dq, &v)
+        self.model.inverse_dynamics_at(q, dq, &v, trig)
     }
 }

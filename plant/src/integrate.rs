@@ -1,6 +1,6 @@
 //! One RK4 step of the arm under a torque held constant over the step.
 
-use crate::math::{Real, Vector};
+use crate::math::{JointTrig, Real, Vector};
 use crate::model::ArmModel;
 use crate::planar2;
 
@@ -40,14 +40,17 @@ pub fn rk4_step<const N: usize>(
     dt: Real,
 ) -> ArmState<N> {
     let two = (N == 2).then(|| planar2::Model::new(&model.geometry, model.masses()));
-    rk4_step_with(model, two.as_ref(), state, tau, damping, dt)
+    rk4_step_with(model, two.as_ref(), None, state, tau, damping, dt)
 }
 
 /// [`rk4_step`] with `model`'s two-link coefficients given (`Some` exactly
-/// when `N == 2`), for a caller that steps the same model again and again.
+/// when `N == 2`), for a caller that steps the same model again and again,
+/// and optionally the sines and cosines of `state.q` (`trig` =
+/// [`JointTrig::of`] `state.q`, the same bits as without).
 pub(crate) fn rk4_step_with<const N: usize>(
     model: &ArmModel<N>,
     two: Option<&planar2::Model>,
+    trig: Option<&JointTrig<N>>,
     state: &ArmState<N>,
     tau: &Vector<N>,
     damping: &Vector<N>,
@@ -56,7 +59,11 @@ pub(crate) fn rk4_step_with<const N: usize>(
     if let Some(two) = two {
         let (q, dq) = (planar2::pair(&state.q), planar2::pair(&state.dq));
         let (tau2, d2) = (planar2::pair(tau), planar2::pair(damping));
-        if let Some((q, dq)) = two.rk4(q, dq, tau2, d2, dt) {
+        let next = match trig {
+            Some(t) => two.rk4_at(t, q, dq, tau2, d2, dt),
+            None => two.rk4(q, dq, tau2, d2, dt),
+        };
+        if let Some((q, dq)) = next {
             return ArmState {
                 q: planar2::vector(q),
                 dq: planar2::vector(dq),

@@ -26,6 +26,7 @@ mod trig;
 pub use dynamics::Dynamics;
 pub use geometry::{Geometry, GeometryError};
 pub use integrate::{ArmState, rk4_step};
+pub use math::JointTrig;
 pub use model::{ArmModel, ModelError};
 pub use regressor::Regressors;
 pub use sim_arm::SimulatedArm;

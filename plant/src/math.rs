@@ -1,5 +1,5 @@
 //! Scalar and fixed-size linear-algebra aliases shared by the crate, and
-//! the crate's deterministic [`sin_cos`].
+//! the crate's deterministic [`sin_cos`] with the per-joint [`JointTrig`].
 
 pub use crate::trig::sin_cos;
 
@@ -18,6 +18,30 @@ pub type Vector<const N: usize> = nalgebra::SVector<Real, N>;
 
 /// A joint-space square matrix (mass matrix in kg·m², regressors, …).
 pub type Matrix<const N: usize> = nalgebra::SMatrix<Real, N, N>;
+
+/// `sin q_j` and `cos q_j` of every joint angle of one configuration, by
+/// [`sin_cos`]: computed once and handed to the functions that take it
+/// (`…_at`), which then give the bits they give from `q` alone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointTrig<const N: usize> {
+    pub sin: [Real; N],
+    pub cos: [Real; N],
+}
+
+impl<const N: usize> JointTrig<N> {
+    /// The sines and cosines of `q` (rad).
+    #[inline]
+    pub fn of(q: &Vector<N>) -> Self {
+        let mut out = Self {
+            sin: [0.0; N],
+            cos: [0.0; N],
+        };
+        for j in 0..N {
+            (out.sin[j], out.cos[j]) = sin_cos(q[j]);
+        }
+        out
+    }
+}
 
 /// A vector in the arm's plane (m, m/s or m/s²; base frame, x right, y up).
 pub(crate) type Vec2 = nalgebra::Vector2<Real>;

@@ -3,7 +3,7 @@
 use crate::dynamics::Dynamics;
 use crate::geometry::Geometry;
 use crate::kinematics::Kinematics;
-use crate::math::{Real, Vector};
+use crate::math::{JointTrig, Real, Vector};
 use crate::planar2;
 
 /// Why an [`ArmModel`] or a [`crate::SimulatedArm`] could not be built.
@@ -75,10 +75,24 @@ impl<const N: usize> ArmModel<N> {
     /// `dq` (rad/s), `ddq` (rad/s²); computed as `φ(q, q̇, q̈) Θ`, or for
     /// `N == 2` from the closed form of M, C q̇ and G.
     pub fn inverse_dynamics(&self, q: &Vector<N>, dq: &Vector<N>, ddq: &Vector<N>) -> Vector<N> {
+        self.inverse_dynamics_at(q, dq, ddq, None)
+    }
+
+    /// [`ArmModel::inverse_dynamics`] with `q`'s sines and cosines given
+    /// (`trig` = [`JointTrig::of`] `q`; used by the two-link closed form):
+    /// the same bits.
+    pub fn inverse_dynamics_at(
+        &self,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        ddq: &Vector<N>,
+        trig: Option<&JointTrig<N>>,
+    ) -> Vector<N> {
         if N == 2 {
             let model = planar2::Model::new(&self.geometry, &self.masses);
-            let (q, dq, ddq) = (planar2::pair(q), planar2::pair(dq), planar2::pair(ddq));
-            return planar2::vector(model.inverse(q, dq, ddq));
+            let t = planar2::Trig::at(q, trig);
+            let (dq, ddq) = (planar2::pair(dq), planar2::pair(ddq));
+            return planar2::vector(model.inverse_at(&t, dq, ddq));
         }
         self.geometry.regressor_full_n_link(q, dq, ddq) * self.masses
     }

@@ -19,7 +19,7 @@
 
 use crate::geometry::Geometry;
 use crate::lanes::{F2, Lanes};
-use crate::math::{Matrix, Real, Vector, sin_cos};
+use crate::math::{JointTrig, Matrix, Real, Vector, sin_cos};
 
 /// `[v_1, v_2]` of a joint-space vector; only called with `N == 2`.
 #[inline(always)]
@@ -60,6 +60,26 @@ impl Trig {
     #[inline(always)]
     pub fn new(q: [Real; 2]) -> Self {
         Angles::new(q).trig()
+    }
+
+    /// The terms of `trig` (of some `q`): those [`Trig::new`] gives for
+    /// that `q`. Only called with `N == 2`.
+    #[inline(always)]
+    pub fn of<const N: usize>(trig: &JointTrig<N>) -> Self {
+        Angles {
+            s: [trig.sin[0], trig.sin[1]],
+            c: [trig.cos[0], trig.cos[1]],
+        }
+        .trig()
+    }
+
+    /// [`Trig::of`] `trig` when given, else [`Trig::new`] of `q`.
+    #[inline(always)]
+    pub fn at<const N: usize>(q: &Vector<N>, trig: Option<&JointTrig<N>>) -> Self {
+        match trig {
+            Some(t) => Self::of(t),
+            None => Self::new(pair(q)),
+        }
     }
 }
 
@@ -149,6 +169,15 @@ impl LaneAngles {
         Self {
             s: F2::new(s1, s2),
             c: F2::new(c1, c2),
+        }
+    }
+
+    /// The lanes of `trig`; only called with `N == 2`.
+    #[inline(always)]
+    fn of<const N: usize>(trig: &JointTrig<N>) -> Self {
+        Self {
+            s: F2::new(trig.sin[0], trig.sin[1]),
+            c: F2::new(trig.cos[0], trig.cos[1]),
         }
     }
 
@@ -284,13 +313,13 @@ impl Shape {
         }
     }
 
-    /// `φ_m1`, `φ_m2`, `φ_vg` (eq. 21–23) at `q`, `dq`; column j multiplies m_j.
+    /// `φ_m1`, `φ_m2`, `φ_vg` (eq. 21–23) at the configuration of `t`
+    /// and `dq`; column j multiplies m_j.
     #[inline]
-    pub fn regressors(&self, q: [Real; 2], dq: [Real; 2]) -> [[[Real; 2]; 2]; 3] {
-        let t = Trig::new(q);
+    pub fn regressors_at(&self, t: &Trig, dq: [Real; 2]) -> [[[Real; 2]; 2]; 3] {
         let [a11, a12, a22] = self.link2_mass(t.c2);
-        let c = self.link2_coriolis(&t, dq);
-        let g = self.link2_gravity(&t);
+        let c = self.link2_coriolis(t, dq);
+        let g = self.link2_gravity(t);
         let d = self.k3 * t.s2 * dq[1];
         let m1 = [
             [self.k1 * dq[0], a11 * dq[0] + a12 * dq[1]],
@@ -355,13 +384,12 @@ impl Model {
         }
     }
 
-    /// `M q̈ + C q̇ + G` (N·m).
+    /// `M q̈ + C q̇ + G` (N·m) at the configuration of `t`.
     #[inline]
-    pub fn inverse(&self, q: [Real; 2], dq: [Real; 2], ddq: [Real; 2]) -> [Real; 2] {
-        let t = Trig::new(q);
+    pub fn inverse_at(&self, t: &Trig, dq: [Real; 2], ddq: [Real; 2]) -> [Real; 2] {
         let m11 = self.m11_0 + self.m11_c2 * t.c2;
         let m12 = self.m12_0 + self.m12_c2 * t.c2;
-        let (c, g) = self.bias(&t, dq);
+        let (c, g) = self.bias(t, dq);
         [
             m11 * ddq[0] + m12 * ddq[1] + c[0] + g[0],
             m12 * ddq[0] + self.m22 * ddq[1] + c[1] + g[1],
@@ -429,8 +457,34 @@ impl Model {
         damping: [Real; 2],
         dt: Real,
     ) -> Option<([Real; 2], [Real; 2])> {
+        self.rk4_from(LaneAngles::new(q), q, dq, tau, damping, dt)
+    }
+
+    /// [`Model::rk4`] with `q`'s sines and cosines given (`trig` of `q`).
+    #[inline]
+    pub fn rk4_at<const N: usize>(
+        &self,
+        trig: &JointTrig<N>,
+        q: [Real; 2],
+        dq: [Real; 2],
+        tau: [Real; 2],
+        damping: [Real; 2],
+        dt: Real,
+    ) -> Option<([Real; 2], [Real; 2])> {
+        self.rk4_from(LaneAngles::of(trig), q, dq, tau, damping, dt)
+    }
+
+    #[inline(always)]
+    fn rk4_from(
+        &self,
+        a1: LaneAngles,
+        q: [Real; 2],
+        dq: [Real; 2],
+        tau: [Real; 2],
+        damping: [Real; 2],
+        dt: Real,
+    ) -> Option<([Real; 2], [Real; 2])> {
         let h = 0.5 * dt;
-        let a1 = LaneAngles::new(q);
         let (q, dq) = (F2::from_array(q), F2::from_array(dq));
         let (tau, damping) = (F2::from_array(tau), F2::from_array(damping));
         let k1_q = dq;

@@ -11,7 +11,7 @@
 
 use crate::geometry::Geometry;
 use crate::kinematics::Kinematics;
-use crate::math::{Matrix, Vector, cross};
+use crate::math::{JointTrig, Matrix, Vector, cross};
 use crate::planar2;
 
 /// The three regressors of the estimator at one state (n×n, column j
@@ -38,9 +38,23 @@ impl<const N: usize> Geometry<N> {
     /// one kinematics pass (for `N == 2` the closed form). Column j
     /// multiplies m_j.
     pub fn regressors(&self, q: &Vector<N>, dq: &Vector<N>) -> Regressors<N> {
+        self.regressors_at(q, dq, None)
+    }
+
+    /// [`Geometry::regressors`] with `q`'s sines and cosines given
+    /// (`trig` = [`JointTrig::of`] `q`; the two-link closed form uses
+    /// them, the n-link sums compute their own): the same bits.
+    #[inline]
+    pub fn regressors_at(
+        &self,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+        trig: Option<&JointTrig<N>>,
+    ) -> Regressors<N> {
         if N == 2 {
             let shape = self.shape();
-            let [m1, m2, vg] = shape.regressors(planar2::pair(q), planar2::pair(dq));
+            let t = planar2::Trig::at(q, trig);
+            let [m1, m2, vg] = shape.regressors_at(&t, planar2::pair(dq));
             return Regressors {
                 m1: planar2::matrix(m1),
                 m2: planar2::matrix(m2),

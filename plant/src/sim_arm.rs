@@ -1,7 +1,7 @@
 //! A simulated arm: the plant integrated tick by tick.
 
 use crate::integrate::{ArmState, rk4_step_with};
-use crate::math::{Real, Vector};
+use crate::math::{JointTrig, Real, Vector};
 use crate::model::{ArmModel, ModelError};
 use crate::planar2;
 
@@ -15,6 +15,10 @@ pub struct SimulatedArm<const N: usize> {
     /// never changes.
     two: Option<planar2::Model>,
     state: ArmState<N>,
+    /// The sines and cosines of `state.q`, kept with `two` (`N == 2`): the
+    /// next step starts from them, and [`SimulatedArm::joint_trig`] lends
+    /// them to whoever needs them of the same angles.
+    trig: Option<JointTrig<N>>,
     substeps: u32,
     torque_limit: Option<Vector<N>>,
     damping: Vector<N>,
@@ -27,6 +31,7 @@ impl<const N: usize> SimulatedArm<N> {
             model,
             two: (N == 2).then(|| planar2::Model::new(&model.geometry, model.masses())),
             state: initial,
+            trig: (N == 2).then(|| JointTrig::of(&initial.q)),
             substeps: 1,
             torque_limit: None,
             damping: Vector::zeros(),
@@ -69,6 +74,12 @@ impl<const N: usize> SimulatedArm<N> {
         &self.state
     }
 
+    /// The sines and cosines of the current joint angles
+    /// ([`JointTrig::of`] `state().q`), kept when `N == 2`.
+    pub fn joint_trig(&self) -> Option<&JointTrig<N>> {
+        self.trig.as_ref()
+    }
+
     /// The plant model.
     pub fn model(&self) -> &ArmModel<N> {
         &self.model
@@ -101,11 +112,15 @@ impl<const N: usize> SimulatedArm<N> {
             self.state = rk4_step_with(
                 &self.model,
                 self.two.as_ref(),
+                self.trig.as_ref(),
                 &self.state,
                 &applied,
                 &self.damping,
                 h,
             );
+            if self.trig.is_some() {
+                self.trig = Some(JointTrig::of(&self.state.q));
+            }
         }
         applied
     }
@@ -215,6 +230,26 @@ mod tests {
             let now = energy(sim.state());
             assert!(now <= e + 1e-12);
             e = now;
+        }
+    }
+
+    #[test]
+    fn the_kept_sines_and_cosines_are_those_of_the_state() {
+        for substeps in [1, 3] {
+            let mut sim = arm().with_substeps(substeps).unwrap();
+            let mut plain = *arm().state();
+            let model = *arm().model();
+            assert_eq!(sim.joint_trig(), Some(&JointTrig::of(&sim.state().q)));
+            for k in 0..200 {
+                let tau = Vector::<2>::new(20.0 - 0.2 * Real::from(k), -4.0);
+                sim.step(&tau, 1e-3);
+                for _ in 0..substeps {
+                    let h = 1e-3 / Real::from(substeps);
+                    plain = rk4_step(&model, &plain, &tau, &Vector::zeros(), h);
+                }
+                assert_eq!(sim.state(), &plain);
+                assert_eq!(sim.joint_trig(), Some(&JointTrig::of(&sim.state().q)));
+            }
         }
     }
 

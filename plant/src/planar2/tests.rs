@@ -12,8 +12,8 @@
 //! * one RK4 step of 1 ms: `‖q‖ + dt ‖q̇‖` for q, `‖q̇‖ + dt S_q̈` for q̇.
 
 use crate::geometry::Geometry;
-use crate::integrate::{ArmState, rk4_step, rk4_step_n_link};
-use crate::math::{Matrix, Real, Vector};
+use crate::integrate::{ArmState, rk4_step, rk4_step_n_link, rk4_step_with};
+use crate::math::{JointTrig, Matrix, Real, Vector};
 use crate::model::ArmModel;
 use proptest::prelude::*;
 
@@ -178,6 +178,42 @@ fn worst_ratio(c: &Case) -> (Real, &'static str) {
     take(
         ratio(a.dq.as_slice(), b.dq.as_slice(), nq + dt * s_ddq),
         "rk4 dq",
+    );
+
+    // The same three with q's sines and cosines given.
+    let trig = JointTrig::of(q);
+    take(
+        ratio(
+            model
+                .inverse_dynamics_at(q, dq, ddq, Some(&trig))
+                .as_slice(),
+            want_tau.as_slice(),
+            s_tau,
+        ),
+        "tau, trig given",
+    );
+    let ra = geo.regressors_at(q, dq, Some(&trig));
+    take(
+        ratio(ra.m1.as_slice(), rs.m1.as_slice(), nu * nq),
+        "phi_m1, trig given",
+    );
+    take(
+        ratio(ra.m2.as_slice(), rs.m2.as_slice(), nu * nq * nq),
+        "phi_m2, trig given",
+    );
+    take(
+        ratio(ra.vg.as_slice(), rs.vg.as_slice(), nu * nq * nq + s_gu),
+        "phi_vg, trig given",
+    );
+    let two = super::Model::new(geo, &c.masses);
+    let a = rk4_step_with(&model, Some(&two), Some(&trig), &state, tau, damping, dt);
+    take(
+        ratio(a.q.as_slice(), b.q.as_slice(), norm(q.as_slice()) + dt * nq),
+        "rk4 q, trig given",
+    );
+    take(
+        ratio(a.dq.as_slice(), b.dq.as_slice(), nq + dt * s_ddq),
+        "rk4 dq, trig given",
     );
     worst
 }
@@ -459,4 +495,66 @@ fn the_two_lane_rk4_is_the_joint_by_joint_rk4_to_the_bit() {
         }
     }
     assert!(cases > 90_000, "{cases}");
+}
+
+#[test]
+fn given_sines_and_cosines_give_the_bits_of_the_angles() {
+    let bits = |x: &[Real]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    let mut s = 0x5EED_u64;
+    for i in 0..20_000 {
+        let u2 = |s: &mut u64, lo, hi| [uniform(s, lo, hi), uniform(s, lo, hi)];
+        let geo = Geometry::new(
+            u2(&mut s, 0.3, 1.5),
+            u2(&mut s, 0.2, 1.0),
+            u2(&mut s, 0.0, 0.2),
+            9.81,
+        )
+        .expect("valid geometry");
+        let masses = Vector::from(u2(&mut s, 0.2, 5.0));
+        let model = ArmModel::new(geo, masses).expect("valid masses");
+        let scale = if i % 2 == 0 { 4.0 } else { 1e3 };
+        let q = Vector::from(u2(&mut s, -scale, scale));
+        let dq = Vector::from(u2(&mut s, -20.0, 20.0));
+        let ddq = Vector::from(u2(&mut s, -50.0, 50.0));
+        let tau = Vector::from(u2(&mut s, -50.0, 50.0));
+        let damping = Vector::from(u2(&mut s, 0.0, 2.0));
+        let trig = JointTrig::of(&q);
+        for j in 0..2 {
+            let (sin, cos) = crate::math::sin_cos(q[j]);
+            assert_eq!(
+                (trig.sin[j].to_bits(), trig.cos[j].to_bits()),
+                (sin.to_bits(), cos.to_bits())
+            );
+        }
+        let (a, b) = (
+            geo.regressors_at(&q, &dq, Some(&trig)),
+            geo.regressors(&q, &dq),
+        );
+        for (x, y) in [(a.m1, b.m1), (a.m2, b.m2), (a.vg, b.vg)] {
+            assert_eq!(bits(x.as_slice()), bits(y.as_slice()), "case {i}");
+        }
+        assert_eq!(
+            bits(
+                model
+                    .inverse_dynamics_at(&q, &dq, &ddq, Some(&trig))
+                    .as_slice()
+            ),
+            bits(model.inverse_dynamics(&q, &dq, &ddq).as_slice()),
+            "case {i}"
+        );
+        let state = ArmState { q, dq };
+        let two = super::Model::new(&geo, &masses);
+        let a = rk4_step_with(
+            &model,
+            Some(&two),
+            Some(&trig),
+            &state,
+            &tau,
+            &damping,
+            1e-3,
+        );
+        let b = rk4_step(&model, &state, &tau, &damping, 1e-3);
+        assert_eq!(bits(a.q.as_slice()), bits(b.q.as_slice()), "case {i}");
+        assert_eq!(bits(a.dq.as_slice()), bits(b.dq.as_slice()), "case {i}");
+    }
 }
