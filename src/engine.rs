@@ -33,7 +33,7 @@ use armada_runtime::clock::{STALL_THRESHOLD, monotonic_now_abs};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 
-use crate::messages::{Command, EstimatorSnapshot, NeighbourState, Slot, pack};
+use crate::messages::{Command, EstimatorSnapshot, LeaderState, NeighbourState, Slot, pack};
 use crate::realtime::placement::TaskRef;
 use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
 use crate::record::{Record, TaskName};
@@ -485,6 +485,9 @@ struct ControlJob<const N: usize> {
     /// In-neighbours' states, with their edges, in the controller's order.
     neighbours: Vec<(Src, usize)>,
     inputs: Vec<NeighbourState>,
+    /// The leader's state as used (pinned agents), valid in a tick whose
+    /// [`AgentInputs::leader`] is true.
+    leader_in: LeaderState,
     /// The last outputs, recorded again on a tick the agent could not compute.
     last: Record,
 }
@@ -840,6 +843,7 @@ pub fn build<const N: usize>(
         };
         controls.push(ControlJob {
             inputs: vec![NeighbourState::default(); neighbours.len()],
+            leader_in: LeaderState::default(),
             role,
             name,
             monitor,
@@ -908,8 +912,9 @@ pub fn build<const N: usize>(
 enum Arrival {
     /// Its frame has not come yet.
     Pending,
-    /// The command and when it reached the plant (executor clock, ns).
-    In(Command, u64),
+    /// The command came, and is now the plant's `held` one: its tick and
+    /// when it reached the plant (executor clock, ns).
+    In(u64, u64),
     /// Its frame came without it (the controller computed nothing).
     Absent,
 }
@@ -931,8 +936,8 @@ struct AgentInputs {
     /// that long since tick 0): the agent withholds its command.
     lost: bool,
     lag: u64,
-    leader: Option<crate::messages::LeaderState>,
-    flow: FlowOut,
+    /// Whether the leader's state of this tick is in the job's `leader_in`.
+    leader: bool,
 }
 
 /// A controller's [`Record::Flow`]s of one tick, filled input by input
@@ -1142,14 +1147,18 @@ impl<const N: usize> Frames<N> {
         for (i, p) in self.plants.iter_mut().enumerate() {
             ctx.begin(p.monitor);
             ctx.begin(p.sample_monitor);
-            let mut m = p.task.measure(t.k);
-            let mut trig = p.task.arm().joint_trig().copied();
-            if let Some(h) = self.hardware.as_mut() {
-                m = h.read(i, p.task.id, t.k, &m);
-                trig = None;
+            let code = TaskRef::Plant(p.task.id).code();
+            match self.hardware.as_mut() {
+                None => {
+                    p.task.write_sample(t.k, code, &mut self.samples[p.slot]);
+                    self.sample_trig[p.slot] = p.task.arm().joint_trig().copied();
+                }
+                Some(h) => {
+                    let m = h.read(i, p.task.id, t.k, &p.task.measure(t.k));
+                    self.samples[p.slot] = Slot::sample(code, &m);
+                    self.sample_trig[p.slot] = None;
+                }
             }
-            self.samples[p.slot] = Slot::sample(TaskRef::Plant(p.task.id).code(), &m);
-            self.sample_trig[p.slot] = trig;
         }
         if let Some(out) = self.samples_out.as_mut() {
             let now = wall(t.gc);
@@ -1269,18 +1278,18 @@ impl<const N: usize> Frames<N> {
         if matches!(self.controls[c].role, Role::Leader) {
             ctx.inputs_ready(monitor);
             let computing_from = t.gc.stalled();
-            let (state, command) = system.leader.step(&sample, trig.as_ref());
+            let tau = system.leader.torque(&sample, trig.as_ref());
             if let Some(inj) = &t.inject {
                 inj.apply(TaskRef::Leader, k, t.gc);
             }
-            self.control[slot] = Slot::control(
+            self.control[slot].set_control(
                 TaskRef::Leader.code(),
                 k,
                 dof,
-                &state.q,
-                &state.dq,
+                &sample.q,
+                &sample.dq,
                 &[0.0; MAX_DOF],
-                &command.tau,
+                &tau,
             );
             ctx.note_stall(monitor, t.gc.stalled() + lag);
             self.computed.push((monitor, computing_from));
@@ -1293,7 +1302,8 @@ impl<const N: usize> Frames<N> {
         // Agent i's bounds, input by input in the recorded order.
         let i = (self.controls[c].name.id as usize).wrapping_sub(1);
         let bounds = system.input_bounds.get(i).map_or(&[][..], Vec::as_slice);
-        let ins = self.agent_inputs(c, until, looked_from, lag, t, bounds)?;
+        let mut flow = FlowOut::new(k, name, true);
+        let ins = self.agent_inputs(c, until, looked_from, lag, t, bounds, &mut flow)?;
         if !ins.fresh {
             *t.held_inputs += 1;
         }
@@ -1302,7 +1312,7 @@ impl<const N: usize> Frames<N> {
             // Lost inputs: no step and no slot, as without a sample, so the
             // plant's watchdog stops the arm. Decided from the recorded
             // ages alone, so a replay withholds in the same ticks.
-            ins.flow.finish(t.records);
+            flow.finish(t.records);
             let (at, stalled) = t.gc.read();
             ctx.note_stall(monitor, stalled);
             ctx.end_at(monitor, at);
@@ -1327,15 +1337,15 @@ impl<const N: usize> Frames<N> {
         let (command, state, out) = task.step(
             &sample,
             trig.as_ref(),
-            ins.leader.as_ref(),
+            ins.leader.then_some(&job.leader_in),
             &job.inputs,
             !ins.stale,
         );
         if let Some(inj) = &t.inject {
             inj.apply(TaskRef::Agent(me), k, t.gc);
         }
-        ins.flow.finish(t.records);
-        self.control[slot] = Slot::control(
+        flow.finish(t.records);
+        self.control[slot].set_control(
             TaskRef::Agent(me).code(),
             k,
             dof,
@@ -1386,8 +1396,9 @@ impl<const N: usize> Frames<N> {
     /// than its stale bound `bounds[input].0` (or never came), whether one
     /// is older than its loss bound `bounds[input].1` (counting one that
     /// never came from tick 0), the latest a fresh one was seen (from
-    /// `lag`), the leader's state, and their ages. Inlined into its one
-    /// caller: the result is built in place, not moved.
+    /// `lag`) and whether the leader's state came (kept in the job's
+    /// `leader_in`); their ages go to `flow`. Inlined into its one caller.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn agent_inputs<C: Clock, S: Sink>(
         &mut self,
@@ -1397,6 +1408,7 @@ impl<const N: usize> Frames<N> {
         mut lag: u64,
         t: &Tick<'_, '_, C, S>,
         bounds: &[(u64, u64)],
+        flow: &mut FlowOut,
     ) -> Result<AgentInputs, BusError> {
         let k = t.k;
         let mut ins = AgentInputs {
@@ -1404,8 +1416,7 @@ impl<const N: usize> Frames<N> {
             stale: false,
             lost: false,
             lag,
-            leader: None,
-            flow: FlowOut::new(k, self.controls[c].name, true),
+            leader: false,
         };
         let Some(nt) = NeighbourSample::<N>::needed_tick(self.exchange, k) else {
             return Ok(ins);
@@ -1431,7 +1442,11 @@ impl<const N: usize> Frames<N> {
                 nt.saturating_sub(s.tick).min(u64::from(AGE_MAX)) as u16
             });
             if input < first {
-                ins.leader = v.map(Slot::leader_state);
+                let state = v.map(Slot::leader_state);
+                ins.leader = state.is_some();
+                if let Some(state) = state {
+                    self.controls[c].leader_in = state;
+                }
             } else if let Some(state) = v.map(|v| v.neighbour_state(v.task & 0x00ff_ffff)) {
                 self.controls[c].inputs[input - first] = state;
             }
@@ -1440,7 +1455,7 @@ impl<const N: usize> Frames<N> {
             let (bound, loss) = bounds.get(input).copied().unwrap_or((0, 0));
             ins.stale |= age == AGE_NEVER || u64::from(age) > bound;
             ins.lost |= crate::record::held_for(age, nt) > loss;
-            ins.flow.push(age, t.records);
+            flow.push(age, t.records);
         }
         ins.lag = lag;
         Ok(ins)
@@ -1485,7 +1500,8 @@ impl<const N: usize> Frames<N> {
         {
             let s = &self.control[i];
             return Ok(if s.dof != 0 && s.tick == k {
-                Arrival::In(s.command(self.plants[p].sender), gc.now().max(phase_start))
+                self.plants[p].held = s.command(self.plants[p].sender);
+                Arrival::In(s.tick, gc.now().max(phase_start))
             } else {
                 Arrival::Absent
             });
@@ -1523,7 +1539,10 @@ impl<const N: usize> Frames<N> {
                 _ => None,
             };
             return Ok(match out {
-                Some(s) => Arrival::In(s.command(sender), phase_start),
+                Some(s) => {
+                    self.plants[p].held = s.command(sender);
+                    Arrival::In(s.tick, phase_start)
+                }
                 None => {
                     f.inconsistent(format!(
                         "dataflow.bin: plant/{arm} in tick {k} took the command of tick {c}, \
@@ -1537,7 +1556,8 @@ impl<const N: usize> Frames<N> {
             Src::Control(i) => {
                 let s = &self.control[i];
                 Ok(if s.dof != 0 && s.tick == k {
-                    Arrival::In(s.command(sender), gc.now().max(phase_start))
+                    self.plants[p].held = s.command(sender);
+                    Arrival::In(s.tick, gc.now().max(phase_start))
                 } else {
                     Arrival::Absent
                 })
@@ -1556,12 +1576,18 @@ impl<const N: usize> Frames<N> {
                         .saturating_sub(gc.epoch_abs(0))
                         .max(phase_start)
                 };
-                Ok(if h.good && h.slot.tick == k {
-                    Arrival::In(h.slot.command(sender), arrived())
-                } else if let Some(r) = h.refused.filter(|r| r.tick == k) {
-                    Arrival::In(r.command(sender), arrived())
+                let taken = if h.good && h.slot.tick == k {
+                    Some(h.slot)
                 } else {
-                    Arrival::Absent
+                    h.refused.filter(|r| r.tick == k)
+                };
+                Ok(match taken {
+                    Some(s) => {
+                        let at = arrived();
+                        self.plants[p].held = s.command(sender);
+                        Arrival::In(s.tick, at)
+                    }
+                    None => Arrival::Absent,
                 })
             }
             Src::Sample(_) => Ok(Arrival::Absent),
@@ -1607,8 +1633,7 @@ impl<const N: usize> Frames<N> {
                 job.done = true;
                 left -= 1;
                 match got {
-                    Arrival::In(c, arrived) => {
-                        job.held = c;
+                    Arrival::In(_, arrived) => {
                         ctx.inputs_ready(job.monitor);
                         ctx.finish_set_by_inputs(job.monitor);
                         ctx.end_at(job.monitor, arrived);
@@ -1625,7 +1650,7 @@ impl<const N: usize> Frames<N> {
                     }
                 }
                 let taken = match got {
-                    Arrival::In(c, _) => Some(c.tick),
+                    Arrival::In(tick, _) => Some(tick),
                     _ => None,
                 };
                 if let Err(e) = job.apply_and_record(k, taken, t.records) {
@@ -1651,12 +1676,11 @@ impl<const N: usize> Frames<N> {
             let got = self.command(p, k, phase_start, t.gc)?;
             let job = &mut self.plants[p];
             let taken = match got {
-                Arrival::In(c, _) => Some(c.tick),
+                Arrival::In(tick, _) => Some(tick),
                 _ => None,
             };
             ctx.finish_set_by_inputs(job.monitor);
-            if let Arrival::In(c, arrived) = got {
-                job.held = c;
+            if let Arrival::In(_, arrived) = got {
                 ctx.inputs_ready(job.monitor);
                 ctx.end_at(job.monitor, arrived);
                 last = last.max(arrived);

@@ -18,6 +18,13 @@ pub fn pack<const N: usize>(v: &Vector<N>) -> Joints {
     out
 }
 
+/// [`pack`] into `dst` in place.
+#[inline(always)]
+pub fn pack_into<const N: usize>(dst: &mut Joints, v: &Vector<N>) {
+    *dst = [0.0; MAX_DOF];
+    dst[..N].copy_from_slice(v.as_slice());
+}
+
 /// Unpacks the first N entries.
 pub fn unpack<const N: usize>(j: &Joints) -> Vector<N> {
     Vector::<N>::from_fn(|i, _| j[i])
@@ -364,6 +371,30 @@ impl Slot {
             x: *tau_c,
             tau: *tau,
         }
+    }
+
+    /// [`Slot::control`] written in place.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn set_control(
+        &mut self,
+        task: u32,
+        tick: u64,
+        dof: u32,
+        q: &Joints,
+        dq: &Joints,
+        tau_c: &Joints,
+        tau: &Joints,
+    ) {
+        self.tick = tick;
+        self.task = task;
+        self.dof = dof;
+        self.sent_ns = 0;
+        self.frame = tick;
+        self.q = *q;
+        self.dq = *dq;
+        self.x = *tau_c;
+        self.tau = *tau;
     }
 
     /// The sample as plant `arm`'s measurement.

@@ -12,7 +12,9 @@ use armada_agents::{
 use armada_plant::math::{MAX_DOF, Vector};
 use armada_plant::{ArmModel, ArmState, Geometry, JointTrig, SimulatedArm};
 
-use crate::messages::{Command, LeaderState, Measurement, NeighbourState, pack, unpack};
+use crate::messages::{
+    Command, Joints, LeaderState, Measurement, NeighbourState, Slot, pack, pack_into, unpack,
+};
 use crate::safety::{Guarded, PlantGuard};
 use crate::scenario::{AgentSpec, Scenario, ScenarioError};
 
@@ -130,6 +132,22 @@ impl<const N: usize> PlantTask<N> {
         }
     }
 
+    /// Writes [`Slot::sample`] of [`PlantTask::measure`]`(tick)` by writer
+    /// `task` into `out`, in place.
+    #[inline]
+    pub fn write_sample(&self, tick: u64, task: u32, out: &mut Slot) {
+        let s = self.arm.state();
+        out.tick = tick;
+        out.task = task;
+        out.dof = N as u32;
+        out.sent_ns = 0;
+        out.frame = tick;
+        pack_into(&mut out.q, &s.q);
+        pack_into(&mut out.dq, &s.dq);
+        pack_into(&mut out.x, &self.applied);
+        out.tau = [0.0; MAX_DOF];
+    }
+
     /// Holds the command's torque over [t_k, t_{k+1}) through the safety
     /// layer ([`PlantGuard::apply`]; `fresh`: the command is this tick's),
     /// advancing the arm; returns what was applied. Then an arm whose state
@@ -205,10 +223,7 @@ impl<const N: usize> LeaderTask<N> {
     /// `trig`: the sines and cosines of `m.q` if known
     /// ([`JointTrig::of`], e.g. its plant's), the same bits as without.
     pub fn step(&self, m: &Measurement, trig: Option<&JointTrig<N>>) -> (LeaderState, Command) {
-        let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
-        let tau = self
-            .leader
-            .command_at(m.tick as f64 * self.period, &q, &dq, trig);
+        let tau = self.torque(m, trig);
         let state = LeaderState {
             tick: m.tick,
             sender: 0,
@@ -224,8 +239,19 @@ impl<const N: usize> LeaderTask<N> {
                 sender: 0,
                 dof: N as u32,
                 sent_ns: 0,
-                tau: pack(&tau),
+                tau,
             },
+        )
+    }
+
+    /// The command's torque of [`LeaderTask::step`] alone.
+    #[inline]
+    pub fn torque(&self, m: &Measurement, trig: Option<&JointTrig<N>>) -> Joints {
+        let (q, dq) = (unpack::<N>(&m.q), unpack::<N>(&m.dq));
+        pack(
+            &self
+                .leader
+                .command_at(m.tick as f64 * self.period, &q, &dq, trig),
         )
     }
 
@@ -547,5 +573,65 @@ impl<const N: usize> System<N> {
             plants,
             input_bounds: input_bounds(s),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bits(j: &Joints) -> Vec<u64> {
+        j.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn a_plant_writes_its_sample_slot_as_from_its_measurement() {
+        let s = Scenario::paper();
+        let mut system = System::<2>::new(&s).expect("system");
+        for k in 0..50u64 {
+            for p in &mut system.plants {
+                let code = 0x0100_0000 | p.id;
+                let via = Slot::sample(code, &p.measure(k));
+                let mut direct = Slot {
+                    q: [f64::NAN; MAX_DOF],
+                    tau: [1.0; MAX_DOF],
+                    ..Slot::default()
+                };
+                p.write_sample(k, code, &mut direct);
+                assert_eq!(direct, via, "tick {k}");
+                assert_eq!(
+                    [bits(&direct.q), bits(&direct.dq), bits(&direct.x)],
+                    [bits(&via.q), bits(&via.dq), bits(&via.x)]
+                );
+                let tau = [10.0 - k as f64, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+                let command = Command {
+                    tick: k,
+                    sender: p.id,
+                    dof: 2,
+                    sent_ns: 0,
+                    tau,
+                };
+                p.apply(k, true, &command);
+            }
+        }
+    }
+
+    #[test]
+    fn the_leader_torque_is_that_of_its_step_with_or_without_the_sines() {
+        let s = Scenario::paper();
+        let mut system = System::<2>::new(&s).expect("system");
+        for k in 0..50u64 {
+            let plant = &mut system.plants[0];
+            let m = plant.measure(k);
+            let trig = plant.arm().joint_trig().copied();
+            assert!(trig.is_some());
+            let (_, command) = system.leader.step(&m, None);
+            assert_eq!(bits(&system.leader.torque(&m, None)), bits(&command.tau));
+            assert_eq!(
+                bits(&system.leader.torque(&m, trig.as_ref())),
+                bits(&command.tau)
+            );
+            plant.apply(k, true, &command);
+        }
     }
 }
