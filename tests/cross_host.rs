@@ -521,6 +521,16 @@ fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
         edge["over_budget_ticks"]
     );
     println!("cross_host: graph health {}", dep["graph_health"]);
+    let t0 = |h: usize| {
+        dep["hosts"][h]["summary"]["t0_abs_ns"]
+            .as_i64()
+            .unwrap_or(0)
+    };
+    println!(
+        "cross_host: host a's tick 0 {:.0} µs after host b's ({})",
+        (t0(0) - t0(1)) as f64 / 1e3,
+        dep["hosts"][0]["summary"]["start"]
+    );
     // A 2 ms delay makes the previous tick's state at least one tick late.
     assert!(
         count("0") * 10 < 3000,

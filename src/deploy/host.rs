@@ -15,10 +15,12 @@
 //! ready the leader's host puts `start <remaining ns>` on
 //! `armada/<deployment>/ctl/start` three times, 20 ms apart, where
 //! `<remaining ns>` is how long from the moment of sending until its tick
-//! 0 (`start_delay_ms` after everyone was ready). A host that receives it
-//! starts its tick 0 that long after receiving it. Tick k of every host
-//! then begins at the same moment up to the one-way latency of the start
-//! message (tens to hundreds of µs) plus the clocks' drift since
+//! 0 (`start_delay_ms` after everyone was ready). A host that receives a
+//! copy estimates its tick 0 as that long after receiving it; each
+//! estimate is late by that copy's latency, so it collects the copies
+//! (for up to 60 ms) and takes the earliest estimate. Tick k of every host
+//! then begins at the same moment up to the one-way latency of the
+//! fastest copy (tens to hundreds of µs) plus the clocks' drift since
 //! (ppm: 1 ms takes 1000 s at 1 ppm), which the previous-tick exchange of
 //! cross-host edges absorbs: an input of tick k−1 is needed at tick k.
 //!
@@ -438,13 +440,13 @@ fn lead_start(
         .express(true)
         .wait()
         .map_err(|e| format!("zenoh publisher {key}: {e}"))?;
-    for i in 0..3 {
+    for i in 0..START_COPIES {
         let remaining = t0.saturating_sub(monotonic_now_abs());
         publisher
             .put(format!("start {remaining}"))
             .wait()
             .map_err(|e| format!("zenoh put {key}: {e}"))?;
-        if i < 2 {
+        if i + 1 < START_COPIES {
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -490,19 +492,44 @@ fn follow_start(
             let _ = publisher.put("ready").wait();
         }
         if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(10)) {
-            let now = monotonic_now_abs();
-            let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
-            let remaining = text
-                .strip_prefix("start ")
-                .and_then(|v| v.trim().parse::<u64>().ok())
-                .ok_or_else(|| format!("{key}: cannot read {text:?}"))?;
+            let first = start_estimate(&key, &sample, monotonic_now_abs())?;
+            // Every copy's estimate is late by its own latency (and by
+            // anything this thread was doing when it came): the earliest
+            // of the copies is the best. They come 20 ms apart; collect
+            // them without saying `ready` meanwhile, until the last or 60
+            // ms, and never past 10 ms before the start.
+            let (mut t0, mut copies, mut latest) = (first, 1u32, first);
+            let until = monotonic_now_abs()
+                .saturating_add(60_000_000)
+                .min(first.saturating_sub(10_000_000));
+            while copies < START_COPIES && monotonic_now_abs() < until {
+                let left = until.saturating_sub(monotonic_now_abs());
+                if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_nanos(left)) {
+                    let e = start_estimate(&key, &sample, monotonic_now_abs())?;
+                    (t0, latest, copies) = (t0.min(e), latest.max(e), copies + 1);
+                }
+            }
             return Ok((
-                now + remaining,
+                t0,
                 json!({ "role": "follows the start", "from": d.leader_host().name,
-                        "remaining_ns_at_arrival": remaining }),
+                        "copies_received": copies,
+                        "estimates_spread_us": latest.saturating_sub(t0) as f64 / 1e3 }),
             ));
         }
     }
+}
+
+/// How many times the leader's host sends the start.
+const START_COPIES: u32 = 3;
+
+/// The start time (this host's CLOCK_MONOTONIC ns) that one copy of the
+/// start message, received at `now`, gives: `now` plus its remaining time.
+fn start_estimate(key: &str, sample: &zenoh::sample::Sample, now: u64) -> Result<u64, String> {
+    let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
+    text.strip_prefix("start ")
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .map(|remaining| now + remaining)
+        .ok_or_else(|| format!("{key}: cannot read {text:?}"))
 }
 
 /// The run directory of host `name` in a merged report directory.
