@@ -350,30 +350,7 @@ impl Slot {
         }
     }
 
-    /// A controller's state (`q`, `dq`, τ_c) and command.
-    pub fn control(
-        task: u32,
-        tick: u64,
-        dof: u32,
-        q: &Joints,
-        dq: &Joints,
-        tau_c: &Joints,
-        tau: &Joints,
-    ) -> Self {
-        Self {
-            tick,
-            task,
-            dof,
-            sent_ns: 0,
-            frame: tick,
-            q: *q,
-            dq: *dq,
-            x: *tau_c,
-            tau: *tau,
-        }
-    }
-
-    /// [`Slot::control`] written in place.
+    /// Writes a controller's state (`q`, `dq`, τ_c) and command in place.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub fn set_control(
