@@ -1635,7 +1635,12 @@ impl<const N: usize> Frames<N> {
                 match got {
                     Arrival::In(_, arrived) => {
                         ctx.inputs_ready(job.monitor);
-                        ctx.finish_set_by_inputs(job.monitor);
+                        // A command already there when the phase began
+                        // (`arrived` is then the phase's start) did not set
+                        // the end: this thread, late to look, did.
+                        if arrived > phase_start {
+                            ctx.finish_set_by_inputs(job.monitor);
+                        }
                         ctx.end_at(job.monitor, arrived);
                         last = last.max(arrived);
                     }
@@ -1679,7 +1684,9 @@ impl<const N: usize> Frames<N> {
                 Arrival::In(tick, _) => Some(tick),
                 _ => None,
             };
-            ctx.finish_set_by_inputs(job.monitor);
+            if !matches!(got, Arrival::In(_, arrived) if arrived <= phase_start) {
+                ctx.finish_set_by_inputs(job.monitor);
+            }
             if let Arrival::In(_, arrived) = got {
                 ctx.inputs_ready(job.monitor);
                 ctx.end_at(job.monitor, arrived);
