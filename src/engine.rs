@@ -1159,6 +1159,9 @@ impl<const N: usize> Frames<N> {
                     self.sample_trig[p.slot] = None;
                 }
             }
+            // A read between steps: a stall of this thread shows as a gap
+            // (the steps themselves are far shorter than one).
+            t.gc.now();
         }
         if let Some(out) = self.samples_out.as_mut() {
             let now = wall(t.gc);
@@ -1661,6 +1664,7 @@ impl<const N: usize> Frames<N> {
                 if let Err(e) = job.apply_and_record(k, taken, t.records) {
                     failed.get_or_insert(e);
                 }
+                t.gc.now();
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -1702,6 +1706,7 @@ impl<const N: usize> Frames<N> {
             if let Err(e) = job.apply_and_record(k, taken, t.records) {
                 failed.get_or_insert(e);
             }
+            t.gc.now();
         }
         match failed {
             Some(e) => Err(e.into()),
@@ -1750,6 +1755,7 @@ impl<const N: usize> Frames<N> {
                     failed.get_or_insert(e);
                 }
             }
+            t.gc.now();
         }
         match failed {
             Some(e) => Err(e.into()),

@@ -603,6 +603,73 @@ fn an_injected_overrun_is_classified_overrun_processes() {
     injected_overrun_case("inject processes", &["--processes"]);
 }
 
+/// An overrun of an executor ahead on a shared core is the run's own, also
+/// for the executors it delays: the leader computing 900 µs longer every
+/// 500 ticks holds its core past the deadline, and the eight agents that
+/// share that core (a process each) wake up to 1.5 ms late. Their misses
+/// are `CoreBusy` overruns, not late wake-ups blamed on the host, even for
+/// those that wake after the leader has already run the next tick.
+#[test]
+fn an_overrun_ahead_on_a_core_is_the_runs_own_for_the_executors_behind_it() {
+    let label = "inject ahead per-agent";
+    let _m = machine();
+    let dir = common::temp_dir("rt-inject-ahead");
+    let s = run(
+        &[
+            "run",
+            &chain8(),
+            "--processes",
+            "--placement",
+            "per-agent",
+            "--duration",
+            "3",
+            "--inject-overrun",
+            "leader/0@500+500:900",
+        ],
+        &dir,
+    );
+    report(label, &s);
+    let placement = std::fs::read_to_string(dir.join("placement.toml")).expect("placement.toml");
+    let leader_core = placement
+        .split("[[executor]]")
+        .find(|e| e.contains("\"leader/0\""))
+        .and_then(|e| e.lines().find_map(|l| l.strip_prefix("cpu = ")))
+        .expect("leader's cpu")
+        .to_owned();
+    let behind = placement
+        .split("[[executor]]")
+        .filter(|e| e.contains("\"agent/") && e.contains(&format!("cpu = {leader_core}\n")))
+        .count();
+    assert_eq!(behind, 8, "[{label}] every agent shares the leader's core");
+    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+    let mut own = 0;
+    for k in (500..=2500).step_by(500) {
+        let agents: Vec<&Value> = misses
+            .iter()
+            .filter(|m| {
+                m["tick"] == k && m["task"].as_str().is_some_and(|t| t.starts_with("agent/"))
+            })
+            .collect();
+        let late = agents.iter().filter(|m| m["class"] == "overrun").count();
+        println!(
+            "[{label}] tick {k}: {} agents late, {late} overruns",
+            agents.len()
+        );
+        for m in &agents {
+            if m["class"] == "overrun" {
+                assert_eq!(m["cause"], "CoreBusy", "[{label}] {m}");
+            } else {
+                assert_evidence(label, m, &misses, &s["deadline"]);
+            }
+        }
+        if agents.len() == 8 && late == 8 {
+            own += 1;
+        }
+    }
+    println!("[{label}] injected ticks with all 8 agents CoreBusy: {own} of 5");
+    assert!(own >= 3, "[{label}] {misses:?}");
+}
+
 /// The classifier does not blame the run for the host: the control
 /// thread stopped for 10 ms in tick 1500 right after its wake-up, before
 /// the leader looked at its sample (a sleep, as a stalled vCPU), lets newer

@@ -21,9 +21,10 @@ use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use crate::clock::STALL_THRESHOLD;
 use crate::clock::{Clock, Nanos, involuntary_context_switches, thread_cpu_time};
 use crate::deadline::{TaskMonitor, TickTiming};
-use crate::ledger::{CoreLedger, LedgerSeat};
+use crate::ledger::{CoreLedger, CoreUse, LedgerSeat};
 
 /// Start of frame k: `t_0 + k·T`, ns.
 pub fn frame_start(epoch: Nanos, period: Nanos, k: u64) -> Nanos {
@@ -166,6 +167,8 @@ pub struct FrameCtx<'a, C> {
     /// The last evidence read in this frame: (clock ns, thread CPU time,
     /// involuntary switches).
     last_evidence: Option<(Nanos, Nanos, u64)>,
+    /// See [`FrameCtx::note_frame_stall`].
+    frame_stalled: Nanos,
 }
 
 /// Late tasks that end within this long of the frame's last evidence read
@@ -227,6 +230,15 @@ impl<C: Clock> FrameCtx<'_, C> {
     pub fn note_stall(&mut self, task: TaskId, ns: Nanos) {
         let s = &mut self.stamps[task];
         s.stalled = s.stalled.max(ns);
+    }
+
+    /// Evidence that this thread did not run for `ns` in this frame so
+    /// far, whatever task it was working for (e.g. the total of a
+    /// [`crate::GapClock`] that the frame's code read between all its steps);
+    /// the longest is kept. With [`FrameCtx::note_stall`]'s, it is what the
+    /// core ledger says the executor did not use of its core.
+    pub fn note_frame_stall(&mut self, ns: Nanos) {
+        self.frame_stalled = self.frame_stalled.max(ns);
     }
 
     /// `task` has published its output.
@@ -386,7 +398,7 @@ impl<'l, C: Clock> Executor<'l, C> {
         M: FnMut(TaskId, &crate::deadline::Miss),
     {
         let mut summary = RunSummary::default();
-        let mut frame_cpu0 = 0;
+        let mut last = FrameEnd::default();
         while !limit.done(summary.ticks) {
             let tick = self.next_tick;
             let start = frame_start(self.t0, self.period, tick);
@@ -396,22 +408,31 @@ impl<'l, C: Clock> Executor<'l, C> {
             if let Some((ledger, seat)) = &self.ledger
                 && summary.ticks > 0
             {
-                let cpu = thread_cpu_time().saturating_sub(frame_cpu0);
-                let at = self.clock.now() + self.clock.epoch_offset();
-                ledger.release(seat.slot, tick - 1, cpu, at);
+                let cpu = thread_cpu_time().saturating_sub(last.cpu0);
+                let now = self.clock.now();
+                last.after.read(now);
+                let stalled = last.stalled + last.after.stalled;
+                ledger.release(
+                    seat.slot,
+                    tick - 1,
+                    cpu,
+                    stalled,
+                    now + self.clock.epoch_offset(),
+                );
             }
             let woke_at = self.clock.sleep_until(start).woke_at;
             // The part of a late wake-up spent behind this core's
-            // higher-priority executors of the run: the CPU time they used
-            // in this tick, up to their last release.
+            // higher-priority executors of the run: the time they held the
+            // core in this tick, up to their last release, less the stall
+            // they saw, and at most the CPU time they used.
             let (core_busy, ahead_cpu_at_wake) = match &self.ledger {
                 Some((ledger, seat)) if !seat.ahead.is_empty() => {
-                    let (released, cpu) = ledger.ran(&seat.ahead, tick);
-                    let held = released
-                        .saturating_sub(self.clock.epoch_offset())
-                        .min(woke_at)
-                        .saturating_sub(start);
-                    (held.min(cpu), cpu)
+                    let used = ledger.ran(&seat.ahead, tick);
+                    let used = CoreUse {
+                        released: used.released.saturating_sub(self.clock.epoch_offset()),
+                        ..used
+                    };
+                    (used.held_between(start, woke_at), used.cpu)
                 }
                 _ => (0, 0),
             };
@@ -422,9 +443,8 @@ impl<'l, C: Clock> Executor<'l, C> {
                 core_busy,
                 ahead_cpu_at_wake,
             };
-            let (flow, cpu0) = self.frame(&frame, &mut body, &mut on_miss, &mut summary);
-            frame_cpu0 = cpu0;
-            if flow.is_break() {
+            last = self.frame(&frame, &mut body, &mut on_miss, &mut summary);
+            if last.flow.is_break() {
                 break;
             }
         }
@@ -462,8 +482,11 @@ impl<'l, C: Clock> Executor<'l, C> {
                 ahead_cpu_at_wake: 0,
             };
             let mut b = |ctx: &mut FrameCtx<'_, C>| body(state, ctx);
-            let (flow, _) = self.frame(&frame, &mut b, &mut on_miss, &mut summary);
-            if flow.is_break() {
+            if self
+                .frame(&frame, &mut b, &mut on_miss, &mut summary)
+                .flow
+                .is_break()
+            {
                 break;
             }
         }
@@ -471,15 +494,14 @@ impl<'l, C: Clock> Executor<'l, C> {
     }
 
     /// One frame: the body, then every task that ended is timed against
-    /// its deadline and its monitor records it. Returns the body's verdict
-    /// and the thread CPU time at the wake-up.
+    /// its deadline and its monitor records it.
     fn frame<F, M>(
         &mut self,
         f: &Frame,
         body: &mut F,
         on_miss: &mut M,
         summary: &mut RunSummary,
-    ) -> (ControlFlow<()>, Nanos)
+    ) -> FrameEnd
     where
         F: FnMut(&mut FrameCtx<'_, C>) -> ControlFlow<()>,
         M: FnMut(TaskId, &crate::deadline::Miss),
@@ -507,7 +529,7 @@ impl<'l, C: Clock> Executor<'l, C> {
             s.stalled = 0;
             s.set_by_inputs = false;
         }
-        let flow = {
+        let (flow, frame_stalled) = {
             let mut ctx = FrameCtx {
                 tick,
                 frame_start: start,
@@ -517,14 +539,20 @@ impl<'l, C: Clock> Executor<'l, C> {
                 stamps: &mut self.stamps,
                 evidence: self.evidence,
                 last_evidence: None,
+                frame_stalled: 0,
             };
-            body(&mut ctx)
+            let flow = body(&mut ctx);
+            (flow, ctx.frame_stalled)
         };
+        // The epilogue does not poll: reading the clock between its steps
+        // (each far shorter than a stall) shows a stall of the thread there.
+        let mut after = Gaps::from(self.clock.now());
+
         // Executors ahead that ran (more) of this tick while this one ran.
         let ahead_cpu_after_wake = match &self.ledger {
             Some((ledger, seat)) if !seat.ahead.is_empty() => ledger
                 .ran(&seat.ahead, tick)
-                .1
+                .cpu
                 .saturating_sub(ahead_cpu_at_wake),
             _ => 0,
         };
@@ -562,10 +590,71 @@ impl<'l, C: Clock> Executor<'l, C> {
                     crate::deadline::MissClass::Overrun => summary.overruns += 1,
                 }
             }
+            after.read(self.clock.now());
         }
         summary.ticks += 1;
         self.next_tick = tick + 1;
-        (flow, cpu0)
+        FrameEnd {
+            flow,
+            cpu0,
+            stalled: self
+                .stamps
+                .iter()
+                .map(|s| s.stalled)
+                .fold(frame_stalled, Nanos::max),
+            after,
+        }
+    }
+}
+
+/// Stalls seen between consecutive clock reads of code that runs far
+/// shorter than [`STALL_THRESHOLD`] between them: a longer gap is time the
+/// thread did not run (as [`crate::GapClock`] counts them in polling loops).
+#[derive(Debug, Clone, Copy, Default)]
+struct Gaps {
+    last: Nanos,
+    /// The gaps longer than [`STALL_THRESHOLD`], summed, ns.
+    stalled: Nanos,
+}
+
+impl Gaps {
+    fn from(now: Nanos) -> Self {
+        Self {
+            last: now,
+            stalled: 0,
+        }
+    }
+
+    fn read(&mut self, now: Nanos) {
+        let gap = now.saturating_sub(self.last);
+        if gap > STALL_THRESHOLD {
+            self.stalled += gap;
+        }
+        self.last = self.last.max(now);
+    }
+}
+
+/// How one frame ended.
+#[derive(Debug, Clone, Copy)]
+struct FrameEnd {
+    /// The body's verdict.
+    flow: ControlFlow<()>,
+    /// Thread CPU time at the wake-up, ns.
+    cpu0: Nanos,
+    /// The longest stall the frame or one of its tasks observed, ns.
+    stalled: Nanos,
+    /// Stalls after the tasks, until the core is given back.
+    after: Gaps,
+}
+
+impl Default for FrameEnd {
+    fn default() -> Self {
+        Self {
+            flow: ControlFlow::Continue(()),
+            cpu0: 0,
+            stalled: 0,
+            after: Gaps::default(),
+        }
     }
 }
 
@@ -584,7 +673,92 @@ struct Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::SimClock;
+    use crate::clock::{SimClock, Wake};
+
+    /// A clock the test moves, shared by executors run one after the other.
+    #[derive(Debug, Clone, Default)]
+    struct SharedClock(std::rc::Rc<std::cell::Cell<Nanos>>);
+
+    impl SharedClock {
+        fn advance(&self, by: Nanos) {
+            self.0.set(self.0.get() + by);
+        }
+    }
+
+    impl Clock for SharedClock {
+        fn now(&self) -> Nanos {
+            self.0.get()
+        }
+        fn sleep_until(&mut self, deadline: Nanos) -> Wake {
+            self.0.set(self.0.get().max(deadline));
+            Wake {
+                woke_at: self.0.get(),
+            }
+        }
+    }
+
+    #[test]
+    fn a_stall_after_the_tasks_of_an_executor_ahead_is_not_its_use_of_the_core() {
+        let dir = std::env::temp_dir().join(format!("armada-ex-ledger-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let ledger = CoreLedger::create(&dir.join("cores"), 2).expect("ledger");
+        let clock = SharedClock::default();
+        let period = Duration::from_millis(1);
+        // Ahead: its task takes 100 µs and misses a 50 µs deadline; right
+        // after it (while the miss is handled) the thread stops for 500 µs.
+        // It burns real CPU meanwhile, so its CPU time does not bound it.
+        let mut ahead = Executor::new(clock.clone(), 0, period).with_core_ledger(
+            &ledger,
+            LedgerSeat {
+                slot: 0,
+                ahead: vec![],
+            },
+        );
+        let a = ahead.add_task("leader/0", Duration::from_micros(50));
+        let _ = ahead.run_with_misses(
+            RunLimit::Ticks(2),
+            |ctx| {
+                if ctx.tick() == 0 {
+                    ctx.begin(a);
+                    let spun = thread_cpu_time();
+                    while thread_cpu_time() - spun < 2_000_000 {
+                        std::hint::spin_loop();
+                    }
+                    clock.advance(100_000);
+                    ctx.end(a);
+                }
+                ControlFlow::Continue(())
+            },
+            |_, _| clock.advance(500_000),
+        );
+        assert_eq!(ledger.ran(&[0], 0).released, 600_000);
+        assert_eq!(ledger.ran(&[0], 0).stalled, 500_000);
+        // Behind: wakes for tick 0 after all that (the clock is at tick 1).
+        let mut behind = Executor::new(clock.clone(), 0, period).with_core_ledger(
+            &ledger,
+            LedgerSeat {
+                slot: 1,
+                ahead: vec![0],
+            },
+        );
+        let b = behind.add_task("agent/1", Duration::from_micros(150));
+        let mut misses = Vec::new();
+        let _ = behind.run_with_misses(
+            RunLimit::Ticks(1),
+            |ctx| {
+                ctx.begin(b);
+                ctx.end(b);
+                ControlFlow::Continue(())
+            },
+            |_, m| misses.push(*m),
+        );
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+        // Of the 600 µs to the release, 100 µs were the run's: without the
+        // other 500 µs of the 1 ms wake-up, it would have made its 150 µs.
+        assert_eq!(misses.len(), 1, "{misses:?}");
+        assert_eq!(misses[0].core_busy_ns, 100_000, "{misses:?}");
+        assert_eq!(misses[0].cause, crate::deadline::MissCause::LateWakeup);
+    }
 
     #[test]
     fn frame_start_is_t0_plus_k_periods() {

@@ -224,6 +224,9 @@ pub fn run_group<const N: usize, S: Sink>(
                         .map_err(GroupError::from)
                 })
                 .and_then(|()| f.command_phase(ctx, &mut t));
+            // What the ledger tells the executors behind this one on its
+            // core: every stall of this thread in the frame, in any phase.
+            ctx.note_frame_stall(gc.stalled());
             match result {
                 Ok(last) => {
                     live.worst_wakeup_ns.fetch_max(
