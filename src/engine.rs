@@ -163,6 +163,10 @@ impl Injection {
     }
 }
 
+/// Plants sampled or advanced between two reads of a frame's clock: far
+/// less than [`STALL_THRESHOLD`] of work, so a longer gap is a stall.
+const GAP_READ_EVERY: usize = 8;
+
 /// Budget of a plant's sample: published this long after the frame start at
 /// the latest. A later sample makes its consumers late (it is their
 /// upstream in the run's miss attribution).
@@ -1159,9 +1163,11 @@ impl<const N: usize> Frames<N> {
                     self.sample_trig[p.slot] = None;
                 }
             }
-            // A read between steps: a stall of this thread shows as a gap
-            // (the steps themselves are far shorter than one).
-            t.gc.now();
+            // A read every few steps: a stall of this thread shows as a
+            // gap (the steps between two reads are far shorter than one).
+            if i % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                t.gc.now();
+            }
         }
         if let Some(out) = self.samples_out.as_mut() {
             let now = wall(t.gc);
@@ -1664,7 +1670,9 @@ impl<const N: usize> Frames<N> {
                 if let Err(e) = job.apply_and_record(k, taken, t.records) {
                     failed.get_or_insert(e);
                 }
-                t.gc.now();
+                if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                    t.gc.now();
+                }
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -1706,7 +1714,9 @@ impl<const N: usize> Frames<N> {
             if let Err(e) = job.apply_and_record(k, taken, t.records) {
                 failed.get_or_insert(e);
             }
-            t.gc.now();
+            if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                t.gc.now();
+            }
         }
         match failed {
             Some(e) => Err(e.into()),
@@ -1755,7 +1765,9 @@ impl<const N: usize> Frames<N> {
                     failed.get_or_insert(e);
                 }
             }
-            t.gc.now();
+            if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                t.gc.now();
+            }
         }
         match failed {
             Some(e) => Err(e.into()),

@@ -399,7 +399,12 @@ struct Row {
     frozen: Vec<bool>,
     withheld: Vec<bool>,
     held: Vec<u32>,
+    /// Slots still to come.
     missing: usize,
+    /// Slots whose record was dropped on the way: plants, then agents.
+    lost: Vec<bool>,
+    /// How many of them.
+    lost_count: usize,
 }
 
 impl Row {
@@ -412,6 +417,24 @@ impl Row {
             withheld: vec![false; agents],
             held: vec![NOT_COMPUTED; agents],
             missing: 2 * agents + 1,
+            lost: vec![false; 2 * agents + 1],
+            lost_count: 0,
+        }
+    }
+
+    /// Slot `i` (plants, then agents) will never come (its record was
+    /// dropped): the row is written without it.
+    fn lose(&mut self, i: usize) {
+        let n = self.plants.len();
+        let empty = if i < n {
+            self.plants[i].is_none()
+        } else {
+            self.agents.get(i - n).is_some_and(Option::is_none)
+        };
+        if empty && self.lost.get(i) == Some(&false) {
+            self.lost[i] = true;
+            self.lost_count += 1;
+            self.missing -= 1;
         }
     }
 
@@ -424,6 +447,8 @@ impl Row {
         self.withheld.fill(false);
         self.held.fill(NOT_COMPUTED);
         self.missing = self.plants.len() + self.agents.len();
+        self.lost.fill(false);
+        self.lost_count = 0;
     }
 }
 
@@ -469,6 +494,10 @@ pub struct Recorder {
     misses: Vec<(TaskName, Miss)>,
     /// `dataflow.bin`, when recorded.
     flow: Option<crate::dataflow::FlowWriter>,
+    /// Rows written with dropped records' cells empty.
+    incomplete: u64,
+    /// The tick of each task's latest record: plants, then agents.
+    seen: Vec<Option<u64>>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -503,6 +532,8 @@ impl Recorder {
             safety: SafetyTally::new(scenario),
             misses: Vec::new(),
             flow: None,
+            incomplete: 0,
+            seen: vec![None; 2 * agents + 1],
         })
     }
 
@@ -539,11 +570,40 @@ impl Recorder {
         if tick < self.next {
             return Ok(()); // a row already written; cannot happen with one record per task and tick
         }
+        // The record's slot in a row: plants, then agents.
+        let of = match r {
+            Record::Plant { arm, .. } => Some(arm as usize),
+            Record::Agent { agent, .. } => Some(self.agents + 1 + (agent as usize).wrapping_sub(1)),
+            Record::Miss { .. } | Record::Flow { .. } => None,
+        };
+        // A task's records come in tick order: where one of a tick since
+        // its previous record is missing, it was dropped (a full queue) and
+        // never comes. Those rows are written without it.
+        if let Some(i) = of
+            && let Some(seen) = self.seen.get_mut(i)
+        {
+            let from = seen.map_or(self.next, |s| s + 1).max(self.next);
+            if from < tick {
+                for (_, earlier) in self.pending.range_mut(from..tick) {
+                    earlier.lose(i);
+                }
+            }
+            *seen = Some(tick);
+        }
+        let new_row = !self.pending.contains_key(&tick);
         let (agents, spare) = (self.agents, &mut self.spare);
         let row = self
             .pending
             .entry(tick)
             .or_insert_with(|| spare.pop().unwrap_or_else(|| Row::new(agents)));
+        if new_row {
+            // Tasks already past this tick will send nothing for it.
+            for (i, seen) in self.seen.iter().enumerate() {
+                if seen.is_some_and(|s| s > tick) {
+                    row.lose(i);
+                }
+            }
+        }
         let slot = match r {
             Record::Plant {
                 arm,
@@ -585,24 +645,49 @@ impl Recorder {
         if let Some((slot, v)) = slot
             && slot.replace(v).is_none()
         {
-            row.missing -= 1;
-        }
-        while self
-            .pending
-            .first_key_value()
-            .is_some_and(|(&k, r)| k == self.next && r.missing == 0)
-        {
-            if let Some((k, mut row)) = self.pending.pop_first() {
-                self.write_row(k, &row)?;
-                self.next += 1;
-                row.clear();
-                self.spare.push(row);
+            // One taken for lost (its task sent a later tick first) that
+            // comes after all is no longer missing: it was counted then.
+            match of.and_then(|i| row.lost.get_mut(i)) {
+                Some(l) if *l => {
+                    *l = false;
+                    row.lost_count -= 1;
+                }
+                _ => row.missing -= 1,
             }
+        }
+        loop {
+            let ready = match self.pending.first_key_value() {
+                Some((&k, r)) if k == self.next => r.missing == 0,
+                // No record of this tick came, and every task has sent a
+                // later one: none will.
+                _ => self.seen.iter().all(|s| s.is_some_and(|s| s > self.next)),
+            };
+            if !ready {
+                break;
+            }
+            let k = self.next;
+            let mut row = match self.pending.remove(&k) {
+                Some(row) => row,
+                None => {
+                    let mut row = self.spare.pop().unwrap_or_else(|| Row::new(self.agents));
+                    for i in 0..row.lost.len() {
+                        row.lose(i);
+                    }
+                    row
+                }
+            };
+            self.write_row(k, &row)?;
+            self.next += 1;
+            row.clear();
+            self.spare.push(row);
         }
         Ok(())
     }
 
     fn write_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
+        if row.lost_count > 0 {
+            return self.write_incomplete_row(tick, row);
+        }
         let (plants, agents) = (&mut self.plants, &mut self.agent_rows);
         plants.clear();
         plants.extend(row.plants.iter().flatten());
@@ -654,6 +739,48 @@ impl Recorder {
         out.write_all(line.as_bytes())
     }
 
+    /// A row some of whose records were dropped: their cells are empty
+    /// (as an agent's before its first computed tick) and the row counts
+    /// in [`Recorder::incomplete_rows`], not in the metrics.
+    fn write_incomplete_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
+        self.incomplete += 1;
+        let Some(out) = self.out.as_mut() else {
+            return Ok(());
+        };
+        let (line, d) = (&mut self.line, &mut self.decimal);
+        line.clear();
+        d.push(line, tick as f64 * self.period);
+        let cells = |line: &mut String, d: &mut Decimal, v: Option<&[Joints; 3]>| {
+            for j in 0..self.dof {
+                for k in 0..3 {
+                    line.push(',');
+                    if let Some(v) = v {
+                        d.push(line, v[k][j]);
+                    }
+                }
+            }
+        };
+        for p in &row.plants {
+            cells(line, d, p.as_ref());
+        }
+        for (a, &h) in row.agents.iter().zip(&row.held) {
+            cells(line, d, a.as_ref().filter(|_| h != NOT_COMPUTED));
+        }
+        for (a, &h) in row.agents.iter().zip(&row.held) {
+            line.push(',');
+            if a.is_some() && h != NOT_COMPUTED {
+                let _ = write!(line, "{h}");
+            }
+        }
+        line.push('\n');
+        out.write_all(line.as_bytes())
+    }
+
+    /// Rows written with cells missing because their records were dropped.
+    pub fn incomplete_rows(&self) -> u64 {
+        self.incomplete
+    }
+
     /// Ticks whose rows are still incomplete (a task that stopped early).
     pub fn pending(&self) -> usize {
         self.pending.len()
@@ -679,6 +806,7 @@ impl Recorder {
         }
         let mut summary = self.metrics.summary(scenario, self.next);
         summary.safety = Some(self.safety.summary(scenario));
+        summary.incomplete_rows = (self.incomplete > 0).then_some(self.incomplete);
         Ok(summary)
     }
 }
@@ -816,6 +944,58 @@ mod tests {
         assert_eq!(cells("theta2_1")[2..], ["1.25", "1.25"]);
         assert!(!text.contains("NaN"), "{text}");
         assert!(rows.iter().all(|r| r.len() == header.len()));
+    }
+
+    #[test]
+    fn a_dropped_record_leaves_its_cells_empty_and_the_rows_after_it_flow() {
+        let scenario = Scenario::paper();
+        let buf = Shared::default();
+        let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
+        let plant = |tick, arm| Record::Plant {
+            tick,
+            arm,
+            q: [0.5; MAX_DOF],
+            dq: [0.0; MAX_DOF],
+            tau: [1.0; MAX_DOF],
+            flags: PlantFlags::default(),
+        };
+        let agent = |tick, agent| Record::Agent {
+            tick,
+            agent,
+            tau_c: [2.0; MAX_DOF],
+            theta: [1.25; MAX_DOF],
+            e_a: [0.75; MAX_DOF],
+            frozen: false,
+            withheld: false,
+            held: 0,
+        };
+        // Plant 1's record of tick 1 and agent 2's of tick 2 never come.
+        for k in 0..5 {
+            for arm in 0..3 {
+                if (k, arm) != (1, 1) {
+                    r.push(plant(k, arm)).expect("push");
+                }
+            }
+            r.push(agent(k, 1)).expect("push");
+            if k != 2 {
+                r.push(agent(k, 2)).expect("push");
+            }
+        }
+        assert_eq!((r.rows(), r.incomplete_rows(), r.pending()), (5, 2, 0));
+        let text = String::from_utf8(buf.0.lock().expect("buffer").clone()).expect("utf-8");
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert!(rows.iter().all(|r| r.len() == header.len()));
+        let cells = |name: &str| rows.iter().map(|r| r[col(name)]).collect::<Vec<_>>();
+        assert_eq!(cells("q1_2"), ["0.5", "", "0.5", "0.5", "0.5"]);
+        assert_eq!(cells("tau2_1"), ["1", "1", "1", "1", "1"]);
+        assert_eq!(cells("theta2_1"), ["1.25", "1.25", "", "1.25", "1.25"]);
+        assert_eq!(cells("held2"), ["0", "0", "", "0", "0"]);
+        assert_eq!(cells("theta1_1"), ["1.25"; 5]);
+        let summary = r.finish(&scenario).expect("summary");
+        assert_eq!(summary.incomplete_rows, Some(2));
     }
 
     #[test]

@@ -54,6 +54,15 @@ pub struct Summary {
     /// recorded up to the failure.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub failed: Option<String>,
+    /// Records the real-time tasks dropped because the writer's queue was
+    /// full (`armada run`): so many rows, data-flow entries or misses are
+    /// missing from the outputs. Never blocking the tasks has this price.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub records_dropped: Option<u64>,
+    /// Rows of `trajectory.csv` written with the cells of dropped records
+    /// empty; the metrics above leave them out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub incomplete_rows: Option<u64>,
 }
 
 #[derive(Debug, Clone)]
@@ -172,6 +181,8 @@ impl Metrics {
             deployment: None,
             safety: None,
             failed: None,
+            records_dropped: None,
+            incomplete_rows: None,
         }
     }
 }

@@ -28,8 +28,15 @@ fn machine() -> MutexGuard<'static, ()> {
 /// reproduce it bit for bit.
 fn run(args: &[&str], dir: &Path) -> Value {
     common::armada_ok(args, dir);
+    let s = common::summary_json(dir);
+    assert_eq!(
+        s["records_dropped"],
+        0,
+        "{}: every record reached the writer",
+        args.join(" ")
+    );
     common::assert_replays(&args.join(" "), dir);
-    common::summary_json(dir)
+    s
 }
 
 fn f(v: &Value) -> f64 {
@@ -893,10 +900,11 @@ fn shm_entries() -> usize {
 /// frame misses its deadline; reading the evidence of each miss (two
 /// system calls a task) used to make those frames longer than the period,
 /// so the team never caught up and the plants' safety layer ended the run.
-/// Only the catch-up is asserted: the records of ~400 frames of 257 late
-/// plants and 256 late agents, made while both CPUs run the executors,
-/// overflow the writer's queue, so neither the trajectory nor its replay
-/// is complete.
+/// The catch-up is asserted, and that records lost on the way are
+/// reported: the records of ~400 frames of 257 late plants and 256 late
+/// agents, made while both CPUs run the executors, can overflow the
+/// writer's queue, and then neither the trajectory nor its replay is
+/// complete, and `summary.json` says how many records are missing.
 #[test]
 fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
     let _m = machine();
@@ -929,6 +937,25 @@ fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
         s["deadline"]["missed"].as_u64() >= Some(300),
         "the stall made the ticks it covered late: {}",
         s["deadline"]["missed"]
+    );
+    let rows = lines(&out.join("trajectory.csv"));
+    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
+    let incomplete = s["incomplete_rows"].as_u64().unwrap_or(0);
+    println!(
+        "[tree256 threads, 300 ms stall] {} of 6000 rows, {incomplete} with empty cells, {dropped} records dropped",
+        rows.len() - 1
+    );
+    // Every tick has its row, whatever was dropped; a row lacks cells only
+    // for records reported dropped.
+    assert_eq!(rows.len(), 6001, "every tick's row");
+    assert!(incomplete <= dropped, "{incomplete} rows > {dropped} drops");
+    let empty_plant_cells = rows[1..]
+        .iter()
+        .filter(|l| l.split(',').skip(1).take(3 * 257 * 2).any(str::is_empty))
+        .count() as u64;
+    assert!(
+        empty_plant_cells <= incomplete,
+        "{empty_plant_cells} rows with an empty plant cell, {incomplete} reported"
     );
 }
 

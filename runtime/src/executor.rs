@@ -590,8 +590,11 @@ impl<'l, C: Clock> Executor<'l, C> {
                     crate::deadline::MissClass::Overrun => summary.overruns += 1,
                 }
             }
-            after.read(self.clock.now());
+            if i % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                after.read(self.clock.now());
+            }
         }
+        after.read(self.clock.now());
         summary.ticks += 1;
         self.next_tick = tick + 1;
         FrameEnd {
@@ -606,6 +609,10 @@ impl<'l, C: Clock> Executor<'l, C> {
         }
     }
 }
+
+/// Tasks recorded between two clock reads of a frame's epilogue: far
+/// less than [`STALL_THRESHOLD`] of work, so a longer gap is a stall.
+const GAP_READ_EVERY: usize = 16;
 
 /// Stalls seen between consecutive clock reads of code that runs far
 /// shorter than [`STALL_THRESHOLD`] between them: a longer gap is time the

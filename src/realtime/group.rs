@@ -50,6 +50,9 @@ pub struct GroupOutcome {
     pub held_inputs: u64,
     /// What emulated hardware saw (the `armada hil` plant host).
     pub hardware: Option<HardwareReport>,
+    /// Records this executor's process dropped (its writer's queue was
+    /// full); set by the process that owns the queue.
+    pub records_dropped: u64,
 }
 
 impl GroupOutcome {
@@ -89,6 +92,7 @@ impl GroupOutcome {
                 put_u64(&mut out, v);
             }
         }
+        put_u64(&mut out, self.records_dropped);
         Ok(out)
     }
 
@@ -130,6 +134,7 @@ impl GroupOutcome {
             };
             violations.push((stream, c));
         }
+        let records_dropped = r.u64()?;
         Ok(Self {
             name,
             monitors,
@@ -138,6 +143,7 @@ impl GroupOutcome {
             violations,
             held_inputs,
             hardware: None,
+            records_dropped,
         })
     }
 }
@@ -267,5 +273,6 @@ pub fn run_group<const N: usize, S: Sink>(
         hardware: f.hardware_report(),
         violations: std::mem::take(&mut f.table.edges),
         held_inputs,
+        records_dropped: 0,
     })
 }

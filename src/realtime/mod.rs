@@ -357,6 +357,7 @@ impl DofVisitor for Threads<'_> {
         });
         let (outcomes, baseline) = outcomes;
         let _ = std::fs::remove_file(&ledger_path);
+        let dropped = tx.dropped();
         drop(tx);
         let baseline = match baseline {
             Ok(b) => b,
@@ -401,6 +402,7 @@ impl DofVisitor for Threads<'_> {
             gate.t0(),
             &rt_notes,
             why,
+            dropped,
         )?;
         match failure {
             Some(e) => Err(e),
@@ -621,7 +623,8 @@ fn spawn_recorder(
 }
 
 /// Summary with the deadline section, `summary.json` and `deadline/` files.
-/// `failed`: why the run failed, for `summary.json`.
+/// `failed`: why the run failed, for `summary.json`; `records_dropped`:
+/// records the tasks could not queue for the writer.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish(
     cfg: &RunConfig,
@@ -632,6 +635,7 @@ pub(crate) fn finish(
     t0_abs: u64,
     rt: &[String],
     failed: Option<String>,
+    records_dropped: u64,
 ) -> Result<Summary, RunError> {
     let (s, dir) = (&cfg.scenario, cfg.out.as_path());
     let misses = recorder.misses().to_vec();
@@ -644,6 +648,7 @@ pub(crate) fn finish(
     };
     summary.deadline = Some(report::deadline_json(topo, groups, &misses, &host, rt));
     summary.failed = failed;
+    summary.records_dropped = Some(records_dropped);
     report::write_deadline_files(
         dir,
         groups,

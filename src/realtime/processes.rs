@@ -291,8 +291,9 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         })
         .or(died);
     let why = failure.as_ref().map(ToString::to_string);
+    let dropped = groups.iter().map(|g| g.records_dropped).sum();
     let summary = finish(
-        cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes, why,
+        cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes, why, dropped,
     )?;
     match failure {
         Some(e) => Err(e),
@@ -494,6 +495,7 @@ impl DofVisitor for Task<'_> {
             None,
         );
         status_stop.store(true, Ordering::Relaxed);
+        let dropped = tx.dropped();
         drop(tx);
         // The records up to here reach their file however this ends; the
         // ports are gone with `run_group`, the node goes now.
@@ -510,7 +512,10 @@ impl DofVisitor for Task<'_> {
             std::process::exit(ORPHANED_EXIT);
         }
         let outcome = match outcome {
-            Ok(o) => o,
+            Ok(o) => GroupOutcome {
+                records_dropped: dropped,
+                ..o
+            },
             // Reported at start-up (or called off by the supervisor).
             Err(GroupError::Setup(_) | GroupError::Aborted) => std::process::exit(1),
             Err(e) => {

@@ -100,6 +100,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
             tracing::warn!(overruns = %d["overruns"], "ticks missed by overrun (not explained by preemption)");
         }
     }
+    if let Some(n) = summary.records_dropped.filter(|&n| n > 0) {
+        tracing::warn!(records = n, "records dropped: the outputs are incomplete");
+    }
     if args.output.report {
         crate::report::write_report(&dir)?;
     }
@@ -145,6 +148,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
             b["p99_us"].as_f64().unwrap_or(f64::NAN),
             b["p999_us"].as_f64().unwrap_or(f64::NAN),
             b["max_us"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(n) = summary.records_dropped.filter(|&n| n > 0) {
+        println!(
+            "records dropped: {n} (the writer's queue was full): {} rows of trajectory.csv have empty cells for them, and dataflow.bin and the miss list lack them",
+            summary.incomplete_rows.unwrap_or(0)
         );
     }
     Ok(())
