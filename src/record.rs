@@ -887,20 +887,21 @@ mod tests {
         }
     }
 
-    #[test]
-    fn rows_say_which_agent_outputs_are_held_or_not_computed_yet() {
-        let scenario = Scenario::paper();
-        let buf = Shared::default();
-        let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
-        let plant = |tick, arm| Record::Plant {
+    /// Plant `arm`'s record of `tick` in the recorder tests.
+    fn plant(tick: u64, arm: u32) -> Record {
+        Record::Plant {
             tick,
             arm,
             q: [0.5; MAX_DOF],
             dq: [0.0; MAX_DOF],
             tau: [1.0; MAX_DOF],
             flags: PlantFlags::default(),
-        };
-        let computed = |tick, agent| Record::Agent {
+        }
+    }
+
+    /// Agent `agent`'s record of a tick it computed, in the recorder tests.
+    fn agent(tick: u64, agent: u32) -> Record {
+        Record::Agent {
             tick,
             agent,
             tau_c: [2.0; MAX_DOF],
@@ -909,7 +910,15 @@ mod tests {
             frozen: false,
             withheld: false,
             held: 0,
-        };
+        }
+    }
+
+    #[test]
+    fn rows_say_which_agent_outputs_are_held_or_not_computed_yet() {
+        let scenario = Scenario::paper();
+        let buf = Shared::default();
+        let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
+        let computed = agent;
         // Agent 1 computes in ticks 0 and 1 and holds in 2 and 3; agent 2
         // misses ticks 0 and 1 and computes from tick 2 on.
         let mut a1 = computed(0, 1);
@@ -951,24 +960,6 @@ mod tests {
         let scenario = Scenario::paper();
         let buf = Shared::default();
         let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
-        let plant = |tick, arm| Record::Plant {
-            tick,
-            arm,
-            q: [0.5; MAX_DOF],
-            dq: [0.0; MAX_DOF],
-            tau: [1.0; MAX_DOF],
-            flags: PlantFlags::default(),
-        };
-        let agent = |tick, agent| Record::Agent {
-            tick,
-            agent,
-            tau_c: [2.0; MAX_DOF],
-            theta: [1.25; MAX_DOF],
-            e_a: [0.75; MAX_DOF],
-            frozen: false,
-            withheld: false,
-            held: 0,
-        };
         // Plant 1's record of tick 1 and agent 2's of tick 2 never come.
         for k in 0..5 {
             for arm in 0..3 {
