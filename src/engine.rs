@@ -73,7 +73,9 @@ const STALL_PREFIX: &str = "stall:";
 
 impl Injection {
     /// Parses `[stall:]<task>@<tick>[+<every>]:<µs>`, e.g. `agent/1@2000:900`,
-    /// `agent/1@500+500:900` or `stall:leader/0@1500:10000`.
+    /// `agent/1@500+500:900`, `stall:leader/0@1500:10000` or
+    /// `stall:plant/1@1500:10000` (a plant's executor stops after its
+    /// samples are out, before it looks for its commands).
     pub fn parse(s: &str, agents: u32) -> Option<Self> {
         let (kind, s) = match s.strip_prefix(STALL_PREFIX) {
             Some(rest) => (InjectionKind::Stall, rest),
@@ -89,7 +91,9 @@ impl Injection {
             None => (when.parse().ok()?, None),
         };
         let task = TaskRef::parse(task, agents)?;
-        if matches!(task, TaskRef::Plant(_)) {
+        // A plant's thread can be stopped; its step is the model's, not
+        // work to lengthen.
+        if matches!(task, TaskRef::Plant(_)) && kind == InjectionKind::Compute {
             return None;
         }
         Some(Self {
@@ -1603,6 +1607,19 @@ impl<const N: usize> Frames<N> {
         }
     }
 
+    /// Whether plant `p`'s command frame of tick `k` was overtaken: a newer
+    /// frame of its controller's executor was read while frame `k` never
+    /// was. An executor sends the frames of its ticks in order, so frame `k`
+    /// had been sent and was overwritten in this subscriber's buffer: the
+    /// plant's executor looked too late (a frame newer than `k` is sent
+    /// after tick `k`'s deadline), the command did not come too late.
+    fn command_overtaken(&self, p: usize, k: u64) -> bool {
+        match self.plants[p].command {
+            Src::Remote { up, .. } => self.upstream[up].pending_tick.is_some_and(|pt| pt > k),
+            _ => false,
+        }
+    }
+
     /// Phase 3: each plant takes its command (in arrival order, bounded by
     /// the deadline) or holds the last one, and advances over the tick.
     /// Returns when the last plant got its command (executor clock, ns).
@@ -1615,6 +1632,11 @@ impl<const N: usize> Frames<N> {
             return self.hardware_command_phase(ctx, t);
         }
         let k = t.k;
+        if let Some(inj) = &t.inject {
+            for p in &self.plants {
+                inj.stall(TaskRef::Plant(p.task.id), k, t.gc);
+            }
+        }
         let mut last = 0;
         let phase_start = t.gc.now();
         let mut left = self.plants.len();
@@ -1638,6 +1660,7 @@ impl<const N: usize> Frames<N> {
                 if got == Arrival::Pending {
                     continue;
                 }
+                let overtaken = self.command_overtaken(p, k);
                 let job = &mut self.plants[p];
                 job.done = true;
                 left -= 1;
@@ -1658,11 +1681,16 @@ impl<const N: usize> Frames<N> {
                         *t.held_inputs += 1;
                         self.table.edges[job.edge].1.missing += 1;
                         ctx.inputs_ready(job.monitor);
-                        ctx.finish_set_by_inputs(job.monitor);
+                        if !overtaken {
+                            ctx.finish_set_by_inputs(job.monitor);
+                        }
                         ctx.end(job.monitor);
                         last = last.max(ctx.now());
                     }
                 }
+                // Every stall of this thread since the frame woke delayed
+                // the plant (its sample, its wait, its look at the command).
+                ctx.note_stall(job.monitor, t.gc.stalled_so_far());
                 let taken = match got {
                     Arrival::In(tick, _) => Some(tick),
                     _ => None,
@@ -1691,12 +1719,13 @@ impl<const N: usize> Frames<N> {
             }
             // Sent around the deadline: taken, late if after it.
             let got = self.command(p, k, phase_start, t.gc)?;
+            let overtaken = self.command_overtaken(p, k);
             let job = &mut self.plants[p];
             let taken = match got {
                 Arrival::In(tick, _) => Some(tick),
                 _ => None,
             };
-            if !matches!(got, Arrival::In(_, arrived) if arrived <= phase_start) {
+            if !overtaken && !matches!(got, Arrival::In(_, arrived) if arrived <= phase_start) {
                 ctx.finish_set_by_inputs(job.monitor);
             }
             if let Arrival::In(_, arrived) = got {
@@ -1711,6 +1740,7 @@ impl<const N: usize> Frames<N> {
                 ctx.end(job.monitor);
                 last = ctx.now();
             }
+            ctx.note_stall(job.monitor, t.gc.stalled_so_far());
             if let Err(e) = job.apply_and_record(k, taken, t.records) {
                 failed.get_or_insert(e);
             }
@@ -1758,6 +1788,7 @@ impl<const N: usize> Frames<N> {
             }
             ctx.inputs_ready(job.monitor);
             ctx.end(job.monitor);
+            ctx.note_stall(job.monitor, t.gc.stalled_so_far());
             let taken = fresh.then_some(e.slot.tick);
             match job.apply_and_record(k, taken, t.records) {
                 Ok(g) => h.applied(p, job.task.id, k, g.flags.safe_stop(), g.event),

@@ -723,6 +723,55 @@ fn a_stall_of_the_control_thread_before_it_reads_is_preempted_processes() {
     injected_stall_case("stall processes", &["--processes"]);
 }
 
+/// The plants' executor stops for 10 ms in tick 1500 after its samples
+/// are out, before it looks for its commands (a sleep, as a stalled vCPU).
+/// The controllers sent tick 1500's commands in time, but newer frames
+/// overwrote them in the plants' subscriber buffer: each plant's miss in
+/// that tick is its own thread's (`Stalled`, with the 10 ms as evidence),
+/// not its inputs', and no miss of the run is an overrun.
+fn injected_plant_stall_case(label: &str, extra: &[&str]) {
+    let _m = machine();
+    let dir = common::temp_dir("rt-plant-stall");
+    let mut args = vec![
+        "run",
+        "--duration",
+        "3",
+        "--inject-stall",
+        "plant/1@1500:10000",
+    ];
+    args.extend_from_slice(extra);
+    let s = run(&args, &dir);
+    report(label, &s);
+    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+    for arm in 0..3 {
+        let task = format!("plant/{arm}");
+        let m = misses
+            .iter()
+            .find(|m| m["task"] == task.as_str() && m["tick"] == 1500)
+            .unwrap_or_else(|| panic!("[{label}] no miss of {task} in tick 1500: {misses:?}"));
+        assert_eq!(m["cause"], "Stalled", "[{label}] {m}");
+        assert!(f(&m["stalled_us"]) >= 10_000.0, "[{label}] {m}");
+    }
+    let held = s["deadline"]["rejected_inputs"]["plant/1 <- agent/1"]["missing"]
+        .as_u64()
+        .expect("plant/1's missing commands");
+    assert!(
+        held >= 1,
+        "[{label}] plant/1 took tick 1500's command after all"
+    );
+    assert_no_overruns(label, &s);
+}
+
+#[test]
+fn a_stall_of_the_plants_thread_before_its_commands_is_preempted_threads() {
+    injected_plant_stall_case("plant stall threads", &[]);
+}
+
+#[test]
+fn a_stall_of_the_plants_thread_before_its_commands_is_preempted_processes() {
+    injected_plant_stall_case("plant stall processes", &["--processes"]);
+}
+
 /// An explicit estimator update with ω2 = 5 breaks T·Γ·ω2·λ_max(W) < 2
 /// within a fraction of a second: agent 1's arm diverges. Every mode stops
 /// with an error naming the plant and the tick, keeps the rows before it,

@@ -209,6 +209,11 @@ impl<'a, C: Clock> GapClock<'a, C> {
         self.read().1
     }
 
+    /// Total stalled time up to the last read, without reading the clock, ns.
+    pub fn stalled_so_far(&self) -> Nanos {
+        self.stalled.get()
+    }
+
     /// Reads the clock once: the time and the total stalled time up to
     /// that same instant. A task that ends at this time has every stall
     /// before its end in the second figure, however late the read.

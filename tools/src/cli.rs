@@ -233,9 +233,10 @@ pub struct RunArgs {
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]
     pub inject_overrun: Option<String>,
-    /// Test hook: stop a controller's thread (it sleeps) for µs in one
-    /// tick before it reads its inputs, as a host stall does:
-    /// `<leader/0|agent/<i>>@<tick>:<µs>`.
+    /// Test hook: stop a task's thread (it sleeps) for µs in one tick, as
+    /// a host stall does: a controller's before it reads its inputs, a
+    /// plant's after its samples are out, before it looks for its commands:
+    /// `<leader/0|agent/<i>|plant/<i>>@<tick>:<µs>`.
     #[arg(
         long,
         value_name = "SPEC",

@@ -47,7 +47,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let stall = format!("stall:{spec}");
         cfg.inject = Some(
             armada::realtime::Injection::parse(&stall, n).with_context(|| {
-                format!("--inject-stall {spec:?}: expected <leader/0|agent/<i>>@<tick>:<µs>")
+                format!(
+                    "--inject-stall {spec:?}: expected <leader/0|agent/<i>|plant/<i>>@<tick>:<µs>"
+                )
             })?,
         );
     }
