@@ -776,6 +776,29 @@ impl Recorder {
         out.write_all(line.as_bytes())
     }
 
+    /// Every task has stopped, each after at least `ticks` ticks: the rows
+    /// of those ticks still waiting for a record (one dropped in the last
+    /// ticks, which no later record of its task can show lost) are written
+    /// with that record's cells empty. Rows of later ticks, which not every
+    /// task ran, stay unwritten.
+    pub fn close(&mut self, ticks: u64) -> io::Result<()> {
+        while self.next < ticks {
+            let k = self.next;
+            let mut row = match self.pending.remove(&k) {
+                Some(row) => row,
+                None => self.spare.pop().unwrap_or_else(|| Row::new(self.agents)),
+            };
+            for i in 0..row.lost.len() {
+                row.lose(i);
+            }
+            self.write_row(k, &row)?;
+            self.next += 1;
+            row.clear();
+            self.spare.push(row);
+        }
+        Ok(())
+    }
+
     /// Rows written with cells missing because their records were dropped.
     pub fn incomplete_rows(&self) -> u64 {
         self.incomplete
@@ -985,6 +1008,42 @@ mod tests {
         assert_eq!(cells("theta2_1"), ["1.25", "1.25", "", "1.25", "1.25"]);
         assert_eq!(cells("held2"), ["0", "0", "", "0", "0"]);
         assert_eq!(cells("theta1_1"), ["1.25"; 5]);
+        let summary = r.finish(&scenario).expect("summary");
+        assert_eq!(summary.incomplete_rows, Some(2));
+    }
+
+    #[test]
+    fn rows_whose_last_records_were_dropped_are_written_when_the_run_closes() {
+        let scenario = Scenario::paper();
+        let buf = Shared::default();
+        let mut r = Recorder::new(&scenario, Some(Box::new(buf.clone()))).expect("recorder");
+        // Three ticks ran; agent 2's record of tick 1 and every record of
+        // tick 2 never come; plant 0 also sent tick 3, which agent 1 never ran.
+        for k in 0..2 {
+            for arm in 0..3 {
+                r.push(plant(k, arm)).expect("push");
+            }
+            r.push(agent(k, 1)).expect("push");
+            if k != 1 {
+                r.push(agent(k, 2)).expect("push");
+            }
+        }
+        r.push(plant(3, 0)).expect("push");
+        assert_eq!((r.rows(), r.pending()), (1, 2));
+        r.close(3).expect("close");
+        assert_eq!((r.rows(), r.incomplete_rows(), r.pending()), (3, 2, 1));
+        let text = String::from_utf8(buf.0.lock().expect("buffer").clone()).expect("utf-8");
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), 3);
+        assert!(rows.iter().all(|r| r.len() == header.len()));
+        let cells = |name: &str| rows.iter().map(|r| r[col(name)]).collect::<Vec<_>>();
+        assert_eq!(cells("t"), ["0", "0.001", "0.002"]);
+        assert_eq!(cells("q1_2"), ["0.5", "0.5", ""]);
+        assert_eq!(cells("theta2_1"), ["1.25", "", ""]);
+        assert_eq!(cells("theta1_1"), ["1.25", "1.25", ""]);
         let summary = r.finish(&scenario).expect("summary");
         assert_eq!(summary.incomplete_rows, Some(2));
     }

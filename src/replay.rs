@@ -353,6 +353,12 @@ pub enum ReplayError {
     Plan(String),
     #[error("{0}: not an estimator snapshot")]
     Snapshot(std::path::PathBuf),
+    #[error(
+        "the run dropped {0} records its writer could not keep up with (summary.json \
+         records_dropped): dataflow.bin and trajectory.csv lack them, so it cannot be \
+         replayed bit for bit"
+    )]
+    Dropped(u64),
 }
 
 /// A replay's outcome: what it reproduced and the first difference, if any.
@@ -472,6 +478,12 @@ fn read_hil_flow(hdir: &Path) -> Result<(DataFlow, Vec<Resume>, u64), ReplayErro
 pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     let text = read(run.join("scenario.toml"))?;
     let scenario = crate::scenario::Scenario::from_toml(&String::from_utf8_lossy(&text))?;
+    if let Ok(summary) = std::fs::read(run.join("summary.json"))
+        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&summary)
+        && let Some(n) = v["records_dropped"].as_u64().filter(|&n| n > 0)
+    {
+        return Err(ReplayError::Dropped(n));
+    }
     let hdir = crate::hil::child::hil_dir(run);
     let (flow, hil, bytes) = if hdir.join("plant-host.0.flow").exists() {
         let (flow, resumes, bytes) = read_hil_flow(&hdir)?;

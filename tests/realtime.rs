@@ -557,23 +557,44 @@ fn kill_9_of_a_processes_run_does_not_break_the_next_run() {
     assert_eq!(lines(&dir2.join("trajectory.csv")).len(), 2001);
 }
 
-/// The classifier is not a rubber stamp: an agent made to compute 900 µs
-/// longer every 500 ticks (a real overrun, on the CPU) is reported as an
-/// overrun, and the plant it starves as a late-input overrun.
-fn injected_overrun_case(label: &str, extra: &[&str]) {
-    let _m = machine();
-    let dir = common::temp_dir("rt-inject");
-    let mut args = vec![
-        "run",
-        "--duration",
-        "3",
-        "--inject-overrun",
-        "agent/1@500+500:900",
-    ];
+/// A 3 s run with one test hook (`--inject-overrun` or `--inject-stall`,
+/// `spec`) and `extra` flags: its summary and recorded misses, the machine
+/// held and the run directory kept until the case is done.
+struct Injected {
+    _machine: MutexGuard<'static, ()>,
+    _dir: common::TempDir,
+    s: Value,
+    misses: Vec<Value>,
+}
+
+fn injected_run(label: &str, tag: &str, hook: &str, spec: &str, extra: &[&str]) -> Injected {
+    let machine = machine();
+    let dir = common::temp_dir(tag);
+    let mut args = vec!["run", "--duration", "3", hook, spec];
     args.extend_from_slice(extra);
     let s = run(&args, &dir);
     report(label, &s);
     let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+    Injected {
+        _machine: machine,
+        _dir: dir,
+        s,
+        misses,
+    }
+}
+
+/// The classifier is not a rubber stamp: an agent made to compute 900 µs
+/// longer every 500 ticks (a real overrun, on the CPU) is reported as an
+/// overrun, and the plant it starves as a late-input overrun.
+fn injected_overrun_case(label: &str, extra: &[&str]) {
+    let hooked = injected_run(
+        label,
+        "rt-inject",
+        "--inject-overrun",
+        "agent/1@500+500:900",
+        extra,
+    );
+    let Injected { s, misses, .. } = &hooked;
     let injected: Vec<&Value> = misses
         .iter()
         .filter(|m| {
@@ -590,7 +611,7 @@ fn injected_overrun_case(label: &str, extra: &[&str]) {
     println!("[{label}] injected overruns classified overrun: {overruns} of 5");
     for m in &injected {
         if m["class"] != "overrun" {
-            assert_evidence(label, m, &misses, &s["deadline"]);
+            assert_evidence(label, m, misses, &s["deadline"]);
         }
     }
     assert!(overruns >= 3, "[{label}] {injected:?}");
@@ -684,19 +705,14 @@ fn an_overrun_ahead_on_a_core_is_the_runs_own_for_the_executors_behind_it() {
 /// `preempted`: the controllers' by their thread's stall, the plants' by
 /// their preempted upstream; none is an overrun.
 fn injected_stall_case(label: &str, extra: &[&str]) {
-    let _m = machine();
-    let dir = common::temp_dir("rt-stall-evidence");
-    let mut args = vec![
-        "run",
-        "--duration",
-        "3",
+    let hooked = injected_run(
+        label,
+        "rt-stall-evidence",
         "--inject-stall",
         "leader/0@1500:10000",
-    ];
-    args.extend_from_slice(extra);
-    let s = run(&args, &dir);
-    report(label, &s);
-    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+        extra,
+    );
+    let Injected { s, misses, .. } = &hooked;
     let leader = misses
         .iter()
         .find(|m| m["task"] == "leader/0" && m["tick"] == 1500)
@@ -710,7 +726,7 @@ fn injected_stall_case(label: &str, extra: &[&str]) {
             .any(|m| m["tick"] == 1500 && m["task"] == "plant/1"),
         "[{label}] the stall starved no plant"
     );
-    assert_no_overruns(label, &s);
+    assert_no_overruns(label, s);
 }
 
 #[test]
@@ -730,19 +746,14 @@ fn a_stall_of_the_control_thread_before_it_reads_is_preempted_processes() {
 /// that tick is its own thread's (`Stalled`, with the 10 ms as evidence),
 /// not its inputs', and no miss of the run is an overrun.
 fn injected_plant_stall_case(label: &str, extra: &[&str]) {
-    let _m = machine();
-    let dir = common::temp_dir("rt-plant-stall");
-    let mut args = vec![
-        "run",
-        "--duration",
-        "3",
+    let hooked = injected_run(
+        label,
+        "rt-plant-stall",
         "--inject-stall",
         "plant/1@1500:10000",
-    ];
-    args.extend_from_slice(extra);
-    let s = run(&args, &dir);
-    report(label, &s);
-    let misses = s["deadline"]["misses"].as_array().expect("misses").clone();
+        extra,
+    );
+    let Injected { s, misses, .. } = &hooked;
     for arm in 0..3 {
         let task = format!("plant/{arm}");
         let m = misses
@@ -759,7 +770,7 @@ fn injected_plant_stall_case(label: &str, extra: &[&str]) {
         held >= 1,
         "[{label}] plant/1 took tick 1500's command after all"
     );
-    assert_no_overruns(label, &s);
+    assert_no_overruns(label, s);
 }
 
 #[test]
@@ -1006,6 +1017,17 @@ fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
         empty_plant_cells <= incomplete,
         "{empty_plant_cells} rows with an empty plant cell, {incomplete} reported"
     );
+    // A run that lost records cannot be replayed bit for bit, and says so.
+    if dropped == 0 {
+        common::assert_replays("tree256", &out);
+    } else {
+        let o = common::armada(&dir, &["replay".as_ref(), out.as_os_str()]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && stderr.contains(&format!("dropped {dropped} records")),
+            "replay of a run that dropped {dropped} records: {stderr}"
+        );
+    }
 }
 
 #[test]

@@ -638,6 +638,16 @@ pub(crate) fn finish(
     records_dropped: u64,
 ) -> Result<Summary, RunError> {
     let (s, dir) = (&cfg.scenario, cfg.out.as_path());
+    let mut recorder = recorder;
+    // Every executor has stopped: a record dropped in the ticks all of
+    // them ran leaves its cells empty instead of holding back its row. (A
+    // failed run's last rows stay as its tasks left them.)
+    if records_dropped > 0
+        && failed.is_none()
+        && let Some(ran) = groups.iter().map(|g| g.summary.ticks).min()
+    {
+        recorder.close(ran)?;
+    }
     let misses = recorder.misses().to_vec();
     let mut summary = recorder.finish(s)?;
     let host = report::HostEvidence {
