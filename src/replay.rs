@@ -535,4 +535,17 @@ mod tests {
         let d = compare(run, "t,q0_1,tau1_2,tauc2_1\n0,1,2,3\n").expect("differs");
         assert_eq!((d.tick, d.replay.as_str()), (Some(1), "(no row)"));
     }
+
+    #[test]
+    fn a_run_that_dropped_records_is_refused_with_their_count() {
+        let dir =
+            std::env::temp_dir().join(format!("armada-replay-dropped-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        std::fs::write(dir.join("scenario.toml"), crate::scenario::PAPER_TOML).expect("scenario");
+        std::fs::write(dir.join("summary.json"), r#"{"records_dropped": 17}"#).expect("summary");
+        let e = replay_dir(&dir, &dir.join("replay")).expect_err("refused");
+        assert!(matches!(e, ReplayError::Dropped(17)), "{e}");
+        assert!(e.to_string().contains("dropped 17 records"), "{e}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
 }
