@@ -24,7 +24,7 @@ use std::time::Duration;
 use crate::clock::STALL_THRESHOLD;
 use crate::clock::{Clock, Nanos, involuntary_context_switches, thread_cpu_time};
 use crate::deadline::{TaskMonitor, TickTiming};
-use crate::ledger::{CoreLedger, CoreUse, LedgerSeat};
+use crate::ledger::{CoreLedger, LedgerSeat};
 
 /// Start of frame k: `t_0 + k·T`, ns.
 pub fn frame_start(epoch: Nanos, period: Nanos, k: u64) -> Nanos {
@@ -422,26 +422,22 @@ impl<'l, C: Clock> Executor<'l, C> {
             }
             let woke_at = self.clock.sleep_until(start).woke_at;
             // The part of a late wake-up spent behind this core's
-            // higher-priority executors of the run: the time they held the
-            // core in this tick, up to their last release, less the stall
-            // they saw, and at most the CPU time they used.
-            let (core_busy, ahead_cpu_at_wake) = match &self.ledger {
+            // higher-priority executors of the run: what they held of the
+            // core from this frame's start to the wake-up, in every frame
+            // of theirs (one far behind waits through many), less the
+            // stalls they saw, and at most their CPU time.
+            let core_busy = match &self.ledger {
                 Some((ledger, seat)) if !seat.ahead.is_empty() => {
-                    let used = ledger.ran(&seat.ahead, tick);
-                    let used = CoreUse {
-                        released: used.released.saturating_sub(self.clock.epoch_offset()),
-                        ..used
-                    };
-                    (used.held_between(start, woke_at), used.cpu)
+                    let off = self.clock.epoch_offset();
+                    ledger.held_in(&seat.ahead, start + off, woke_at + off)
                 }
-                _ => (0, 0),
+                _ => 0,
             };
             let frame = Frame {
                 tick,
                 start,
                 woke_at,
                 core_busy,
-                ahead_cpu_at_wake,
             };
             last = self.frame(&frame, &mut body, &mut on_miss, &mut summary);
             if last.flow.is_break() {
@@ -479,7 +475,6 @@ impl<'l, C: Clock> Executor<'l, C> {
                 start,
                 woke_at,
                 core_busy: 0,
-                ahead_cpu_at_wake: 0,
             };
             let mut b = |ctx: &mut FrameCtx<'_, C>| body(state, ctx);
             if self
@@ -511,7 +506,6 @@ impl<'l, C: Clock> Executor<'l, C> {
             start,
             woke_at,
             core_busy,
-            ahead_cpu_at_wake,
         } = *f;
         let cpu0 = if self.evidence || self.ledger.is_some() {
             thread_cpu_time()
@@ -548,12 +542,12 @@ impl<'l, C: Clock> Executor<'l, C> {
         // (each far shorter than a stall) shows a stall of the thread there.
         let mut after = Gaps::from(self.clock.now());
 
-        // Executors ahead that ran (more) of this tick while this one ran.
+        // Executors ahead that ran while this one ran (they preempted it).
         let ahead_cpu_after_wake = match &self.ledger {
-            Some((ledger, seat)) if !seat.ahead.is_empty() => ledger
-                .ran(&seat.ahead, tick)
-                .cpu
-                .saturating_sub(ahead_cpu_at_wake),
+            Some((ledger, seat)) if !seat.ahead.is_empty() => {
+                let off = self.clock.epoch_offset();
+                ledger.held_in(&seat.ahead, woke_at + off, after.last + off)
+            }
             _ => 0,
         };
         for (i, s) in self.stamps.iter_mut().enumerate() {
@@ -673,8 +667,6 @@ struct Frame {
     woke_at: Nanos,
     /// Wake-up latency spent behind executors ahead on the core, ns.
     core_busy: Nanos,
-    /// Their CPU time in this tick at the wake-up, ns.
-    ahead_cpu_at_wake: Nanos,
 }
 
 #[cfg(test)]

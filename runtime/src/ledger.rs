@@ -8,24 +8,27 @@
 //! ledger, just before it goes to sleep, the tick it ran, the CPU time it
 //! used in that frame, the longest stall it observed in it and the
 //! CLOCK_MONOTONIC time it released the core. At each wake-up an executor
-//! reads the entries of the higher-priority executors on its core that ran
-//! the same tick: the time to their latest release less the stall they
-//! saw, bounded by the CPU time they used, is the run's own part of its
-//! wake-up latency ([`crate::TickTiming::core_busy_ns`]); the miss
-//! classifier counts that part against the run (`CoreBusy`, an overrun),
-//! and the rest against the host.
+//! reads the entries of the higher-priority executors on its core that gave
+//! the core back since its frame started, whatever tick they ran (one far
+//! behind waited through many of their frames): each entry's CPU time,
+//! bounded by the time from the frame's start to its release, less the
+//! stall it saw, summed, is the run's own part of the wake-up latency
+//! ([`crate::TickTiming::core_busy_ns`]); the miss classifier counts that
+//! part against the run (`CoreBusy`, an overrun), and the rest against the
+//! host.
 //!
 //! The stall an executor ahead observed in its frame (its polling loops
 //! saw the clock jump) is not its use of the core: the guest charges a
 //! stalled virtual CPU, and interrupt work, to whatever thread it
 //! interrupted, so CPU time alone would count the host against the run.
 //!
-//! The ledger is a small shared file mapping, per executor, of one entry
-//! of four `AtomicU64`s for each of its last [`TICKS_KEPT`] ticks (an
-//! executor's entries on cache lines of their own), so the executors of a
-//! run can be threads of one process or processes of their own, and one
-//! that wakes ticks late still finds its tick. Writes and reads are single
-//! atomic operations: nothing allocates or locks in the frame loop.
+//! The ledger is a small shared file mapping, per executor, of its latest
+//! tick and one entry of four `AtomicU64`s for each of its last
+//! [`TICKS_KEPT`] ticks, so the executors of a run can be threads of one
+//! process or processes of their own. Writes and reads are single atomic
+//! operations: nothing allocates or locks in the frame loop, and a reader
+//! reads an executor's entries newest first, only back to the first one
+//! released before the time it asks about.
 
 use std::fs::OpenOptions;
 use std::io;
@@ -35,13 +38,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::clock::Nanos;
 
 /// Entries an executor keeps, one per tick (tick mod `TICKS_KEPT`): an
-/// executor that wakes up to this many ticks late still finds what the
-/// executors ahead did in its tick, though they have run later ticks since.
-pub const TICKS_KEPT: usize = 8;
+/// executor that wakes up to this many ticks late still finds everything
+/// the executors ahead did meanwhile (a second at 1 kHz: longer than any
+/// run survives without commands, `safety.max_safe_stop_ms`).
+pub const TICKS_KEPT: usize = 1024;
 /// Bytes of one entry: [released at, tick + 1, CPU ns, stalled ns].
 const ENTRY_BYTES: usize = 32;
-/// One executor's entries, on cache lines of their own.
-const SLOT_BYTES: usize = TICKS_KEPT * ENTRY_BYTES;
+/// Bytes of an executor's header: [latest tick + 1], on a cache line.
+const HEADER_BYTES: usize = 64;
+/// One executor's header and entries, on cache lines of their own.
+const SLOT_BYTES: usize = HEADER_BYTES + TICKS_KEPT * ENTRY_BYTES;
 
 /// A run's core ledger (see the module docs).
 #[derive(Debug)]
@@ -118,10 +124,21 @@ impl CoreLedger {
         if i >= self.slots {
             return None;
         }
-        let at = i * SLOT_BYTES + (tick % TICKS_KEPT as u64) as usize * ENTRY_BYTES;
+        let at = i * SLOT_BYTES + HEADER_BYTES + (tick % TICKS_KEPT as u64) as usize * ENTRY_BYTES;
         // SAFETY: `i < slots`, so the 32 bytes lie inside the mapping; they
-        // are 32-byte aligned (page-aligned base) and only used atomically.
+        // are 32-byte aligned (page-aligned base, header and slots
+        // multiples of 32 bytes) and only used atomically.
         Some(unsafe { &*self.base.add(at).cast::<[AtomicU64; 4]>() })
+    }
+
+    /// Executor `i`'s latest tick + 1 (0: none yet).
+    fn latest(&self, i: usize) -> Option<&AtomicU64> {
+        if i >= self.slots {
+            return None;
+        }
+        // SAFETY: `i < slots`: the header's first word lies inside the
+        // mapping, 64-byte aligned, and is only used atomically.
+        Some(unsafe { &*self.base.add(i * SLOT_BYTES).cast::<AtomicU64>() })
     }
 
     /// Executor `i` ran `tick`, used `cpu_ns` of CPU time in it, observed
@@ -135,6 +152,40 @@ impl CoreLedger {
             t.store(tick + 1, Ordering::Relaxed);
             released.store(at, Ordering::Release);
         }
+        if let Some(latest) = self.latest(i) {
+            latest.store(tick + 1, Ordering::Release);
+        }
+    }
+
+    /// How long, from `from` until `until` (CLOCK_MONOTONIC ns), `executors`
+    /// held the core themselves, ns. Every frame of theirs that gave the
+    /// core back after `from` counts, whatever its tick: its CPU time, at
+    /// most the time from `from` to its release (or `until`), less the stall
+    /// it saw; in all at most `until − from`.
+    pub fn held_in(&self, executors: &[usize], from: Nanos, until: Nanos) -> Nanos {
+        let mut held: Nanos = 0;
+        for &i in executors {
+            let Some(newest) = self.latest(i).map(|l| l.load(Ordering::Acquire)) else {
+                continue;
+            };
+            // Newest first, back to the first frame released by `from`.
+            for tick in (newest.saturating_sub(TICKS_KEPT as u64)..newest).rev() {
+                let Some([released, t, cpu, stalled]) = self.entry(i, tick) else {
+                    break;
+                };
+                let at = released.load(Ordering::Acquire);
+                if t.load(Ordering::Relaxed) != tick + 1 || at <= from {
+                    break;
+                }
+                let span = at.min(until).saturating_sub(from);
+                let used = cpu
+                    .load(Ordering::Relaxed)
+                    .min(span)
+                    .saturating_sub(stalled.load(Ordering::Relaxed));
+                held = held.saturating_add(used);
+            }
+        }
+        held.min(until.saturating_sub(from))
     }
 
     /// Of `executors`, those that already ran `tick`: what they used of the
@@ -166,17 +217,6 @@ pub struct CoreUse {
     /// to the thread it interrupted). The longest, not the sum: several of
     /// them see the same stall of the core.
     pub stalled: Nanos,
-}
-
-impl CoreUse {
-    /// Of the time from `start` until `until`, how long these executors held
-    /// the core themselves, ns: at most the time to their last release (or
-    /// `until`, if earlier) less the stall they saw, and at most their CPU
-    /// time.
-    pub fn held_between(&self, start: Nanos, until: Nanos) -> Nanos {
-        let held = self.released.min(until).saturating_sub(start);
-        held.saturating_sub(self.stalled).min(self.cpu)
-    }
 }
 
 impl Drop for CoreLedger {
@@ -244,31 +284,54 @@ mod tests {
         assert_eq!(at(16).released, 16_000);
         // A tick not run yet, or one so old that a later tick took its entry.
         assert_eq!(at(17), CoreUse::default());
-        ledger.release(0, 18, 118, 0, 18_000);
+        let later = 10 + TICKS_KEPT as u64;
+        ledger.release(0, later, 118, 0, 18_000);
         assert_eq!(at(10), CoreUse::default());
-        assert_eq!(at(18).cpu, 118);
+        assert_eq!(at(later).cpu, 118);
         std::fs::remove_dir_all(&dir)
     }
 
     #[test]
-    fn a_stall_the_executors_ahead_saw_is_not_their_use_of_the_core() {
+    fn a_stall_the_executors_ahead_saw_is_not_their_use_of_the_core() -> io::Result<()> {
+        let dir = std::env::temp_dir().join(format!("armada-ledger-held-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let ledger = CoreLedger::create(&dir.join("cores"), 3)?;
         // Released 700 after the start with 700 of CPU time: all theirs,
         // unless they saw themselves stalled for 650 of it.
-        let busy = CoreUse {
-            released: 1_700,
-            cpu: 700,
-            stalled: 0,
-        };
-        assert_eq!(busy.held_between(1_000, 2_000), 700);
-        let stalled = CoreUse {
-            stalled: 650,
-            ..busy
-        };
-        assert_eq!(stalled.held_between(1_000, 2_000), 50);
-        // Bounded by the CPU time and by the moment asked about.
-        let light = CoreUse { cpu: 30, ..busy };
-        assert_eq!(light.held_between(1_000, 2_000), 30);
-        assert_eq!(busy.held_between(1_000, 1_200), 200);
-        assert_eq!(CoreUse::default().held_between(1_000, 2_000), 0);
+        ledger.release(0, 5, 700, 0, 1_700);
+        assert_eq!(ledger.held_in(&[0], 1_000, 2_000), 700);
+        ledger.release(1, 5, 700, 650, 1_700);
+        assert_eq!(ledger.held_in(&[1], 1_000, 2_000), 50);
+        // Bounded by the time to the release, by the moment asked about
+        // and, in all, by the time asked about.
+        assert_eq!(ledger.held_in(&[0], 1_500, 2_000), 200);
+        assert_eq!(ledger.held_in(&[0], 1_000, 1_200), 200);
+        assert_eq!(ledger.held_in(&[0, 1], 1_000, 1_100), 100);
+        // A frame released before the time asked about is not counted.
+        assert_eq!(ledger.held_in(&[0], 1_700, 2_000), 0);
+        assert_eq!(ledger.held_in(&[2], 1_000, 2_000), 0);
+        std::fs::remove_dir_all(&dir)
+    }
+
+    #[test]
+    fn an_executor_far_behind_counts_every_frame_the_ones_ahead_ran_meanwhile() -> io::Result<()> {
+        let dir = std::env::temp_dir().join(format!("armada-ledger-behind-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let ledger = CoreLedger::create(&dir.join("cores"), 2)?;
+        // Executor 0 ran ticks 0 to 299, 600 µs of CPU each, one every
+        // 1 ms; executor 1 asks from tick 10's start to tick 300's.
+        for k in 0..300u64 {
+            ledger.release(0, k, 600_000, 0, k * 1_000_000 + 600_000);
+        }
+        assert_eq!(ledger.held_in(&[0], 10_000_000, 300_000_000), 290 * 600_000);
+        // Beyond the entries kept, only those kept count.
+        for k in 300..2_000u64 {
+            ledger.release(0, k, 600_000, 0, k * 1_000_000 + 600_000);
+        }
+        assert_eq!(
+            ledger.held_in(&[0], 0, 2_000_000_000),
+            TICKS_KEPT as u64 * 600_000
+        );
+        std::fs::remove_dir_all(&dir)
     }
 }
