@@ -1611,8 +1611,8 @@ impl<const N: usize> Frames<N> {
     /// frame of its controller's executor was read while frame `k` never
     /// was. An executor sends the frames of its ticks in order, so frame `k`
     /// had been sent and was overwritten in this subscriber's buffer: the
-    /// plant's executor looked too late (a frame newer than `k` is sent
-    /// after tick `k`'s deadline), the command did not come too late.
+    /// plant's executor looked too late (a frame newer than `k` is normally
+    /// sent after tick `k`'s deadline), the command did not come too late.
     fn command_overtaken(&self, p: usize, k: u64) -> bool {
         match self.plants[p].command {
             Src::Remote { up, .. } => self.upstream[up].pending_tick.is_some_and(|pt| pt > k),

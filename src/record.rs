@@ -665,22 +665,26 @@ impl Recorder {
             if !ready {
                 break;
             }
-            let k = self.next;
-            let mut row = match self.pending.remove(&k) {
-                Some(row) => row,
-                None => {
-                    let mut row = self.spare.pop().unwrap_or_else(|| Row::new(self.agents));
-                    for i in 0..row.lost.len() {
-                        row.lose(i);
-                    }
-                    row
-                }
-            };
-            self.write_row(k, &row)?;
-            self.next += 1;
-            row.clear();
-            self.spare.push(row);
+            self.write_next()?;
         }
+        Ok(())
+    }
+
+    /// Writes the row of tick `next`, every record that has not come taken
+    /// for lost (all of them if none came), and moves on to the next tick.
+    fn write_next(&mut self) -> io::Result<()> {
+        let k = self.next;
+        let mut row = match self.pending.remove(&k) {
+            Some(row) => row,
+            None => self.spare.pop().unwrap_or_else(|| Row::new(self.agents)),
+        };
+        for i in 0..row.lost.len() {
+            row.lose(i);
+        }
+        self.write_row(k, &row)?;
+        self.next += 1;
+        row.clear();
+        self.spare.push(row);
         Ok(())
     }
 
@@ -783,18 +787,7 @@ impl Recorder {
     /// task ran, stay unwritten.
     pub fn close(&mut self, ticks: u64) -> io::Result<()> {
         while self.next < ticks {
-            let k = self.next;
-            let mut row = match self.pending.remove(&k) {
-                Some(row) => row,
-                None => self.spare.pop().unwrap_or_else(|| Row::new(self.agents)),
-            };
-            for i in 0..row.lost.len() {
-                row.lose(i);
-            }
-            self.write_row(k, &row)?;
-            self.next += 1;
-            row.clear();
-            self.spare.push(row);
+            self.write_next()?;
         }
         Ok(())
     }

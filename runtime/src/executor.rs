@@ -730,8 +730,8 @@ mod tests {
             },
             |_, _| clock.advance(500_000),
         );
-        assert_eq!(ledger.ran(&[0], 0).released, 600_000);
-        assert_eq!(ledger.ran(&[0], 0).stalled, 500_000);
+        // Released at 600 µs, with the 500 µs stall it saw: 100 µs its own.
+        assert_eq!(ledger.held_in(&[0], 0, 1_000_000), 100_000);
         // Behind: wakes for tick 0 after all that (the clock is at tick 1).
         let mut behind = Executor::new(clock.clone(), 0, period).with_core_ledger(
             &ledger,

@@ -187,36 +187,6 @@ impl CoreLedger {
         }
         held.min(until.saturating_sub(from))
     }
-
-    /// Of `executors`, those that already ran `tick`: what they used of the
-    /// core in it.
-    pub fn ran(&self, executors: &[usize], tick: u64) -> CoreUse {
-        let mut u = CoreUse::default();
-        for [released, t, cpu, stalled] in executors.iter().filter_map(|&i| self.entry(i, tick)) {
-            let at = released.load(Ordering::Acquire);
-            if t.load(Ordering::Relaxed) == tick + 1 {
-                u.released = u.released.max(at);
-                u.cpu = u.cpu.saturating_add(cpu.load(Ordering::Relaxed));
-                u.stalled = u.stalled.max(stalled.load(Ordering::Relaxed));
-            }
-        }
-        u
-    }
-}
-
-/// What some executors of a core used of it in one tick ([`CoreLedger::ran`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct CoreUse {
-    /// Their latest release, CLOCK_MONOTONIC ns (0: none ran the tick).
-    pub released: Nanos,
-    /// The CPU time they used in it, summed, ns.
-    pub cpu: Nanos,
-    /// The longest stall one of them observed in it, ns: the core was not
-    /// theirs for at least that long, whatever their CPU time says (a
-    /// virtual CPU the hypervisor held, or interrupt work the guest charges
-    /// to the thread it interrupted). The longest, not the sum: several of
-    /// them see the same stall of the core.
-    pub stalled: Nanos,
 }
 
 impl Drop for CoreLedger {
@@ -242,60 +212,37 @@ pub struct LedgerSeat {
 mod tests {
     use super::*;
 
-    #[test]
-    fn releases_are_shared_between_mappings() -> io::Result<()> {
-        let dir = std::env::temp_dir().join(format!("armada-ledger-{}", std::process::id()));
+    /// A fresh ledger of `slots` executors in a directory of its own (the
+    /// directory is returned for removal).
+    fn temp_ledger(tag: &str, slots: usize) -> io::Result<(std::path::PathBuf, CoreLedger)> {
+        let dir = std::env::temp_dir().join(format!("armada-ledger-{tag}-{}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
-        let path = dir.join("cores");
-        let a = CoreLedger::create(&path, 3)?;
-        let b = CoreLedger::open(&path, 3)?;
-        let none = CoreUse::default();
-        assert_eq!(b.ran(&[0, 1, 2], 0), none);
-        a.release(0, 4, 30, 5, 500);
-        a.release(2, 4, 50, 8, 900);
-        a.release(1, 3, 70, 100, 950);
-        let used = |released, cpu, stalled| CoreUse {
-            released,
-            cpu,
-            stalled,
-        };
-        assert_eq!(b.ran(&[0], 4), used(500, 30, 5));
-        // Slot 1 ran tick 3, not 4: it does not count.
-        assert_eq!(b.ran(&[0, 1, 2], 4), used(900, 80, 8));
-        assert_eq!(b.ran(&[], 4), none);
-        // Out-of-range slots are ignored, never read.
-        a.release(7, 4, 1, 1, 1);
-        assert_eq!(b.ran(&[7], 4), none);
-        assert!(CoreLedger::open(&path, 100).is_err());
-        std::fs::remove_dir_all(&dir)
+        let ledger = CoreLedger::create(&dir.join("cores"), slots)?;
+        Ok((dir, ledger))
     }
 
     #[test]
-    fn an_executor_late_by_several_ticks_still_finds_its_tick() -> io::Result<()> {
-        let dir = std::env::temp_dir().join(format!("armada-ledger-late-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let ledger = CoreLedger::create(&dir.join("cores"), 2)?;
-        // Executor 0 ran ticks 10 to 16 while executor 1 slept through them.
-        for k in 10..17 {
-            ledger.release(0, k, 100 + k, 0, 1_000 * k);
-        }
-        let at = |k| ledger.ran(&[0], k);
-        assert_eq!(at(10).cpu, 110);
-        assert_eq!(at(16).released, 16_000);
-        // A tick not run yet, or one so old that a later tick took its entry.
-        assert_eq!(at(17), CoreUse::default());
-        let later = 10 + TICKS_KEPT as u64;
-        ledger.release(0, later, 118, 0, 18_000);
-        assert_eq!(at(10), CoreUse::default());
-        assert_eq!(at(later).cpu, 118);
+    fn releases_are_shared_between_mappings() -> io::Result<()> {
+        let (dir, a) = temp_ledger("shared", 3)?;
+        let b = CoreLedger::open(&dir.join("cores"), 3)?;
+        assert_eq!(b.held_in(&[0, 1, 2], 0, 1_000), 0);
+        a.release(0, 4, 30, 5, 500);
+        a.release(2, 4, 50, 8, 900);
+        a.release(1, 3, 70, 100, 950);
+        assert_eq!(b.held_in(&[0], 0, 1_000), 25);
+        // Slot 1 saw a stall longer than its CPU time: none of it counts.
+        assert_eq!(b.held_in(&[0, 1, 2], 0, 1_000), 25 + 42);
+        assert_eq!(b.held_in(&[], 0, 1_000), 0);
+        // Out-of-range slots are ignored, never read.
+        a.release(7, 4, 1, 1, 1);
+        assert_eq!(b.held_in(&[7], 0, 1_000), 0);
+        assert!(CoreLedger::open(&dir.join("cores"), 100).is_err());
         std::fs::remove_dir_all(&dir)
     }
 
     #[test]
     fn a_stall_the_executors_ahead_saw_is_not_their_use_of_the_core() -> io::Result<()> {
-        let dir = std::env::temp_dir().join(format!("armada-ledger-held-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let ledger = CoreLedger::create(&dir.join("cores"), 3)?;
+        let (dir, ledger) = temp_ledger("held", 3)?;
         // Released 700 after the start with 700 of CPU time: all theirs,
         // unless they saw themselves stalled for 650 of it.
         ledger.release(0, 5, 700, 0, 1_700);
@@ -315,9 +262,7 @@ mod tests {
 
     #[test]
     fn an_executor_far_behind_counts_every_frame_the_ones_ahead_ran_meanwhile() -> io::Result<()> {
-        let dir = std::env::temp_dir().join(format!("armada-ledger-behind-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let ledger = CoreLedger::create(&dir.join("cores"), 2)?;
+        let (dir, ledger) = temp_ledger("behind", 2)?;
         // Executor 0 ran ticks 0 to 299, 600 µs of CPU each, one every
         // 1 ms; executor 1 asks from tick 10's start to tick 300's.
         for k in 0..300u64 {
