@@ -7,6 +7,18 @@
 //! atomic operations with no system call and no context switch on the
 //! sender's core. [`TelemetryReceiver::recv_blocking`] trades that for
 //! records that leave the queue at once.
+//!
+//! The channel is crossbeam's bounded (array) channel, which is lock-free
+//! but not wait-free: the receiver first claims a slot, then copies the
+//! record out and frees it. A sender that finds the queue full at exactly
+//! that slot spins until the receiver frees it. Under SCHED_FIFO the
+//! receiver, a normal thread, may be preempted between the two steps by
+//! the very sender that then spins, and with every core held by real-time
+//! threads it runs again only when the kernel's fair server lends it the
+//! CPU: after about 950 ms (`runtime/examples/queue_inversion.rs` measures
+//! it). [`TelemetrySender::try_send`] therefore keeps one slot per sender
+//! free: a record that would fill the queue beyond that is dropped, so no
+//! sender ever reaches the slot the receiver holds.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -20,29 +32,46 @@ use crossbeam::channel::{self, Receiver, Sender, TryRecvError, TrySendError};
 pub const WRITER_NAP: Duration = Duration::from_millis(2);
 
 /// Creates a telemetry channel holding up to `capacity` records (allocated now).
+///
+/// The queue holds `capacity` records less one per sender (see the module
+/// documentation); `capacity` must exceed the number of senders.
 pub fn telemetry<R: Send>(capacity: usize) -> (TelemetrySender<R>, TelemetryReceiver<R>) {
     let (tx, rx) = channel::bounded(capacity);
     let dropped = Arc::new(AtomicU64::new(0));
     (
         TelemetrySender {
             tx,
+            capacity,
             dropped: Arc::clone(&dropped),
         },
         TelemetryReceiver { rx, dropped },
     )
 }
 
-/// Real-time side. [`TelemetrySender::try_send`] never blocks or allocates.
+/// Real-time side. [`TelemetrySender::try_send`] never blocks, waits or allocates.
 #[derive(Debug, Clone)]
 pub struct TelemetrySender<R> {
     tx: Sender<R>,
+    capacity: usize,
+    /// Shared by every sender and the receiver: its count is theirs.
     dropped: Arc<AtomicU64>,
 }
 
 impl<R> TelemetrySender<R> {
     /// Queues `record`; if the queue is full (or the writer is gone) the
     /// record is dropped and counted. Returns whether it was queued.
+    ///
+    /// Full means `capacity − senders` records: a send is accepted only
+    /// while `len ≤ capacity − 1 − senders`, so even if every other sender
+    /// pushes between this check and the push, the queue's tail stays at
+    /// least one slot short of the slot a receiver may be copying out of.
     pub fn try_send(&self, record: R) -> bool {
+        // The receiver holds one count of `dropped` (while it lives).
+        let holders = Arc::strong_count(&self.dropped);
+        if self.tx.len() + holders > self.capacity {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
         match self.tx.try_send(record) {
             Ok(()) => true,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
@@ -138,7 +167,8 @@ mod tests {
 
     #[test]
     fn full_queue_drops_and_counts() {
-        let (tx, rx) = telemetry::<u64>(2);
+        // One sender: one of the three slots stays free.
+        let (tx, rx) = telemetry::<u64>(3);
         assert!(tx.try_send(1));
         assert!(tx.try_send(2));
         assert!(!tx.try_send(3));
@@ -153,5 +183,27 @@ mod tests {
         drop(tx);
         assert_eq!(writer.join(), Some((2, 1)));
         assert_eq!(seen.load(Ordering::Relaxed), 3);
+    }
+
+    #[test]
+    fn every_sender_keeps_a_slot_free_for_the_receiver() {
+        let (a, rx) = telemetry::<u64>(8);
+        let b = a.clone();
+        let c = b.clone();
+        let mut queued = 0;
+        for i in 0..8 {
+            queued += u64::from([&a, &b, &c][i % 3].try_send(i as u64));
+        }
+        assert_eq!(queued, 5, "8 slots less one for each of 3 senders");
+        assert_eq!(a.dropped(), 3);
+        // Taking a record out makes room for one more; dropping a sender
+        // frees its slot.
+        assert_eq!(rx.recv(), Some(0));
+        assert!(c.try_send(8));
+        assert!(!c.try_send(9));
+        drop(c);
+        assert!(a.try_send(10));
+        assert!(!b.try_send(11));
+        assert_eq!(b.dropped(), 5);
     }
 }
