@@ -190,6 +190,29 @@ pub fn memory_locked() -> bool {
     MEMORY_LOCKED.load(Ordering::Relaxed)
 }
 
+/// Returns the calling thread to normal scheduling (SCHED_OTHER), e.g. once
+/// an executor has run its last frame: what it does next (reports, files,
+/// closing ports) must not hold its core against the executors of the run
+/// that share the core at lower priorities and still run that frame.
+/// Does nothing to a thread that is not real-time.
+pub fn leave_real_time() -> Result<(), String> {
+    use thread_priority::{NormalThreadSchedulePolicy, ThreadPriority as P};
+    let policy = thread_priority::thread_schedule_policy().map_err(|e| e.to_string())?;
+    if !matches!(policy, ThreadSchedulePolicy::Realtime(_)) {
+        return Ok(());
+    }
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        // Nice 0.
+        P::Os(thread_priority::ThreadPriorityOsValue::default()),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    )
+    .map_err(|e| match e {
+        thread_priority::Error::OS(errno) => errno_text(errno),
+        other => other.to_string(),
+    })
+}
+
 fn set_fifo(priority: u8) -> Result<(), String> {
     let value = ThreadPriorityValue::try_from(priority).map_err(|e| e.to_string())?;
     thread_priority::set_thread_priority_and_policy(
@@ -203,7 +226,8 @@ fn set_fifo(priority: u8) -> Result<(), String> {
     })
 }
 
-fn set_affinity(cpu: usize) -> Result<(), String> {
+/// Pins the calling thread to `cpu`.
+pub fn pin_current_thread(cpu: usize) -> Result<(), String> {
     if cpu >= libc::CPU_SETSIZE as usize {
         return Err(errno_text(libc::EINVAL));
     }
@@ -260,7 +284,7 @@ pub fn apply_to_current_thread(mode: RtMode, request: &RtRequest) -> Result<RtGr
         }
     }
     if let Some(cpu) = request.cpu {
-        match set_affinity(cpu) {
+        match pin_current_thread(cpu) {
             Ok(()) => granted.cpu = Some(cpu),
             Err(reason) => {
                 let err = RtError::Affinity { cpu, reason };
@@ -289,6 +313,31 @@ pub fn apply_to_current_thread(mode: RtMode, request: &RtRequest) -> Result<RtGr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_thread_leaves_real_time_scheduling() {
+        std::thread::spawn(|| {
+            let req = RtRequest {
+                priority: 10,
+                cpu: None,
+            };
+            // Only root may ask for SCHED_FIFO; the test then checks the
+            // way back, and elsewhere that leaving is a no-op.
+            let fifo = apply_to_current_thread(RtMode::Auto, &req)
+                .expect("auto never fails")
+                .fifo_priority
+                .is_some();
+            leave_real_time().expect("leave real time");
+            let policy = thread_priority::thread_schedule_policy().expect("policy");
+            assert!(
+                matches!(policy, ThreadSchedulePolicy::Normal(_)),
+                "{policy:?} (SCHED_FIFO granted before: {fifo})"
+            );
+            leave_real_time().expect("a normal thread stays normal");
+        })
+        .join()
+        .expect("thread");
+    }
 
     #[test]
     fn rt_mode_parses_and_rejects() {

@@ -262,9 +262,19 @@ pub fn run_group<const N: usize, S: Sink>(
             live.count_miss(miss.class);
         },
     );
+    // What follows the last frame is not real-time work: executors that
+    // share this core at lower priorities may still be running it.
+    // (A thread may always lower its own priority: this fails only if the
+    // kernel refuses the call itself.)
+    let left = armada_runtime::rt::leave_real_time();
     if let Some(e) = failure {
         return Err(e);
     }
+    left.map_err(|e| {
+        GroupError::Setup(format!(
+            "cannot return to normal scheduling after the last frame: {e}"
+        ))
+    })?;
     Ok(GroupOutcome {
         name: topo.name(me).to_owned(),
         monitors: ex.into_monitors(),
