@@ -105,15 +105,17 @@ struct Outcome {
 }
 
 /// Moves run directory `out` under `target/<under>/`; where it went.
+/// Moves run directory `out` to `target/<under>/`; returns where, relative
+/// to the workspace (what the tables print).
 fn keep(out: &Path, under: &str) -> PathBuf {
-    let kept = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target")
+    let rel = Path::new("target")
         .join(under)
         .join(out.file_name().unwrap_or_default());
+    let kept = Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel);
     let _ = std::fs::create_dir_all(kept.parent().unwrap_or(&kept));
     let _ = std::fs::remove_dir_all(&kept);
     let _ = std::fs::rename(out, &kept);
-    kept
+    rel
 }
 
 /// One run. A run that fails (e.g. a plant diverged) is a result, not a
