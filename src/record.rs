@@ -7,6 +7,7 @@
 //! records arrive in.
 
 use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
 use std::fmt::Write as _;
 use std::io::{self, Write};
 
@@ -474,21 +475,121 @@ pub fn csv_header(agents: usize, dof: usize) -> String {
     h
 }
 
+/// Where a [`Recorder`]'s rows go.
+enum RowOut {
+    /// Nowhere: only the metrics are kept.
+    Off,
+    /// Formatted and written as they complete.
+    Here(RowWriter),
+    /// Kept as cells for a writer on another thread.
+    Elsewhere,
+}
+
+/// Rows of `trajectory.csv` as cells, not yet formatted. Each row has
+/// its tick (the `t` column), 3·dof cells per arm and per agent (`None`:
+/// an empty cell) and one `held` cell per agent.
+#[derive(Debug, Default)]
+pub struct RowBatch {
+    ticks: Vec<u64>,
+    cells: Vec<Option<f64>>,
+    held: Vec<Option<u32>>,
+}
+
+impl RowBatch {
+    /// Empties the batch, keeping its buffers.
+    pub fn clear(&mut self) {
+        self.ticks.clear();
+        self.cells.clear();
+        self.held.clear();
+    }
+}
+
+/// Formats rows as `trajectory.csv` lines (floats exactly as Rust's `{}`
+/// prints them, [`Decimal`]) and writes them.
+pub struct RowWriter {
+    out: Box<dyn Write + Send>,
+    period: f64,
+    /// Cells a row has, and `held` cells.
+    cells: usize,
+    held: usize,
+    line: String,
+    decimal: Decimal,
+}
+
+impl std::fmt::Debug for RowWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RowWriter").finish_non_exhaustive()
+    }
+}
+
+impl RowWriter {
+    /// A writer for N agents of `dof` joints; writes the header at once.
+    fn new(
+        mut out: Box<dyn Write + Send>,
+        agents: usize,
+        dof: usize,
+        period: f64,
+    ) -> io::Result<Self> {
+        writeln!(out, "{}", csv_header(agents, dof))?;
+        Ok(Self {
+            out,
+            period,
+            cells: 3 * dof * (2 * agents + 1),
+            held: agents,
+            line: String::with_capacity(64 * (agents + 1) * dof),
+            decimal: Decimal::new(),
+        })
+    }
+
+    /// Writes every row of `batch`, in order.
+    pub fn write(&mut self, batch: &RowBatch) -> io::Result<()> {
+        let (n, m) = (self.cells, self.held);
+        for (r, &tick) in batch.ticks.iter().enumerate() {
+            let cells = batch.cells.get(r * n..(r + 1) * n).unwrap_or_default();
+            let held = batch.held.get(r * m..(r + 1) * m).unwrap_or_default();
+            let (line, d) = (&mut self.line, &mut self.decimal);
+            line.clear();
+            d.push(line, tick as f64 * self.period);
+            for c in cells {
+                line.push(',');
+                if let Some(v) = *c {
+                    d.push(line, v);
+                }
+            }
+            for h in held {
+                line.push(',');
+                match *h {
+                    None => {}
+                    Some(h @ 0..=9) => line.push(char::from(b'0' + h as u8)),
+                    Some(h) => {
+                        let _ = write!(line, "{h}");
+                    }
+                }
+            }
+            line.push('\n');
+            self.out.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+}
+
 /// Joins records into rows, writes them and keeps the metrics.
 pub struct Recorder {
     agents: usize,
     dof: usize,
-    period: f64,
     pending: BTreeMap<u64, Row>,
     /// Written rows, kept for reuse.
     spare: Vec<Row>,
-    /// The current row's plant and agent values, in order (reused).
-    plants: Vec<[Joints; 3]>,
-    agent_rows: Vec<[Joints; 3]>,
     next: u64,
-    out: Option<Box<dyn Write + Send>>,
-    line: String,
-    decimal: Decimal,
+    /// Where written rows go.
+    rows: RowOut,
+    /// Rows not yet formatted: one at a time when they are formatted here,
+    /// a batch when another thread formats them ([`Recorder::take_row_writer`]).
+    batch: RowBatch,
     metrics: Metrics,
     safety: SafetyTally,
     misses: Vec<(TaskName, Miss)>,
@@ -512,22 +613,18 @@ impl Recorder {
     /// A recorder for `scenario`; `csv` receives `trajectory.csv` when given.
     pub fn new(scenario: &Scenario, csv: Option<Box<dyn Write + Send>>) -> io::Result<Self> {
         let (agents, dof) = (scenario.agent_count(), scenario.dof);
-        let mut out = csv;
-        if let Some(w) = out.as_mut() {
-            writeln!(w, "{}", csv_header(agents, dof))?;
-        }
+        let rows = match csv {
+            Some(w) => RowOut::Here(RowWriter::new(w, agents, dof, scenario.period)?),
+            None => RowOut::Off,
+        };
         Ok(Self {
             agents,
             dof,
-            period: scenario.period,
             pending: BTreeMap::new(),
             spare: Vec::new(),
-            plants: Vec::with_capacity(agents + 1),
-            agent_rows: Vec::with_capacity(agents),
             next: 0,
-            out,
-            line: String::with_capacity(64 * (agents + 1) * dof),
-            decimal: Decimal::new(),
+            rows,
+            batch: RowBatch::default(),
             metrics: Metrics::new(scenario),
             safety: SafetyTally::new(scenario),
             misses: Vec::new(),
@@ -550,7 +647,36 @@ impl Recorder {
 
     /// Whether rows are written (`trajectory.csv`), not only counted.
     pub fn writes_rows(&self) -> bool {
-        self.out.is_some()
+        !matches!(self.rows, RowOut::Off)
+    }
+
+    /// Hands the row writer to another thread: rows written from now on
+    /// are kept, as cells, for [`Recorder::swap_rows`] until
+    /// [`Recorder::restore_row_writer`]. `None` if no rows are written.
+    pub(crate) fn take_row_writer(&mut self) -> Option<RowWriter> {
+        match std::mem::replace(&mut self.rows, RowOut::Elsewhere) {
+            RowOut::Here(w) => Some(w),
+            other => {
+                self.rows = other;
+                None
+            }
+        }
+    }
+
+    /// The rows kept since the last call (for the thread that formats
+    /// them), replaced by `empty`.
+    pub(crate) fn swap_rows(&mut self, empty: RowBatch) -> RowBatch {
+        std::mem::replace(&mut self.batch, empty)
+    }
+
+    /// Whether rows are kept for [`Recorder::swap_rows`].
+    pub(crate) fn rows_kept(&self) -> usize {
+        self.batch.ticks.len()
+    }
+
+    /// Rows are formatted here again, by `w` (from [`Recorder::take_row_writer`]).
+    pub(crate) fn restore_row_writer(&mut self, w: RowWriter) {
+        self.rows = RowOut::Here(w);
     }
 
     /// Adds one record; completed rows are written in tick order.
@@ -590,20 +716,20 @@ impl Recorder {
             }
             *seen = Some(tick);
         }
-        let new_row = !self.pending.contains_key(&tick);
-        let (agents, spare) = (self.agents, &mut self.spare);
-        let row = self
-            .pending
-            .entry(tick)
-            .or_insert_with(|| spare.pop().unwrap_or_else(|| Row::new(agents)));
-        if new_row {
-            // Tasks already past this tick will send nothing for it.
-            for (i, seen) in self.seen.iter().enumerate() {
-                if seen.is_some_and(|s| s > tick) {
-                    row.lose(i);
+        let (agents, spare, seen) = (self.agents, &mut self.spare, &self.seen);
+        let row = match self.pending.entry(tick) {
+            Entry::Occupied(e) => e.into_mut(),
+            Entry::Vacant(e) => {
+                let row = e.insert(spare.pop().unwrap_or_else(|| Row::new(agents)));
+                // Tasks already past this tick will send nothing for it.
+                for (i, seen) in seen.iter().enumerate() {
+                    if seen.is_some_and(|s| s > tick) {
+                        row.lose(i);
+                    }
                 }
+                row
             }
-        }
+        };
         let slot = match r {
             Record::Plant {
                 arm,
@@ -688,96 +814,58 @@ impl Recorder {
         Ok(())
     }
 
+    /// Writes a row. One some of whose records were dropped has their
+    /// cells empty (as an agent's before its first computed tick) and
+    /// counts in [`Recorder::incomplete_rows`], not in the metrics.
     fn write_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
         if row.lost_count > 0 {
-            return self.write_incomplete_row(tick, row);
+            self.incomplete += 1;
+        } else {
+            self.metrics.add(tick, &row.plants, &row.agents);
+            self.safety
+                .add(tick, &row.plant_flags, &row.frozen, &row.withheld);
         }
-        let (plants, agents) = (&mut self.plants, &mut self.agent_rows);
-        plants.clear();
-        plants.extend(row.plants.iter().flatten());
-        agents.clear();
-        agents.extend(row.agents.iter().flatten());
-        self.metrics.add(tick, plants, agents);
-        self.safety
-            .add(tick, &row.plant_flags, &row.frozen, &row.withheld);
-        let Some(out) = self.out.as_mut() else {
+        if matches!(self.rows, RowOut::Off) {
             return Ok(());
-        };
-        let (line, d) = (&mut self.line, &mut self.decimal);
-        line.clear();
-        d.push(line, tick as f64 * self.period);
-        for p in plants.iter() {
-            for j in 0..self.dof {
-                for v in p.iter() {
-                    line.push(',');
-                    d.push(line, v[j]);
-                }
-            }
         }
-        let held = row
+        let (b, dof) = (&mut self.batch, self.dof);
+        b.ticks.push(tick);
+        // The row's cells, written in place: arms, then agents, each joint
+        // by joint.
+        let start = b.cells.len();
+        b.cells.resize(
+            start + 3 * dof * (row.plants.len() + row.agents.len()),
+            None,
+        );
+        let mut out = b.cells[start..].chunks_exact_mut(3 * dof);
+        let computed = row
             .agents
             .iter()
             .zip(&row.held)
-            .filter(|(a, _)| a.is_some());
-        for (a, &h) in agents.iter().zip(held.clone().map(|(_, h)| h)) {
-            for j in 0..self.dof {
-                for v in a.iter() {
-                    line.push(',');
-                    if h != NOT_COMPUTED {
-                        d.push(line, v[j]);
-                    }
+            .map(|(a, &h)| a.as_ref().filter(|_| h != NOT_COMPUTED));
+        for (v, out) in row
+            .plants
+            .iter()
+            .map(Option::as_ref)
+            .chain(computed)
+            .zip(&mut out)
+        {
+            if let Some(v) = v {
+                for (j, out) in out.chunks_exact_mut(3).enumerate() {
+                    out[0] = Some(v[0][j]);
+                    out[1] = Some(v[1][j]);
+                    out[2] = Some(v[2][j]);
                 }
             }
-        }
-        for (_, &h) in held {
-            line.push(',');
-            match h {
-                NOT_COMPUTED => {}
-                0..=9 => line.push(char::from(b'0' + h as u8)),
-                _ => {
-                    let _ = write!(line, "{h}");
-                }
-            }
-        }
-        line.push('\n');
-        out.write_all(line.as_bytes())
-    }
-
-    /// A row some of whose records were dropped: their cells are empty
-    /// (as an agent's before its first computed tick) and the row counts
-    /// in [`Recorder::incomplete_rows`], not in the metrics.
-    fn write_incomplete_row(&mut self, tick: u64, row: &Row) -> io::Result<()> {
-        self.incomplete += 1;
-        let Some(out) = self.out.as_mut() else {
-            return Ok(());
-        };
-        let (line, d) = (&mut self.line, &mut self.decimal);
-        line.clear();
-        d.push(line, tick as f64 * self.period);
-        let cells = |line: &mut String, d: &mut Decimal, v: Option<&[Joints; 3]>| {
-            for j in 0..self.dof {
-                for k in 0..3 {
-                    line.push(',');
-                    if let Some(v) = v {
-                        d.push(line, v[k][j]);
-                    }
-                }
-            }
-        };
-        for p in &row.plants {
-            cells(line, d, p.as_ref());
         }
         for (a, &h) in row.agents.iter().zip(&row.held) {
-            cells(line, d, a.as_ref().filter(|_| h != NOT_COMPUTED));
+            b.held.push((a.is_some() && h != NOT_COMPUTED).then_some(h));
         }
-        for (a, &h) in row.agents.iter().zip(&row.held) {
-            line.push(',');
-            if a.is_some() && h != NOT_COMPUTED {
-                let _ = write!(line, "{h}");
-            }
+        if let RowOut::Here(w) = &mut self.rows {
+            w.write(b)?;
+            b.clear();
         }
-        line.push('\n');
-        out.write_all(line.as_bytes())
+        Ok(())
     }
 
     /// Every task has stopped, each after at least `ticks` ticks: the rows
@@ -814,8 +902,8 @@ impl Recorder {
 
     /// Flushes the CSV and computes the summary over the rows written.
     pub fn finish(mut self, scenario: &Scenario) -> io::Result<Summary> {
-        if let Some(out) = self.out.as_mut() {
-            out.flush()?;
+        if let RowOut::Here(w) = &mut self.rows {
+            w.flush()?;
         }
         if let Some(f) = self.flow.as_mut() {
             f.flush()?;

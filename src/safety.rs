@@ -249,6 +249,14 @@ impl PlantFlags {
         self.0 & Self::SAFE_STOP != 0
     }
 
+    /// Whether any flag the [`SafetyTally`] counts is set: safe stop,
+    /// refused, saturated or slew-limited.
+    #[inline]
+    pub fn counted(self) -> bool {
+        const JOINT_FLAGS: u32 = (1 << (1 + 2 * MAX_DOF)) - 1;
+        self.0 & (JOINT_FLAGS | Self::REFUSED) != 0
+    }
+
     /// The tick's command had a non-finite torque and was not applied.
     pub fn refused(self) -> bool {
         self.0 & Self::REFUSED != 0
@@ -662,6 +670,10 @@ impl SafetyTally {
     /// One row: each plant's flags, each agent's frozen and withheld state.
     pub fn add(&mut self, tick: u64, plants: &[PlantFlags], frozen: &[bool], withheld: &[bool]) {
         for (i, f) in plants.iter().enumerate().take(self.plants.len()) {
+            // Nothing to count, no safe stop ending.
+            if !f.counted() && self.stopped_for[i] == 0 {
+                continue;
+            }
             let p = &mut self.plants[i];
             for j in 0..p.saturated_ticks.len() {
                 p.saturated_ticks[j] += u64::from(f.saturated(j));

@@ -18,7 +18,7 @@ use armada_runtime::{GapClock, NoStamps, SimClock};
 use crate::dataflow::DataFlow;
 use crate::engine::{self, FrameError, Frames, Hardware, Sink, Tick};
 use crate::realtime::placement::Placement;
-use crate::record::{Record, Recorder};
+use crate::record::{Record, Recorder, RowBatch, RowWriter};
 use crate::replay::Feed;
 use crate::system::{PlantError, System};
 use crate::topology::{ExecutorId, Topology, TopologyError};
@@ -119,13 +119,13 @@ pub fn simulate_scenario(
 }
 
 /// Where a lockstep run's records go: straight into the recorder (or
-/// nowhere), or in batches to a writer thread that owns the recorder
-/// ([`Pipe`]). The first write error is kept; the run then stops.
+/// nowhere). With a [`Pipe`] the recorder joins rows here and a writer
+/// thread formats them. The first write error is kept; the run then stops.
 struct LockstepSink<'a> {
     enabled: bool,
     /// Whether the recorder keeps the data flow (else no Flow records).
     flows: bool,
-    direct: RefCell<Option<&'a mut Recorder>>,
+    recorder: RefCell<Option<&'a mut Recorder>>,
     error: RefCell<Option<io::Error>>,
     pipe: Option<Pipe<'a>>,
 }
@@ -140,9 +140,7 @@ impl Sink for LockstepSink<'_> {
     }
 
     fn record(&self, r: Record) {
-        if let Some(p) = &self.pipe {
-            p.batch.borrow_mut().push(r);
-        } else if let Some(rec) = self.direct.borrow_mut().as_deref_mut()
+        if let Some(rec) = self.recorder.borrow_mut().as_deref_mut()
             && let Err(e) = rec.push(r)
         {
             self.error.borrow_mut().get_or_insert(e);
@@ -151,54 +149,58 @@ impl Sink for LockstepSink<'_> {
 }
 
 impl LockstepSink<'_> {
-    /// After frame `k`: hands a full batch to the writer thread.
+    /// After frame `k`: hands the rows of the last [`BATCH_TICKS`] ticks to
+    /// the writer thread.
     #[inline]
     fn end_of_tick(&self, k: u64) {
+        if k % BATCH_TICKS == BATCH_TICKS - 1 {
+            self.flush();
+        }
+    }
+
+    /// Hands the rows kept so far to the writer thread, if there is one.
+    fn flush(&self) {
         if let Some(p) = &self.pipe
-            && k % BATCH_TICKS == BATCH_TICKS - 1
+            && let Some(rec) = self.recorder.borrow_mut().as_deref_mut()
         {
-            p.flush();
+            p.send(rec);
         }
     }
 
     /// The first write error so far, taken.
     #[inline]
     fn take_error(&self) -> Option<io::Error> {
-        match &self.pipe {
-            Some(p) => p.error(),
-            None => self.error.borrow_mut().take(),
-        }
+        self.error
+            .borrow_mut()
+            .take()
+            .or_else(|| self.pipe.as_ref().and_then(Pipe::error))
     }
 }
 
-/// Ticks of records handed to the writer thread at a time.
+/// Ticks of rows handed to the writer thread at a time.
 const BATCH_TICKS: u64 = 64;
 /// Batches in flight between the two threads.
 const BATCHES: usize = 8;
 
-/// Records batched for a writer thread that owns the recorder: the
-/// recorder formats and writes rows on another core while the frames go
-/// on. The records and their order are those of the direct path, so the
+/// Rows for a writer thread that formats and writes them on another core
+/// while the frames go on. The recorder joins the records into rows and
+/// keeps the metrics on the frames' thread, as on the direct path, so the
 /// files are the same byte for byte. Batches are recycled: after the first
 /// [`BATCHES`] nothing is allocated.
 struct Pipe<'a> {
-    batch: RefCell<Vec<Record>>,
-    full: crossbeam::channel::Sender<Vec<Record>>,
-    empty: crossbeam::channel::Receiver<Vec<Record>>,
+    full: crossbeam::channel::Sender<RowBatch>,
+    empty: crossbeam::channel::Receiver<RowBatch>,
     failed: &'a AtomicBool,
     error: &'a Mutex<Option<io::Error>>,
 }
 
 impl Pipe<'_> {
-    /// Hands the batch so far to the writer (after every [`BATCH_TICKS`]
-    /// ticks and at the end).
-    fn flush(&self) {
-        let mut batch = self.batch.borrow_mut();
-        if batch.is_empty() {
+    /// Hands the rows `rec` kept to the writer.
+    fn send(&self, rec: &mut Recorder) {
+        if rec.rows_kept() == 0 {
             return;
         }
-        let next = self.empty.try_recv().unwrap_or_default();
-        let full = std::mem::replace(&mut *batch, next);
+        let full = rec.swap_rows(self.empty.try_recv().unwrap_or_default());
         // The writer ends only when this side hangs up or a write failed
         // (then `failed` is set and the run stops).
         let _ = self.full.send(full);
@@ -214,26 +216,25 @@ impl Pipe<'_> {
     }
 }
 
-/// The writer thread of a [`Pipe`]: pushes every batch into the
-/// recorder in order and sends it back empty; on the first write error it
-/// keeps the error, raises `failed` and stops.
+/// The writer thread of a [`Pipe`]: writes every batch in order and sends
+/// it back empty; on the first write error it keeps the error, raises
+/// `failed` and stops.
 fn write_batches(
-    recorder: &mut Recorder,
-    full: crossbeam::channel::Receiver<Vec<Record>>,
-    empty: crossbeam::channel::Sender<Vec<Record>>,
+    rows: &mut RowWriter,
+    full: crossbeam::channel::Receiver<RowBatch>,
+    empty: crossbeam::channel::Sender<RowBatch>,
     failed: &AtomicBool,
     error: &Mutex<Option<io::Error>>,
 ) {
     for mut batch in full {
-        for r in batch.drain(..) {
-            if let Err(e) = recorder.push(r) {
-                if let Ok(mut slot) = error.lock() {
-                    slot.get_or_insert(e);
-                }
-                failed.store(true, Ordering::Relaxed);
-                return;
+        if let Err(e) = rows.write(&batch) {
+            if let Ok(mut slot) = error.lock() {
+                slot.get_or_insert(e);
             }
+            failed.store(true, Ordering::Relaxed);
+            return;
         }
+        batch.clear();
         let _ = empty.try_send(batch);
     }
 }
@@ -310,24 +311,28 @@ impl<const N: usize> System<N> {
             }
         }
         let flows = recorder.as_deref().is_some_and(Recorder::keeps_flow);
-        let result = match recorder {
-            Some(rec) if pipe => {
+        let mut recorder = recorder;
+        let rows = recorder
+            .as_deref_mut()
+            .filter(|_| pipe)
+            .and_then(Recorder::take_row_writer);
+        let result = match rows {
+            Some(mut rows) => {
                 let (failed, error) = (AtomicBool::new(false), Mutex::new(None));
                 let (full_tx, full_rx) = crossbeam::channel::bounded(BATCHES);
                 let (empty_tx, empty_rx) = crossbeam::channel::bounded(BATCHES);
-                std::thread::scope(|scope| {
+                let result = std::thread::scope(|scope| {
                     let writer = std::thread::Builder::new()
                         .name("armada-sim-writer".into())
                         .spawn_scoped(scope, || {
-                            write_batches(rec, full_rx, empty_tx, &failed, &error)
+                            write_batches(&mut rows, full_rx, empty_tx, &failed, &error)
                         })?;
                     let sink = LockstepSink {
                         enabled: true,
                         flows,
-                        direct: RefCell::new(None),
+                        recorder: RefCell::new(recorder.as_deref_mut()),
                         error: RefCell::new(None),
                         pipe: Some(Pipe {
-                            batch: RefCell::new(Vec::new()),
                             full: full_tx,
                             empty: empty_rx,
                             failed: &failed,
@@ -335,10 +340,8 @@ impl<const N: usize> System<N> {
                         }),
                     };
                     let result = run_frames(&mut frames, self, &sink, ticks, progress);
-                    if let Some(p) = &sink.pipe {
-                        p.flush();
-                    }
-                    let late = sink.pipe.as_ref().and_then(Pipe::error);
+                    sink.flush();
+                    let late = sink.take_error();
                     drop(sink);
                     let late = match writer.join() {
                         Ok(()) => late.or_else(|| {
@@ -355,13 +358,17 @@ impl<const N: usize> System<N> {
                         (Ok(()), Some(e)) => Err(e.into()),
                         (r, _) => r,
                     }
-                })
+                });
+                if let Some(rec) = recorder {
+                    rec.restore_row_writer(rows);
+                }
+                result
             }
-            recorder => {
+            None => {
                 let sink = LockstepSink {
                     enabled: recorder.is_some(),
                     flows,
-                    direct: RefCell::new(recorder),
+                    recorder: RefCell::new(recorder),
                     error: RefCell::new(None),
                     pipe: None,
                 };

@@ -106,11 +106,18 @@ impl Metrics {
     }
 
     /// One row: `plants[i]` = (q, q̇, τ) of arm i, `agents[i]` = (τ_c, Θ̂, e_A) of agent i+1.
-    pub fn add(&mut self, tick: u64, plants: &[[Joints; 3]], agents: &[[Joints; 3]]) {
+    pub fn add(
+        &mut self,
+        tick: u64,
+        plants: &[Option<[Joints; 3]>],
+        agents: &[Option<[Joints; 3]>],
+    ) {
         let n = self.dof;
-        let q0 = &plants[0][0];
+        let Some([q0, ..]) = plants.first().and_then(Option::as_ref) else {
+            return;
+        };
         for (i, m) in self.agents.iter_mut().enumerate() {
-            let (Some(p), Some(a)) = (plants.get(i + 1), agents.get(i)) else {
+            let (Some(Some(p)), Some(Some(a))) = (plants.get(i + 1), agents.get(i)) else {
                 continue;
             };
             let err = (0..n)
