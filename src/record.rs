@@ -581,9 +581,10 @@ impl RowWriter {
 pub struct Recorder {
     agents: usize,
     dof: usize,
-    pending: BTreeMap<u64, Row>,
+    /// Rows still waiting for records (boxed: a row moves in and out of the map).
+    pending: BTreeMap<u64, Box<Row>>,
     /// Written rows, kept for reuse.
-    spare: Vec<Row>,
+    spare: Vec<Box<Row>>,
     next: u64,
     /// Where written rows go.
     rows: RowOut,
@@ -720,7 +721,7 @@ impl Recorder {
         let row = match self.pending.entry(tick) {
             Entry::Occupied(e) => e.into_mut(),
             Entry::Vacant(e) => {
-                let row = e.insert(spare.pop().unwrap_or_else(|| Row::new(agents)));
+                let row = e.insert(spare.pop().unwrap_or_else(|| Box::new(Row::new(agents))));
                 // Tasks already past this tick will send nothing for it.
                 for (i, seen) in seen.iter().enumerate() {
                     if seen.is_some_and(|s| s > tick) {
@@ -768,9 +769,12 @@ impl Recorder {
             }
             Record::Miss { .. } | Record::Flow { .. } => None,
         };
-        if let Some((slot, v)) = slot
-            && slot.replace(v).is_none()
-        {
+        let filled = slot.map(|(slot, v)| {
+            let empty = slot.is_none();
+            *slot = Some(v);
+            empty
+        });
+        if filled == Some(true) {
             // One taken for lost (its task sent a later tick first) that
             // comes after all is no longer missing: it was counted then.
             match of.and_then(|i| row.lost.get_mut(i)) {
@@ -802,7 +806,10 @@ impl Recorder {
         let k = self.next;
         let mut row = match self.pending.remove(&k) {
             Some(row) => row,
-            None => self.spare.pop().unwrap_or_else(|| Row::new(self.agents)),
+            None => self
+                .spare
+                .pop()
+                .unwrap_or_else(|| Box::new(Row::new(self.agents))),
         };
         for i in 0..row.lost.len() {
             row.lose(i);
