@@ -2,9 +2,11 @@
 //!
 //! Tasks emit [`Record`]s (fixed-size, `Copy`); in real-time runs they cross
 //! a crossbeam queue to the writer thread, in `sim` they are pushed directly.
-//! The [`Recorder`] joins the records of one tick into a row, writes it and
-//! feeds the [`Metrics`]. Rows are written in tick order whatever order the
-//! records arrive in.
+//! The [`Recorder`] joins the records of one tick into a row, feeds the
+//! [`Metrics`] and hands the row, as cells, to a [`RowWriter`] that formats
+//! and writes it (on the recorder's thread, or on a second thread in
+//! `sim`). Rows are written in tick order whatever order the records
+//! arrive in.
 
 use std::collections::BTreeMap;
 use std::collections::btree_map::Entry;
