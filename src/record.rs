@@ -585,7 +585,8 @@ pub struct Recorder {
     dof: usize,
     /// Rows still waiting for records (boxed: a row moves in and out of the map).
     pending: BTreeMap<u64, Box<Row>>,
-    /// Written rows, kept for reuse.
+    /// Written rows, kept for reuse (boxed as they go back into `pending`).
+    #[allow(clippy::vec_box)]
     spare: Vec<Box<Row>>,
     next: u64,
     /// Where written rows go.
