@@ -673,7 +673,7 @@ impl Recorder {
         std::mem::replace(&mut self.batch, empty)
     }
 
-    /// Whether rows are kept for [`Recorder::swap_rows`].
+    /// How many rows are kept for [`Recorder::swap_rows`].
     pub(crate) fn rows_kept(&self) -> usize {
         self.batch.ticks.len()
     }
