@@ -153,6 +153,13 @@ impl DataFlow {
         Ok(())
     }
 
+    /// Keeps the entries of the ticks before `tick` only.
+    pub fn keep_before(&mut self, tick: u64) {
+        self.plants.retain(|&(k, _), _| k < tick);
+        self.controls.retain(|&(k, _), _| k < tick);
+        self.ticks = self.ticks.min(tick);
+    }
+
     /// Parses a whole file's bytes.
     pub fn parse(b: &[u8]) -> Result<Self, FlowError> {
         if !b.starts_with(MAGIC) {

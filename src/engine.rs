@@ -1019,9 +1019,12 @@ pub trait Sink {
     }
 }
 
+/// A record that does not fit is dropped and its tick kept, if it is the
+/// least so far: every record of an earlier tick reached the writer, which
+/// is how far a replay can go ([`crate::replay`]).
 impl Sink for TelemetrySender<Record> {
     fn record(&self, r: Record) {
-        self.try_send(r);
+        self.try_send_keyed(r, r.tick());
     }
 }
 

@@ -355,8 +355,8 @@ pub enum ReplayError {
     Snapshot(std::path::PathBuf),
     #[error(
         "the run dropped {0} records its writer could not keep up with (summary.json \
-         records_dropped): dataflow.bin and trajectory.csv lack them, so it cannot be \
-         replayed bit for bit"
+         records_dropped) and does not say from which tick (no first_dropped_tick): \
+         dataflow.bin and trajectory.csv lack them, so it cannot be replayed bit for bit"
     )]
     Dropped(u64),
 }
@@ -371,6 +371,9 @@ pub struct Outcome {
     /// that lasted too long, a diverged arm).
     pub ended_with: Option<crate::system::PlantError>,
     pub difference: Option<Difference>,
+    /// The run dropped records: (how many, the earliest tick of one). The
+    /// replay and its comparison cover the ticks before that tick only.
+    pub cut_at_drop: Option<(u64, u64)>,
 }
 
 fn read(path: std::path::PathBuf) -> Result<Vec<u8>, ReplayError> {
@@ -478,12 +481,7 @@ fn read_hil_flow(hdir: &Path) -> Result<(DataFlow, Vec<Resume>, u64), ReplayErro
 pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     let text = read(run.join("scenario.toml"))?;
     let scenario = crate::scenario::Scenario::from_toml(&String::from_utf8_lossy(&text))?;
-    if let Ok(summary) = std::fs::read(run.join("summary.json"))
-        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&summary)
-        && let Some(n) = v["records_dropped"].as_u64().filter(|&n| n > 0)
-    {
-        return Err(ReplayError::Dropped(n));
-    }
+    let cut_at_drop = records_dropped(run)?;
     let hdir = crate::hil::child::hil_dir(run);
     let (flow, hil, bytes) = if hdir.join("plant-host.0.flow").exists() {
         let (flow, resumes, bytes) = read_hil_flow(&hdir)?;
@@ -494,6 +492,10 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
         let bytes = read(run.join("dataflow.bin"))?;
         (DataFlow::parse(&bytes)?, None, bytes.len() as u64)
     };
+    let mut flow = flow;
+    if let Some((_, k)) = cut_at_drop {
+        flow.keep_before(k);
+    }
     let mut reproduced = Reproduced::of(&flow);
     if hil.is_some() {
         // A HIL controller records only the ticks it computed.
@@ -505,16 +507,50 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     crate::output::create_dir(out)?;
     let ended_with = crate::system::with_dof(&scenario, Replayer { flow, out, hil })?;
     let ran = read(run.join("trajectory.csv"))?;
+    let ran = String::from_utf8_lossy(&ran);
+    let ran = match cut_at_drop {
+        Some((_, k)) => first_rows(&ran, k),
+        None => &ran,
+    };
     let again = read(out.join("trajectory.csv"))?;
     Ok(Outcome {
         reproduced,
         flow_bytes_per_tick,
         ended_with,
-        difference: compare(
-            &String::from_utf8_lossy(&ran),
-            &String::from_utf8_lossy(&again),
-        ),
+        difference: compare(ran, &String::from_utf8_lossy(&again)),
+        cut_at_drop,
     })
+}
+
+/// What `summary.json` says the run dropped: `(records, first tick)`, or
+/// `None` if nothing. A run that dropped records without saying from which
+/// tick cannot be replayed.
+fn records_dropped(run: &Path) -> Result<Option<(u64, u64)>, ReplayError> {
+    let Ok(summary) = std::fs::read(run.join("summary.json")) else {
+        return Ok(None);
+    };
+    let Ok(v) = serde_json::from_slice::<serde_json::Value>(&summary) else {
+        return Ok(None);
+    };
+    match v["records_dropped"].as_u64().filter(|&n| n > 0) {
+        None => Ok(None),
+        Some(n) => match v["first_dropped_tick"].as_u64() {
+            Some(k) => Ok(Some((n, k))),
+            None => Err(ReplayError::Dropped(n)),
+        },
+    }
+}
+
+/// The header and the first `rows` rows of a `trajectory.csv` text.
+fn first_rows(csv: &str, rows: u64) -> &str {
+    let mut end = 0;
+    for (i, line) in csv.split_inclusive('\n').enumerate() {
+        if i as u64 > rows {
+            break;
+        }
+        end += line.len();
+    }
+    &csv[..end]
 }
 
 #[cfg(test)]
@@ -537,7 +573,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_that_dropped_records_is_refused_with_their_count() {
+    fn a_run_that_dropped_records_from_no_known_tick_is_refused_with_their_count() {
         let dir =
             std::env::temp_dir().join(format!("armada-replay-dropped-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("dir");
@@ -546,6 +582,22 @@ mod tests {
         let e = replay_dir(&dir, &dir.join("replay")).expect_err("refused");
         assert!(matches!(e, ReplayError::Dropped(17)), "{e}");
         assert!(e.to_string().contains("dropped 17 records"), "{e}");
+        std::fs::write(
+            dir.join("summary.json"),
+            r#"{"records_dropped": 17, "first_dropped_tick": 40}"#,
+        )
+        .expect("summary");
+        assert_eq!(records_dropped(&dir).expect("read"), Some((17, 40)));
+        std::fs::write(dir.join("summary.json"), r#"{"records_dropped": 0}"#).expect("summary");
+        assert_eq!(records_dropped(&dir).expect("read"), None);
         std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn first_rows_keeps_the_header_and_that_many_rows() {
+        let csv = "t,q0_1\n0,1\n0.001,2\n0.002,3\n";
+        assert_eq!(first_rows(csv, 0), "t,q0_1\n");
+        assert_eq!(first_rows(csv, 2), "t,q0_1\n0,1\n0.001,2\n");
+        assert_eq!(first_rows(csv, 9), csv);
     }
 }

@@ -59,6 +59,10 @@ pub struct Summary {
     /// missing from the outputs. Never blocking the tasks has this price.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub records_dropped: Option<u64>,
+    /// The earliest tick of a dropped record: the ticks before it are
+    /// whole in `trajectory.csv` and `dataflow.bin`, and replay goes that far.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_dropped_tick: Option<u64>,
     /// Rows of `trajectory.csv` written with the cells of dropped records
     /// empty; the metrics above leave them out.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -189,6 +193,7 @@ impl Metrics {
             safety: None,
             failed: None,
             records_dropped: None,
+            first_dropped_tick: None,
             incomplete_rows: None,
         }
     }

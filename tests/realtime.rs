@@ -963,8 +963,9 @@ fn shm_entries() -> usize {
 /// The catch-up is asserted, and that records lost on the way are
 /// reported: the records of ~400 frames of 257 late plants and 256 late
 /// agents, made while both CPUs run the executors, can overflow the
-/// writer's queue, and then neither the trajectory nor its replay is
-/// complete, and `summary.json` says how many records are missing.
+/// writer's queue. `summary.json` then says how many records are missing
+/// and the earliest tick of one, and the replay reproduces every tick
+/// before that one bit for bit.
 #[test]
 fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
     let _m = machine();
@@ -1017,17 +1018,83 @@ fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
         empty_plant_cells <= incomplete,
         "{empty_plant_cells} rows with an empty plant cell, {incomplete} reported"
     );
-    // A run that lost records cannot be replayed bit for bit, and says so.
+    // A run that lost records replays bit for bit up to the earliest tick
+    // of a lost record, and says where it stopped.
     if dropped == 0 {
         common::assert_replays("tree256", &out);
     } else {
-        let o = common::armada(&dir, &["replay".as_ref(), out.as_os_str()]);
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            !o.status.success() && stderr.contains(&format!("dropped {dropped} records")),
-            "replay of a run that dropped {dropped} records: {stderr}"
-        );
+        assert_replays_up_to_the_drop("tree256", &out, &s);
     }
+}
+
+/// The replay of run `out`, which dropped records, reproduces every tick
+/// before the earliest dropped one bit for bit and says where it stopped.
+/// Returns that tick.
+fn assert_replays_up_to_the_drop(label: &str, out: &Path, s: &Value) -> u64 {
+    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
+    let first = s["first_dropped_tick"]
+        .as_u64()
+        .expect("a run that dropped records names the earliest tick of one");
+    let o = common::armada(out, &["replay".as_ref(), out.as_os_str()]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    println!("[{label} replay] {}", stdout.trim_end());
+    assert!(
+        o.status.success()
+            && stdout.contains(&format!("replayed {first} ticks"))
+            && stdout.contains(&format!(
+                "dropped {dropped} records, the earliest of tick {first}"
+            ))
+            && stdout.contains(&format!("first {first} rows match the run's bit for bit")),
+        "[{label}] replay of a run that dropped {dropped} records from tick {first}: {stdout}{stderr}"
+    );
+    first
+}
+
+/// A writer that stops for 3 s (as one starved of the CPU would) while the
+/// tasks go on makes their record queue overflow; the tasks never wait for
+/// it. The run keeps every tick's row, counts the records it dropped and
+/// names the earliest tick of one, and its replay reproduces every tick
+/// before that one.
+#[test]
+fn a_stalled_writer_drops_records_and_the_run_replays_up_to_the_first() {
+    let _m = machine();
+    let dir = common::temp_dir("rt-writer-stall");
+    let out = dir.join("run");
+    common::armada_ok(
+        &[
+            "run",
+            &chain8(),
+            "--duration",
+            "6",
+            "--inject-writer-stall",
+            "1000:3000000",
+        ],
+        &out,
+    );
+    let s = common::summary_json(&out);
+    report("chain8 threads, 3 s writer stall", &s);
+    assert_eq!(s["deadline"]["ticks"], 6000, "ran every tick");
+    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
+    let incomplete = s["incomplete_rows"].as_u64().unwrap_or(0);
+    let rows = lines(&out.join("trajectory.csv"));
+    println!(
+        "[chain8 writer stall] {} of 6000 rows, {incomplete} with empty cells, {dropped} records dropped",
+        rows.len() - 1
+    );
+    assert!(dropped > 0, "a 3 s writer stall overflows the queue");
+    assert_eq!(rows.len(), 6001, "every tick's row");
+    assert!(
+        incomplete > 0 && incomplete <= dropped,
+        "{incomplete} rows with empty cells for {dropped} drops"
+    );
+    let first = assert_replays_up_to_the_drop("chain8 writer stall", &out, &s);
+    assert!(
+        first >= 1000,
+        "records of tick {first} dropped before the writer stopped at tick 1000"
+    );
 }
 
 #[test]

@@ -37,15 +37,33 @@ pub const WRITER_NAP: Duration = Duration::from_millis(2);
 /// documentation); `capacity` must exceed the number of senders.
 pub fn telemetry<R: Send>(capacity: usize) -> (TelemetrySender<R>, TelemetryReceiver<R>) {
     let (tx, rx) = channel::bounded(capacity);
-    let dropped = Arc::new(AtomicU64::new(0));
+    let lost = Arc::new(Lost {
+        count: AtomicU64::new(0),
+        first_key: AtomicU64::new(u64::MAX),
+    });
     (
         TelemetrySender {
             tx,
             capacity,
-            dropped: Arc::clone(&dropped),
+            lost: Arc::clone(&lost),
         },
-        TelemetryReceiver { rx, dropped },
+        TelemetryReceiver { rx, lost },
     )
+}
+
+/// What the senders dropped, shared by every sender and the receiver.
+#[derive(Debug)]
+struct Lost {
+    count: AtomicU64,
+    /// The least key of a dropped record ([`TelemetrySender::try_send_keyed`]),
+    /// `u64::MAX` if none.
+    first_key: AtomicU64,
+}
+
+impl Lost {
+    fn first_key(&self) -> Option<u64> {
+        Some(self.first_key.load(Ordering::Relaxed)).filter(|&k| k != u64::MAX)
+    }
 }
 
 /// Real-time side. [`TelemetrySender::try_send`] never blocks, waits or allocates.
@@ -53,8 +71,8 @@ pub fn telemetry<R: Send>(capacity: usize) -> (TelemetrySender<R>, TelemetryRece
 pub struct TelemetrySender<R> {
     tx: Sender<R>,
     capacity: usize,
-    /// Shared by every sender and the receiver: its count is theirs.
-    dropped: Arc<AtomicU64>,
+    /// Shared by every sender and the receiver: its strong count is theirs.
+    lost: Arc<Lost>,
 }
 
 impl<R> TelemetrySender<R> {
@@ -66,24 +84,36 @@ impl<R> TelemetrySender<R> {
     /// pushes between this check and the push, the queue's tail stays at
     /// least one slot short of the slot a receiver may be copying out of.
     pub fn try_send(&self, record: R) -> bool {
-        // The receiver holds one count of `dropped` (while it lives).
-        let holders = Arc::strong_count(&self.dropped);
-        if self.tx.len() + holders > self.capacity {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            return false;
+        self.try_send_keyed(record, u64::MAX)
+    }
+
+    /// [`TelemetrySender::try_send`], and if `record` is dropped, `key`
+    /// (its tick, say) counts for [`TelemetrySender::first_dropped`]: the
+    /// least key of every record dropped, whichever sender dropped it.
+    pub fn try_send_keyed(&self, record: R, key: u64) -> bool {
+        // The receiver holds one count of `lost` (while it lives).
+        let holders = Arc::strong_count(&self.lost);
+        let queued = self.tx.len() + holders <= self.capacity
+            && match self.tx.try_send(record) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
+            };
+        if !queued {
+            self.lost.count.fetch_add(1, Ordering::Relaxed);
+            self.lost.first_key.fetch_min(key, Ordering::Relaxed);
         }
-        match self.tx.try_send(record) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
-                false
-            }
-        }
+        queued
     }
 
     /// Records dropped so far.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.lost.count.load(Ordering::Relaxed)
+    }
+
+    /// The least key of a record dropped so far by
+    /// [`TelemetrySender::try_send_keyed`]; `None` if none was.
+    pub fn first_dropped(&self) -> Option<u64> {
+        self.lost.first_key()
     }
 }
 
@@ -91,7 +121,7 @@ impl<R> TelemetrySender<R> {
 #[derive(Debug)]
 pub struct TelemetryReceiver<R> {
     rx: Receiver<R>,
-    dropped: Arc<AtomicU64>,
+    lost: Arc<Lost>,
 }
 
 impl<R: Send + 'static> TelemetryReceiver<R> {
@@ -119,7 +149,7 @@ impl<R: Send + 'static> TelemetryReceiver<R> {
 
     /// Records dropped by the senders so far.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.lost.count.load(Ordering::Relaxed)
     }
 
     /// Whether no record is waiting.
@@ -205,5 +235,20 @@ mod tests {
         assert!(a.try_send(10));
         assert!(!b.try_send(11));
         assert_eq!(b.dropped(), 5);
+        // Unkeyed drops name no first key.
+        assert_eq!(b.first_dropped(), None);
+    }
+
+    #[test]
+    fn the_least_key_dropped_is_kept_whichever_sender_dropped_it() {
+        let (a, rx) = telemetry::<u64>(3);
+        let b = a.clone();
+        assert!(a.try_send_keyed(0, 10));
+        assert_eq!(a.first_dropped(), None);
+        assert!(!b.try_send_keyed(1, 12));
+        assert!(!a.try_send_keyed(2, 11));
+        assert!(!b.try_send_keyed(3, 15));
+        assert_eq!((a.first_dropped(), b.first_dropped()), (Some(11), Some(11)));
+        assert_eq!(rx.dropped(), 3);
     }
 }

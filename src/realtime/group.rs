@@ -52,7 +52,38 @@ pub struct GroupOutcome {
     pub hardware: Option<HardwareReport>,
     /// Records this executor's process dropped (its writer's queue was
     /// full); set by the process that owns the queue.
-    pub records_dropped: u64,
+    pub records_lost: RecordsLost,
+}
+
+/// Records the tasks could not queue for the writer.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordsLost {
+    pub count: u64,
+    /// The earliest tick of a dropped record: every record of the ticks
+    /// before it reached the writer.
+    pub first_tick: Option<u64>,
+}
+
+impl RecordsLost {
+    /// What the senders of `tx`'s queue dropped so far.
+    pub fn of<R>(tx: &armada_runtime::telemetry::TelemetrySender<R>) -> Self {
+        Self {
+            count: tx.dropped(),
+            first_tick: tx.first_dropped(),
+        }
+    }
+
+    /// Both processes' losses, as one run's.
+    pub fn and(self, other: Self) -> Self {
+        let first_tick = match (self.first_tick, other.first_tick) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        Self {
+            count: self.count + other.count,
+            first_tick,
+        }
+    }
 }
 
 impl GroupOutcome {
@@ -92,7 +123,8 @@ impl GroupOutcome {
                 put_u64(&mut out, v);
             }
         }
-        put_u64(&mut out, self.records_dropped);
+        put_u64(&mut out, self.records_lost.count);
+        put_u64(&mut out, self.records_lost.first_tick.unwrap_or(u64::MAX));
         Ok(out)
     }
 
@@ -134,7 +166,10 @@ impl GroupOutcome {
             };
             violations.push((stream, c));
         }
-        let records_dropped = r.u64()?;
+        let records_lost = RecordsLost {
+            count: r.u64()?,
+            first_tick: Some(r.u64()?).filter(|&k| k != u64::MAX),
+        };
         Ok(Self {
             name,
             monitors,
@@ -143,7 +178,7 @@ impl GroupOutcome {
             violations,
             held_inputs,
             hardware: None,
-            records_dropped,
+            records_lost,
         })
     }
 }
@@ -283,6 +318,6 @@ pub fn run_group<const N: usize, S: Sink>(
         hardware: f.hardware_report(),
         violations: std::mem::take(&mut f.table.edges),
         held_inputs,
-        records_dropped: 0,
+        records_lost: RecordsLost::default(),
     })
 }

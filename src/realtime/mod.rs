@@ -20,7 +20,7 @@ use armada_runtime::ledger::CoreLedger;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
-pub use group::{GroupOutcome, Injection, InjectionKind, Timing, run_group};
+pub use group::{GroupOutcome, Injection, InjectionKind, RecordsLost, Timing, run_group};
 pub use placement::{ExecutorSpec, Placement, PlacementError, TaskRef};
 
 use crate::output::{self, OutputError};
@@ -56,6 +56,10 @@ pub struct RunConfig {
     pub task_exe: Option<PathBuf>,
     /// Test hook: a deliberate overrun (`--inject-overrun`).
     pub inject: Option<Injection>,
+    /// Test hook (threads): the writer thread stops for this long at the
+    /// first record of this tick, as a writer starved of the CPU does
+    /// (`--inject-writer-stall`); the tasks' queue then fills.
+    pub writer_stall: Option<(u64, Duration)>,
 }
 
 impl RunConfig {
@@ -74,6 +78,7 @@ impl RunConfig {
             scenario_toml,
             task_exe: None,
             inject: None,
+            writer_stall: None,
         }
     }
 
@@ -257,7 +262,7 @@ impl DofVisitor for Threads<'_> {
         let csv = output::trajectory_writer(&cfg.out)?;
         let recorder =
             Recorder::new(s, Some(csv))?.with_dataflow(output::dataflow_writer(&cfg.out)?)?;
-        let writer = spawn_recorder(rx, recorder)?;
+        let writer = spawn_recorder(rx, recorder, cfg.writer_stall)?;
         let n = cfg.placement.executors.len();
         let ledger_path = core_ledger_path(&cfg.out);
         let ledger = CoreLedger::create(&ledger_path, n).map_err(OutputError::at(&ledger_path))?;
@@ -357,7 +362,7 @@ impl DofVisitor for Threads<'_> {
         });
         let (outcomes, baseline) = outcomes;
         let _ = std::fs::remove_file(&ledger_path);
-        let dropped = tx.dropped();
+        let lost = RecordsLost::of(&tx);
         drop(tx);
         let baseline = match baseline {
             Ok(b) => b,
@@ -402,7 +407,7 @@ impl DofVisitor for Threads<'_> {
             gate.t0(),
             &rt_notes,
             why,
-            dropped,
+            lost,
         )?;
         match failure {
             Some(e) => Err(e),
@@ -611,11 +616,18 @@ pub(crate) fn supervise(
 fn spawn_recorder(
     rx: armada_runtime::telemetry::TelemetryReceiver<Record>,
     mut recorder: Recorder,
+    mut stall: Option<(u64, Duration)>,
 ) -> std::io::Result<std::thread::JoinHandle<std::io::Result<Recorder>>> {
     std::thread::Builder::new()
         .name("armada-writer".into())
         .spawn(move || {
             while let Some(r) = rx.recv() {
+                if let Some((at, pause)) = stall
+                    && r.tick() >= at
+                {
+                    std::thread::sleep(pause);
+                    stall = None;
+                }
                 recorder.push(r)?;
             }
             Ok(recorder)
@@ -623,8 +635,8 @@ fn spawn_recorder(
 }
 
 /// Summary with the deadline section, `summary.json` and `deadline/` files.
-/// `failed`: why the run failed, for `summary.json`; `records_dropped`:
-/// records the tasks could not queue for the writer.
+/// `failed`: why the run failed, for `summary.json`; `lost`: records the
+/// tasks could not queue for the writer.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish(
     cfg: &RunConfig,
@@ -635,14 +647,14 @@ pub(crate) fn finish(
     t0_abs: u64,
     rt: &[String],
     failed: Option<String>,
-    records_dropped: u64,
+    lost: RecordsLost,
 ) -> Result<Summary, RunError> {
     let (s, dir) = (&cfg.scenario, cfg.out.as_path());
     let mut recorder = recorder;
     // Every executor has stopped: a record dropped in the ticks all of
     // them ran leaves its cells empty instead of holding back its row. (A
     // failed run's last rows stay as its tasks left them.)
-    if records_dropped > 0
+    if lost.count > 0
         && failed.is_none()
         && let Some(ran) = groups.iter().map(|g| g.summary.ticks).min()
     {
@@ -658,7 +670,8 @@ pub(crate) fn finish(
     };
     summary.deadline = Some(report::deadline_json(topo, groups, &misses, &host, rt));
     summary.failed = failed;
-    summary.records_dropped = Some(records_dropped);
+    summary.records_dropped = Some(lost.count);
+    summary.first_dropped_tick = lost.first_tick;
     report::write_deadline_files(
         dir,
         groups,

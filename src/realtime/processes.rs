@@ -33,7 +33,7 @@ use armada_runtime::ledger::{CoreLedger, LedgerSeat};
 use armada_runtime::rt::{RtMode, lock_memory};
 use armada_runtime::telemetry::telemetry;
 
-use super::group::{GroupError, GroupOutcome, Timing, run_group};
+use super::group::{GroupError, GroupOutcome, RecordsLost, Timing, run_group};
 use super::link::{Link, ORPHANED_EXIT, complain, setup_rt, spawn_child, tell};
 use super::placement::{Placement, TaskRef};
 use super::{RunConfig, RunError, current_tick, finish, new_run_id};
@@ -291,9 +291,11 @@ pub fn run_processes(cfg: &RunConfig, stop: &AtomicBool) -> Result<Summary, RunE
         })
         .or(died);
     let why = failure.as_ref().map(ToString::to_string);
-    let dropped = groups.iter().map(|g| g.records_dropped).sum();
+    let lost = groups
+        .iter()
+        .fold(RecordsLost::default(), |a, g| a.and(g.records_lost));
     let summary = finish(
-        cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes, why, dropped,
+        cfg, &topo, recorder, &groups, &baseline, t0_abs, &rt_notes, why, lost,
     )?;
     match failure {
         Some(e) => Err(e),
@@ -495,7 +497,7 @@ impl DofVisitor for Task<'_> {
             None,
         );
         status_stop.store(true, Ordering::Relaxed);
-        let dropped = tx.dropped();
+        let lost = RecordsLost::of(&tx);
         drop(tx);
         // The records up to here reach their file however this ends; the
         // ports are gone with `run_group`, the node goes now.
@@ -513,7 +515,7 @@ impl DofVisitor for Task<'_> {
         }
         let outcome = match outcome {
             Ok(o) => GroupOutcome {
-                records_dropped: dropped,
+                records_lost: lost,
                 ..o
             },
             // Reported at start-up (or called off by the supervisor).

@@ -244,6 +244,11 @@ pub struct RunArgs {
         conflicts_with = "inject_overrun"
     )]
     pub inject_stall: Option<String>,
+    /// Test hook (threads): stop the record writer's thread for µs at the
+    /// first record of a tick, so the tasks' record queue fills and drops:
+    /// `<tick>:<µs>`.
+    #[arg(long, value_name = "SPEC", hide = true, conflicts_with_all = ["processes", "deployment"])]
+    pub inject_writer_stall: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -23,14 +23,25 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         r.held_commands,
         r.safe_stop_ticks
     );
+    if let Some((n, k)) = o.cut_at_drop {
+        println!(
+            "the run dropped {n} records, the earliest of tick {k}: the replay stops before it"
+        );
+    }
     if let Some(e) = &o.ended_with {
         println!("the replay ends as the run did: {e}");
     }
-    match &o.difference {
-        None => {
+    match (&o.difference, o.cut_at_drop) {
+        (None, None) => {
             println!("identical: trajectory.csv matches the run's bit for bit");
             Ok(())
         }
-        Some(d) => bail!("not identical: {d}"),
+        (None, Some((_, k))) => {
+            println!(
+                "identical up to the drop: trajectory.csv's first {k} rows match the run's bit for bit"
+            );
+            Ok(())
+        }
+        (Some(d), _) => bail!("not identical: {d}"),
     }
 }
