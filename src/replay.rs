@@ -351,6 +351,8 @@ pub enum ReplayError {
     Io(#[from] std::io::Error),
     #[error("faults.toml: {0}")]
     Plan(String),
+    #[error("{0}: not a summary: {1}")]
+    Summary(std::path::PathBuf, String),
     #[error("{0}: not an estimator snapshot")]
     Snapshot(std::path::PathBuf),
     #[error(
@@ -526,12 +528,13 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
 /// `None` if nothing. A run that dropped records without saying from which
 /// tick cannot be replayed.
 fn records_dropped(run: &Path) -> Result<Option<(u64, u64)>, ReplayError> {
-    let Ok(summary) = std::fs::read(run.join("summary.json")) else {
+    let path = run.join("summary.json");
+    // A copy of a run without its summary replays as a whole.
+    let Ok(summary) = std::fs::read(&path) else {
         return Ok(None);
     };
-    let Ok(v) = serde_json::from_slice::<serde_json::Value>(&summary) else {
-        return Ok(None);
-    };
+    let v = serde_json::from_slice::<serde_json::Value>(&summary)
+        .map_err(|e| ReplayError::Summary(path, e.to_string()))?;
     match v["records_dropped"].as_u64().filter(|&n| n > 0) {
         None => Ok(None),
         Some(n) => match v["first_dropped_tick"].as_u64() {
@@ -590,6 +593,9 @@ mod tests {
         assert_eq!(records_dropped(&dir).expect("read"), Some((17, 40)));
         std::fs::write(dir.join("summary.json"), r#"{"records_dropped": 0}"#).expect("summary");
         assert_eq!(records_dropped(&dir).expect("read"), None);
+        std::fs::write(dir.join("summary.json"), "{\"records_dr").expect("summary");
+        let e = records_dropped(&dir).expect_err("a cut summary");
+        assert!(e.to_string().contains("summary.json: not a summary"), "{e}");
         std::fs::remove_dir_all(&dir).expect("clean up");
     }
 

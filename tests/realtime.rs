@@ -980,35 +980,19 @@ fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
         ],
     );
     let out = dir.join("run");
-    common::armada_ok(
-        &[
-            "run",
-            &file,
-            "--duration",
-            "6",
-            "--inject-stall",
-            "agent/1@2000:300000",
-        ],
+    let label = "tree256 threads, 300 ms stall";
+    let s = run_6s(
+        label,
+        &file,
+        ["--inject-stall", "agent/1@2000:300000"],
         &out,
     );
-    let s = common::summary_json(&out);
-    report("tree256 threads, 300 ms stall", &s);
-    assert_eq!(s["deadline"]["ticks"], 6000, "ran every tick");
     assert!(
         s["deadline"]["missed"].as_u64() >= Some(300),
         "the stall made the ticks it covered late: {}",
         s["deadline"]["missed"]
     );
-    let rows = lines(&out.join("trajectory.csv"));
-    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
-    let incomplete = s["incomplete_rows"].as_u64().unwrap_or(0);
-    println!(
-        "[tree256 threads, 300 ms stall] {} of 6000 rows, {incomplete} with empty cells, {dropped} records dropped",
-        rows.len() - 1
-    );
-    // Every tick has its row, whatever was dropped; a row lacks cells only
-    // for records reported dropped.
-    assert_eq!(rows.len(), 6001, "every tick's row");
+    let (rows, dropped, incomplete) = rows_and_drops(label, &out, &s);
     assert!(incomplete <= dropped, "{incomplete} rows > {dropped} drops");
     let empty_plant_cells = rows[1..]
         .iter()
@@ -1025,6 +1009,30 @@ fn a_tree_of_256_catches_up_after_a_300ms_stall_of_its_control_thread() {
     } else {
         assert_replays_up_to_the_drop("tree256", &out, &s);
     }
+}
+
+/// `armada run scenario --duration 6 hook… --out out`, which must succeed
+/// and run every tick; its summary.
+fn run_6s(label: &str, scenario: &str, hook: [&str; 2], out: &Path) -> Value {
+    common::armada_ok(&["run", scenario, "--duration", "6", hook[0], hook[1]], out);
+    let s = common::summary_json(out);
+    report(label, &s);
+    assert_eq!(s["deadline"]["ticks"], 6000, "ran every tick");
+    s
+}
+
+/// The rows of a 6 s run, the records it dropped and its rows with empty
+/// cells. Every tick has its row, whatever was dropped.
+fn rows_and_drops(label: &str, out: &Path, s: &Value) -> (Vec<String>, u64, u64) {
+    let rows = lines(&out.join("trajectory.csv"));
+    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
+    let incomplete = s["incomplete_rows"].as_u64().unwrap_or(0);
+    println!(
+        "[{label}] {} of 6000 rows, {incomplete} with empty cells, {dropped} records dropped",
+        rows.len() - 1
+    );
+    assert_eq!(rows.len(), 6001, "every tick's row");
+    (rows, dropped, incomplete)
 }
 
 /// The replay of run `out`, which dropped records, reproduces every tick
@@ -1063,34 +1071,20 @@ fn a_stalled_writer_drops_records_and_the_run_replays_up_to_the_first() {
     let _m = machine();
     let dir = common::temp_dir("rt-writer-stall");
     let out = dir.join("run");
-    common::armada_ok(
-        &[
-            "run",
-            &chain8(),
-            "--duration",
-            "6",
-            "--inject-writer-stall",
-            "1000:3000000",
-        ],
+    let label = "chain8 threads, 3 s writer stall";
+    let s = run_6s(
+        label,
+        &chain8(),
+        ["--inject-writer-stall", "1000:3000000"],
         &out,
     );
-    let s = common::summary_json(&out);
-    report("chain8 threads, 3 s writer stall", &s);
-    assert_eq!(s["deadline"]["ticks"], 6000, "ran every tick");
-    let dropped = s["records_dropped"].as_u64().expect("records_dropped");
-    let incomplete = s["incomplete_rows"].as_u64().unwrap_or(0);
-    let rows = lines(&out.join("trajectory.csv"));
-    println!(
-        "[chain8 writer stall] {} of 6000 rows, {incomplete} with empty cells, {dropped} records dropped",
-        rows.len() - 1
-    );
+    let (_, dropped, incomplete) = rows_and_drops(label, &out, &s);
     assert!(dropped > 0, "a 3 s writer stall overflows the queue");
-    assert_eq!(rows.len(), 6001, "every tick's row");
     assert!(
         incomplete > 0 && incomplete <= dropped,
         "{incomplete} rows with empty cells for {dropped} drops"
     );
-    let first = assert_replays_up_to_the_drop("chain8 writer stall", &out, &s);
+    let first = assert_replays_up_to_the_drop(label, &out, &s);
     assert!(
         first >= 1000,
         "records of tick {first} dropped before the writer stopped at tick 1000"
