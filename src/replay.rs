@@ -485,7 +485,7 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
     let scenario = crate::scenario::Scenario::from_toml(&String::from_utf8_lossy(&text))?;
     let cut_at_drop = records_dropped(run)?;
     let hdir = crate::hil::child::hil_dir(run);
-    let (flow, hil, bytes) = if hdir.join("plant-host.0.flow").exists() {
+    let (mut flow, hil, bytes) = if hdir.join("plant-host.0.flow").exists() {
         let (flow, resumes, bytes) = read_hil_flow(&hdir)?;
         let plan = crate::hil::fault::FaultPlan::load(run, &scenario)
             .map_err(|e| ReplayError::Plan(e.to_string()))?;
@@ -494,7 +494,6 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
         let bytes = read(run.join("dataflow.bin"))?;
         (DataFlow::parse(&bytes)?, None, bytes.len() as u64)
     };
-    let mut flow = flow;
     if let Some((_, k)) = cut_at_drop {
         flow.keep_before(k);
     }

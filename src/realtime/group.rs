@@ -75,13 +75,9 @@ impl RecordsLost {
 
     /// Both processes' losses, as one run's.
     pub fn and(self, other: Self) -> Self {
-        let first_tick = match (self.first_tick, other.first_tick) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        };
         Self {
             count: self.count + other.count,
-            first_tick,
+            first_tick: self.first_tick.into_iter().chain(other.first_tick).min(),
         }
     }
 }
@@ -320,4 +316,52 @@ pub fn run_group<const N: usize, S: Sink>(
         held_inputs,
         records_lost: RecordsLost::default(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_lost_cross_the_process_boundary_and_add_up() {
+        let outcome = |lost| GroupOutcome {
+            name: "agent-1".into(),
+            monitors: Vec::new(),
+            frame: new_histogram(),
+            summary: RunSummary::default(),
+            violations: Vec::new(),
+            held_inputs: 0,
+            hardware: None,
+            records_lost: lost,
+        };
+        for lost in [
+            RecordsLost::default(),
+            RecordsLost {
+                count: 5,
+                first_tick: Some(7),
+            },
+        ] {
+            let bytes = outcome(lost).encode().expect("encode");
+            let back = GroupOutcome::decode(&bytes).expect("decode");
+            assert_eq!(back.records_lost, lost);
+        }
+        let a = RecordsLost {
+            count: 5,
+            first_tick: Some(7),
+        };
+        let b = RecordsLost {
+            count: 2,
+            first_tick: Some(3),
+        };
+        let none = RecordsLost::default();
+        assert_eq!(
+            a.and(b),
+            RecordsLost {
+                count: 7,
+                first_tick: Some(3)
+            }
+        );
+        assert_eq!(none.and(a), a);
+        assert_eq!(a.and(none), a);
+    }
 }
