@@ -48,6 +48,15 @@ impl FlowWriter {
         })
     }
 
+    /// Goes on with a file that already holds `bytes` bytes (its header
+    /// included), `w` at its end.
+    pub fn appending(w: Box<dyn Write + Send>, bytes: u64) -> Self {
+        Self {
+            out: BufWriter::with_capacity(1 << 16, w),
+            bytes,
+        }
+    }
+
     /// Writes the data-flow part of `r`, if it has one.
     pub fn push(&mut self, r: &Record) -> io::Result<()> {
         match r {

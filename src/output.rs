@@ -24,6 +24,28 @@ impl OutputError {
     }
 }
 
+/// A test hook of a record writer thread: stop once, for a while, at the
+/// first record of a given tick or later (so the queue in front of it
+/// fills, or a process is killed with records not yet written).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WriterStall(Option<(u64, std::time::Duration)>);
+
+impl WriterStall {
+    pub fn new(at: Option<(u64, std::time::Duration)>) -> Self {
+        Self(at)
+    }
+
+    /// Before the writer handles a record of `tick`.
+    pub fn before(&mut self, tick: u64) {
+        if let Some((at, pause)) = self.0
+            && tick >= at
+        {
+            std::thread::sleep(pause);
+            self.0 = None;
+        }
+    }
+}
+
 /// Creates `dir` (and parents).
 pub fn create_dir(dir: &Path) -> Result<(), OutputError> {
     fs::create_dir_all(dir).map_err(OutputError::at(dir))

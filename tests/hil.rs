@@ -303,7 +303,14 @@ fn nominal_hil_meets_the_paper_bounds_and_shares_no_world_writable_memory() {
 #[test]
 fn killed_agent_restarts_from_its_estimator_snapshot() {
     let _m = machine();
-    let (dir, s) = hil("hil-kill", &["kill:agent=1,at=2.0"]);
+    // Agent 1's record writer stops at tick 1900, until after the kill:
+    // what it computed from there on is only in its crash journal, and the
+    // replay (in `hil_with`) needs every tick of it.
+    let (dir, s) = hil_with(
+        "hil-kill",
+        &["kill:agent=1,at=2.0"],
+        &["--inject-writer-stall", "agent/1@1900:500000"],
+    );
     let h = &s["hil"];
     let r = &h["restarts"][0];
     println!("[hil-kill] restart {r}");
@@ -327,6 +334,18 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
         tl.contains("\"killed\"") && tl.contains("\"restarted\""),
         "{tl}"
     );
+    let killed: Value = tl
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .find(|e| e["event"] == "killed")
+        .expect("a killed event");
+    let recovered = killed["detail"]["records_recovered"]
+        .as_u64()
+        .expect("records_recovered");
+    println!("[hil-kill] records written from the journal after the kill: {recovered}");
+    // At least the flow record of each tick from 1900 to the kill (2000).
+    assert!(recovered >= 100, "{killed}");
+    assert_eq!(killed["detail"]["records_overwritten"], false, "{killed}");
     // Control, on the lockstep rehearsal: agent 1 dead over ticks
     // 2000..2050, back from its snapshot of tick 1999.
     let (dir, s) = lockstep("hil-kill", &["kill:agent=1,at=2.0"]);

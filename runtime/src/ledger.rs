@@ -36,6 +36,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::clock::Nanos;
+use crate::mapping::SharedMapping;
 
 /// Entries an executor keeps, one per tick (tick mod `TICKS_KEPT`): an
 /// executor that wakes up to this many ticks late still finds everything
@@ -52,15 +53,9 @@ const SLOT_BYTES: usize = HEADER_BYTES + TICKS_KEPT * ENTRY_BYTES;
 /// A run's core ledger (see the module docs).
 #[derive(Debug)]
 pub struct CoreLedger {
-    base: *mut u8,
+    map: SharedMapping,
     slots: usize,
 }
-
-// SAFETY: the mapping is only accessed through `AtomicU64`s, which are Sync;
-// the pointer stays valid until `Drop` unmaps it.
-unsafe impl Send for CoreLedger {}
-// SAFETY: as above.
-unsafe impl Sync for CoreLedger {}
 
 impl CoreLedger {
     /// Creates (or truncates) the ledger file at `path` with `slots` zeroed
@@ -94,25 +89,8 @@ impl CoreLedger {
     }
 
     fn map(file: &std::fs::File, slots: usize) -> io::Result<Self> {
-        use std::os::fd::AsRawFd;
-        let len = slots.max(1) * SLOT_BYTES;
-        // SAFETY: a fresh shared mapping of `len` bytes of an open file that
-        // is at least that long; the result is checked below.
-        let base = unsafe {
-            libc::mmap(
-                std::ptr::null_mut(),
-                len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                file.as_raw_fd(),
-                0,
-            )
-        };
-        if base == libc::MAP_FAILED {
-            return Err(io::Error::last_os_error());
-        }
         Ok(Self {
-            base: base.cast(),
+            map: SharedMapping::new(file, slots.max(1) * SLOT_BYTES, false)?,
             slots: slots.max(1),
         })
     }
@@ -128,7 +106,7 @@ impl CoreLedger {
         // SAFETY: `i < slots`, so the 32 bytes lie inside the mapping; they
         // are 32-byte aligned (page-aligned base, header and slots
         // multiples of 32 bytes) and only used atomically.
-        Some(unsafe { &*self.base.add(at).cast::<[AtomicU64; 4]>() })
+        Some(unsafe { &*self.map.base().add(at).cast::<[AtomicU64; 4]>() })
     }
 
     /// Executor `i`'s latest tick + 1 (0: none yet).
@@ -138,7 +116,7 @@ impl CoreLedger {
         }
         // SAFETY: `i < slots`: the header's first word lies inside the
         // mapping, 64-byte aligned, and is only used atomically.
-        Some(unsafe { &*self.base.add(i * SLOT_BYTES).cast::<AtomicU64>() })
+        Some(unsafe { &*self.map.base().add(i * SLOT_BYTES).cast::<AtomicU64>() })
     }
 
     /// Executor `i` ran `tick`, used `cpu_ns` of CPU time in it, observed
@@ -186,15 +164,6 @@ impl CoreLedger {
             }
         }
         held.min(until.saturating_sub(from))
-    }
-}
-
-impl Drop for CoreLedger {
-    fn drop(&mut self) {
-        // SAFETY: `base` and the length are those of the mapping made in `map`.
-        unsafe {
-            libc::munmap(self.base.cast(), self.slots * SLOT_BYTES);
-        }
     }
 }
 

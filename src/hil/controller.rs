@@ -245,7 +245,7 @@ pub fn run<const N: usize>(
         }
         from.extend_from_slice(a.neighbours());
     }
-    let sink = ChildSink::new(&writer.tx, me, from);
+    let sink = ChildSink::new(writer, me, from);
     let mut st = Follow {
         f,
         link,

@@ -95,7 +95,7 @@ pub fn run<const N: usize>(
         spin_margin,
         inject: None,
     };
-    let sink = ChildSink::new(&writer.tx, 0, Vec::new());
+    let sink = ChildSink::new(writer, 0, Vec::new());
     let mut ready = |r: Result<(), String>| link.report(r).map(|t0| t0 + offset);
     let ran = run_group(
         &system,

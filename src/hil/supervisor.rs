@@ -56,6 +56,9 @@ pub struct HilConfig {
     pub status: bool,
     /// The `armada` binary for the child processes (default: this executable).
     pub exe: Option<PathBuf>,
+    /// Test hook: the first process of this role stops its record writer
+    /// once, at this tick, for this long (`--inject-writer-stall`).
+    pub writer_stall: Option<(String, u64, Duration)>,
 }
 
 /// The arguments of one child (`armada hil-child`).
@@ -71,6 +74,8 @@ pub struct ChildArgs {
     pub rt: RtMode,
     /// An estimator snapshot to resume from (agents).
     pub restore: Option<PathBuf>,
+    /// Test hook: stop the record writer once, at this tick, for this long.
+    pub writer_stall: Option<(u64, Duration)>,
 }
 
 fn stem(role: &str, generation: u32) -> String {
@@ -125,7 +130,7 @@ impl DofVisitor for Child_<'_> {
         crate::realtime::link::setup_rt(a.rt, a.cpu, priority)?;
         let bus = IpcBus::new(&a.run_id).map_err(|e| RunError::Process(e.to_string()))?;
         let name = stem(&a.role, a.generation);
-        let writer = Writer::spawn(&a.dir, &name)?;
+        let writer = Writer::spawn(&a.dir, &a.run_id, &name, a.writer_stall)?;
         let result = if a.role == "plant-host" {
             super::plant_host::run::<N>(
                 s,
@@ -236,6 +241,14 @@ impl Children<'_> {
         if let Some(r) = restore {
             cmd.arg("--restore").arg(r);
         }
+        if let Some((_, tick, pause)) = cfg
+            .writer_stall
+            .as_ref()
+            .filter(|(r, ..)| r == role && generation == 0)
+        {
+            cmd.arg("--writer-stall")
+                .arg(format!("{tick}:{}", pause.as_micros()));
+        }
         let (child, stdin) = crate::realtime::link::spawn_child(
             &mut cmd,
             role,
@@ -344,6 +357,7 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     let plan =
         FaultPlan::parse(&cfg.faults, cfg.seed, s).map_err(|e| RunError::Process(e.to_string()))?;
     let _ = cleanup_dead_nodes_until(stop);
+    super::child::remove_stale_journals();
     output::create_dir(&cfg.out)?;
     let hdir = hil_dir(&cfg.out);
     if hdir.exists() {
@@ -380,6 +394,21 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     // released.
     kids.reap(Instant::now() + STOP_GRACE);
     kids.stop_keeper();
+    // Every child is gone: what one had not written is in its journal.
+    for name in super::child::journaled(&kids.run_id)? {
+        let r = super::child::recover(&cfg.out, &kids.run_id, &name)?;
+        if let Some(r) = r.filter(|r| r.records > 0 || r.overwritten) {
+            rt_notes.push(format!(
+                "{name}: {} records written from its journal after it ended{}",
+                r.records,
+                if r.overwritten {
+                    ", older unwritten ones overwritten"
+                } else {
+                    ""
+                }
+            ));
+        }
+    }
     // What a child that died held in shared memory is released now, not
     // only at the next start.
     let lost = match &played {
@@ -569,6 +598,10 @@ fn restart(
     let mut old = kids.procs.remove(idx);
     let _ = old.child.kill();
     let _ = old.child.wait();
+    // What it had handed its writer but not written is in its journal.
+    let recovered =
+        super::child::recover(&kids.cfg.out, &kids.run_id, &stem(&role, old.generation))?
+            .unwrap_or_default();
     // The killed process's ports hold places in its frame services (one
     // publisher each) until its node is cleaned up.
     let _ = cleanup_dead_nodes();
@@ -577,7 +610,12 @@ fn restart(
         killed_at,
         s.period,
         "killed",
-        json!({ "agent": agent, "signal": "SIGKILL" }),
+        json!({
+            "agent": agent,
+            "signal": "SIGKILL",
+            "records_recovered": recovered.records,
+            "records_overwritten": recovered.overwritten,
+        }),
     ));
     let snap = snapshots.lock().ok().and_then(|v| v[agent as usize]);
     let restore = match snap {

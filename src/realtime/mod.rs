@@ -23,7 +23,7 @@ use armada_runtime::telemetry::telemetry;
 pub use group::{GroupOutcome, Injection, InjectionKind, RecordsLost, Timing, run_group};
 pub use placement::{ExecutorSpec, Placement, PlacementError, TaskRef};
 
-use crate::output::{self, OutputError};
+use crate::output::{self, OutputError, WriterStall};
 use crate::record::{Record, Recorder};
 use crate::scenario::{Scenario, ScenarioError};
 use crate::summary::Summary;
@@ -616,18 +616,14 @@ pub(crate) fn supervise(
 fn spawn_recorder(
     rx: armada_runtime::telemetry::TelemetryReceiver<Record>,
     mut recorder: Recorder,
-    mut stall: Option<(u64, Duration)>,
+    stall: Option<(u64, Duration)>,
 ) -> std::io::Result<std::thread::JoinHandle<std::io::Result<Recorder>>> {
+    let mut stall = WriterStall::new(stall);
     std::thread::Builder::new()
         .name("armada-writer".into())
         .spawn(move || {
             while let Some(r) = rx.recv() {
-                if let Some((at, pause)) = stall
-                    && r.tick() >= at
-                {
-                    std::thread::sleep(pause);
-                    stall = None;
-                }
+                stall.before(r.tick());
                 recorder.push(r)?;
             }
             Ok(recorder)

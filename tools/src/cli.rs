@@ -309,6 +309,11 @@ pub struct HilArgs {
     /// on a host that never stalls, deterministic and as fast as `sim`.
     #[arg(long)]
     pub lockstep: bool,
+    /// Test hook: the first process of a role stops its record writer's
+    /// thread for µs at the first record of a tick, so records wait in its
+    /// crash journal: `<leader|agent/<i>|plant-host>@<tick>:<µs>`.
+    #[arg(long, value_name = "SPEC", hide = true, conflicts_with = "lockstep")]
+    pub inject_writer_stall: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -330,4 +335,7 @@ pub struct HilChildArgs {
     pub rt: String,
     #[arg(long)]
     pub restore: Option<PathBuf>,
+    /// Test hook: `<tick>:<µs>`, see `hil --inject-writer-stall`.
+    #[arg(long, value_name = "SPEC", hide = true)]
+    pub writer_stall: Option<String>,
 }

@@ -55,6 +55,16 @@ pub fn run(args: &HilArgs) -> Result<()> {
         rt,
         status: !args.run.output.json,
         exe: None,
+        writer_stall: match &args.inject_writer_stall {
+            Some(spec) => {
+                let (role, at) = spec.split_once('@').with_context(|| {
+                    format!("--inject-writer-stall {spec:?}: expected <role>@<tick>:<µs>")
+                })?;
+                let (tick, pause) = super::parse_writer_stall("--inject-writer-stall", at)?;
+                Some((role.to_owned(), tick, pause))
+            }
+            None => None,
+        },
     };
     let summary = run_hil(&cfg, stop)?;
     if args.run.output.report {
@@ -94,6 +104,11 @@ pub fn child(a: &HilChildArgs) -> Result<()> {
         cpu: a.cpu,
         rt: a.rt.parse().map_err(|e| anyhow::anyhow!("--rt: {e}"))?,
         restore: a.restore.clone(),
+        writer_stall: a
+            .writer_stall
+            .as_deref()
+            .map(|s| super::parse_writer_stall("--writer-stall", s))
+            .transpose()?,
     };
     child_main(&args)?;
     Ok(())

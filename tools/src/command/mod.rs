@@ -55,6 +55,15 @@ pub fn load_placement(arg: Option<&Path>, s: &Scenario) -> Result<Placement> {
 }
 
 /// Applies a `--duration` override.
+/// A record-writer stall of a test hook, `<tick>:<µs>`, for `flag`.
+pub fn parse_writer_stall(flag: &str, spec: &str) -> Result<(u64, std::time::Duration)> {
+    let parsed = spec
+        .split_once(':')
+        .and_then(|(k, us)| Some((k.parse().ok()?, us.parse().ok()?)));
+    let (tick, us) = parsed.with_context(|| format!("{flag} {spec:?}: expected <tick>:<µs>"))?;
+    Ok((tick, std::time::Duration::from_micros(us)))
+}
+
 pub fn with_duration(mut s: Scenario, duration: Option<f64>) -> Result<Scenario> {
     if let Some(d) = duration {
         if !(d.is_finite() && d >= s.period) {

@@ -54,12 +54,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         );
     }
     if let Some(spec) = &args.inject_writer_stall {
-        let parsed = spec
-            .split_once(':')
-            .and_then(|(k, us)| Some((k.parse().ok()?, us.parse().ok()?)));
-        let (tick, us) = parsed
-            .with_context(|| format!("--inject-writer-stall {spec:?}: expected <tick>:<µs>"))?;
-        cfg.writer_stall = Some((tick, std::time::Duration::from_micros(us)));
+        cfg.writer_stall = Some(super::parse_writer_stall("--inject-writer-stall", spec)?);
     }
     cfg.placement = super::load_placement(args.placement.as_deref(), &cfg.scenario)?;
     let admission = armada::admission::Admission::estimate(
