@@ -25,7 +25,6 @@
 //! then stamped with its sequence number; a commit fills the inactive one
 //! of two copies, then flips the version that names it.
 
-use std::fs::OpenOptions;
 use std::io;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering, compiler_fence};
@@ -63,14 +62,7 @@ impl Journal {
         let entries = entries.max(1);
         let slot_bytes = (SLOT_HEADER + payload_bytes).next_multiple_of(8);
         let len = HEADER_BYTES + entries * slot_bytes;
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(path)?;
-        file.set_len(len as u64)?;
-        let map = SharedMapping::new(&file, len, true)?;
+        let map = SharedMapping::create(path, len, true)?;
         let j = Self {
             map,
             entries: entries as u64,

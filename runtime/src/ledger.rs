@@ -61,14 +61,10 @@ impl CoreLedger {
     /// Creates (or truncates) the ledger file at `path` with `slots` zeroed
     /// slots and maps it.
     pub fn create(path: &Path, slots: usize) -> io::Result<Self> {
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(path)?;
-        file.set_len((slots.max(1) * SLOT_BYTES) as u64)?;
-        Self::map(&file, slots)
+        Ok(Self {
+            map: SharedMapping::create(path, slots.max(1) * SLOT_BYTES, false)?,
+            slots: slots.max(1),
+        })
     }
 
     /// Maps an existing ledger file that has at least `slots` slots.

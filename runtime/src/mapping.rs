@@ -3,8 +3,9 @@
 //! cache, shared by every process that maps the file, and outlive the
 //! process that wrote them.
 
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io;
+use std::path::Path;
 
 /// A `MAP_SHARED`, read-write mapping of a file's first `len` bytes.
 #[derive(Debug)]
@@ -20,6 +21,19 @@ unsafe impl Send for SharedMapping {}
 unsafe impl Sync for SharedMapping {}
 
 impl SharedMapping {
+    /// Creates (or truncates) the file at `path`, `len` zero bytes long,
+    /// and maps it.
+    pub(crate) fn create(path: &Path, len: usize, populate: bool) -> io::Result<Self> {
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(path)?;
+        file.set_len(len.max(1) as u64)?;
+        Self::new(&file, len, populate)
+    }
+
     /// Maps the first `len` bytes of `file`, which is at least that long
     /// (`populate`: fault every page in now, not at its first use).
     pub(crate) fn new(file: &File, len: usize, populate: bool) -> io::Result<Self> {

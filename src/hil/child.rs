@@ -81,7 +81,8 @@ pub enum ChildRecord {
 const CHILD_RECORD_BYTES: usize = 1 + RECORD_BYTES;
 
 impl ChildRecord {
-    fn tick(&self) -> u64 {
+    /// The tick the record belongs to.
+    pub fn tick(&self) -> u64 {
         match self {
             Self::Row(r) | Self::Flow(r) => r.tick(),
             Self::Edge(e) => e.tick,

@@ -597,6 +597,8 @@ fn restart(
     };
     let mut old = kids.procs.remove(idx);
     let _ = old.child.kill();
+    // The kill's tick, not that of the clean-up after it (tens of ms).
+    let killed_at = current_tick(t0, period);
     let _ = old.child.wait();
     // What it had handed its writer but not written is in its journal.
     let recovered =
@@ -605,7 +607,6 @@ fn restart(
     // The killed process's ports hold places in its frame services (one
     // publisher each) until its node is cleaned up.
     let _ = cleanup_dead_nodes();
-    let killed_at = current_tick(t0, period);
     played.timeline.push(event(
         killed_at,
         s.period,

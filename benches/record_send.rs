@@ -1,0 +1,129 @@
+//! What handing a tick's records to the writer costs the sending thread, at
+//! the real 1 kHz cadence: a HIL child's `Writer::send` (a copy into its
+//! crash journal, then the queue to a writer thread that naps when idle),
+//! against the queue alone to a writer thread that blocks on it and so must
+//! be woken (a futex wake when it is parked) — how HIL children sent their
+//! records before they had a journal.
+//!
+//! Each tick sends an agent's records: its data flow, its row and three
+//! edge ages. The sender is pinned to CPU 1 (SCHED_FIFO 70 when granted);
+//! the writer thread is a normal thread. Figures are the sender's time for
+//! the tick's five sends.
+//!
+//! `cargo bench --bench record_send [-- TICKS]` prints a markdown table
+//! (default 5 000 ticks per variant).
+
+use armada::hil::child::{ChildRecord, EdgeAge, Writer, hil_dir};
+use armada::record::{FLOW_AGES, Record, Role, TaskName};
+use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
+use armada_runtime::histogram::new_histogram;
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
+use armada_runtime::telemetry::telemetry;
+use hdrhistogram::Histogram;
+
+const PERIOD_NS: u64 = 1_000_000;
+
+/// What an agent's controller hands its writer at tick `k`.
+fn records(k: u64) -> [ChildRecord; 5] {
+    let mut ages = [0u16; FLOW_AGES];
+    ages[..3].copy_from_slice(&[0, 1, (k % 3) as u16]);
+    let edge = |from, age| {
+        ChildRecord::Edge(EdgeAge {
+            tick: k,
+            from,
+            to: 1,
+            age,
+        })
+    };
+    [
+        ChildRecord::Flow(Record::Flow {
+            tick: k,
+            task: TaskName {
+                role: Role::Agent,
+                id: 1,
+            },
+            computed: true,
+            offset: 0,
+            n: 3,
+            ages,
+        }),
+        edge(0, 0),
+        edge(2, 1),
+        edge(3, (k % 3) as u32),
+        ChildRecord::Row(Record::agent_not_computed(1).at_tick(k)),
+    ]
+}
+
+/// Runs `ticks` ticks at 1 kHz, timing `send` of each tick's records.
+fn cadence(ticks: u64, mut send: impl FnMut(ChildRecord)) -> Histogram<u64> {
+    let mut h = new_histogram();
+    let t0 = monotonic_now_abs() + 10 * PERIOD_NS;
+    for k in 0..ticks {
+        sleep_until_abs(t0 + k * PERIOD_NS);
+        let rs = records(k);
+        let start = monotonic_now_abs();
+        for r in rs {
+            send(r);
+        }
+        let _ = h.record(monotonic_now_abs() - start);
+    }
+    h
+}
+
+fn row(name: &str, h: &Histogram<u64>) {
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    println!(
+        "| {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+        h.len(),
+        us(0.5),
+        us(0.99),
+        us(0.999),
+        h.max() as f64 / 1e3
+    );
+}
+
+fn main() {
+    let ticks: u64 = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(5_000);
+    let granted = apply_to_current_thread(
+        RtMode::Auto,
+        &RtRequest {
+            priority: 70,
+            cpu: Some(1),
+        },
+    );
+    println!("sender: {granted:?}");
+    println!();
+    println!("| records of a tick sent through | ticks | p50 µs | p99 µs | p99.9 µs | max µs |");
+    println!("|---|---|---|---|---|---|");
+
+    // The queue alone, to a writer that blocks on it.
+    let (tx, rx) = telemetry::<ChildRecord>(1 << 14);
+    let writer = std::thread::spawn(move || {
+        let mut n = 0u64;
+        while let Some(r) = rx.recv_blocking() {
+            n += std::hint::black_box(&r).tick() & 1;
+        }
+        n
+    });
+    let h = cadence(ticks, |r| {
+        tx.try_send(r);
+    });
+    drop(tx);
+    let _ = writer.join();
+    row("queue to a blocking writer (woken per record)", &h);
+
+    // A HIL child's writer: journal, then queue to a napping writer.
+    let dir = std::env::temp_dir().join(format!("armada-record-send-{}", std::process::id()));
+    std::fs::create_dir_all(hil_dir(&dir)).expect("bench dir");
+    let run_id = format!("bench-{}", std::process::id());
+    let w = Writer::spawn(&dir, &run_id, "agent-1.0", None).expect("writer");
+    let h = cadence(ticks, |r| w.send(r));
+    w.finish().expect("writer");
+    armada::hil::child::recover(&dir, &run_id, "agent-1.0").expect("journal removed");
+    let _ = std::fs::remove_dir_all(&dir);
+    row("crash journal + queue to a napping writer (HIL child)", &h);
+}
