@@ -341,7 +341,7 @@ fn killed_agent_restarts_from_its_estimator_snapshot() {
         .expect("a killed event");
     let recovered = killed["detail"]["records_recovered"]
         .as_u64()
-        .expect("records_recovered");
+        .unwrap_or_else(|| panic!("no records_recovered: {killed}"));
     println!("[hil-kill] records written from the journal after the kill: {recovered}");
     // At least the flow record of each tick from 1900 to the kill (2000).
     assert!(recovered >= 100, "{killed}");

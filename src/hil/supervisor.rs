@@ -394,21 +394,9 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     // released.
     kids.reap(Instant::now() + STOP_GRACE);
     kids.stop_keeper();
-    // Every child is gone: what one had not written is in its journal.
-    for name in super::child::journaled(&kids.run_id)? {
-        let r = super::child::recover(&cfg.out, &kids.run_id, &name)?;
-        if let Some(r) = r.filter(|r| r.records > 0 || r.overwritten) {
-            rt_notes.push(format!(
-                "{name}: {} records written from its journal after it ended{}",
-                r.records,
-                if r.overwritten {
-                    ", older unwritten ones overwritten"
-                } else {
-                    ""
-                }
-            ));
-        }
-    }
+    // Every child is gone: what one had not written is in its journal. A
+    // journal that cannot be read loses its records, not the run's merge.
+    rt_notes.extend(recover_journals(&cfg.out, &kids.run_id));
     // What a child that died held in shared memory is released now, not
     // only at the next start.
     let lost = match &played {
@@ -433,6 +421,37 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
         Some(e) => Err(e),
         None => merged,
     }
+}
+
+/// Writes what every ended child of run `run_id` left in its journal into
+/// its files; a note for each child that had something there, or whose
+/// journal could not be read.
+fn recover_journals(out: &Path, run_id: &str) -> Vec<String> {
+    let names = match super::child::journaled(run_id) {
+        Ok(n) => n,
+        Err(e) => {
+            return vec![format!(
+                "crash journals in /dev/shm could not be listed: {e}"
+            )];
+        }
+    };
+    let mut notes = Vec::new();
+    for name in names {
+        match super::child::recover(out, run_id, &name) {
+            Ok(Some(r)) if r.records > 0 || r.overwritten => notes.push(format!(
+                "{name}: {} records written from its journal after it ended{}",
+                r.records,
+                if r.overwritten {
+                    ", older unwritten ones overwritten"
+                } else {
+                    ""
+                }
+            )),
+            Ok(_) => {}
+            Err(e) => notes.push(format!("{name}: its journal could not be recovered: {e}")),
+        }
+    }
+    notes
 }
 
 /// The latest estimator snapshot of every agent (index = agent id).
@@ -602,8 +621,7 @@ fn restart(
     let _ = old.child.wait();
     // What it had handed its writer but not written is in its journal.
     let recovered =
-        super::child::recover(&kids.cfg.out, &kids.run_id, &stem(&role, old.generation))?
-            .unwrap_or_default();
+        super::child::recover(&kids.cfg.out, &kids.run_id, &stem(&role, old.generation));
     // The killed process's ports hold places in its frame services (one
     // publisher each) until its node is cleaned up.
     let _ = cleanup_dead_nodes();
@@ -611,12 +629,23 @@ fn restart(
         killed_at,
         s.period,
         "killed",
-        json!({
-            "agent": agent,
-            "signal": "SIGKILL",
-            "records_recovered": recovered.records,
-            "records_overwritten": recovered.overwritten,
-        }),
+        match recovered {
+            Ok(r) => {
+                let r = r.unwrap_or_default();
+                json!({
+                    "agent": agent,
+                    "signal": "SIGKILL",
+                    "records_recovered": r.records,
+                    "records_overwritten": r.overwritten,
+                })
+            }
+            // A recording problem, not a control one: the restart goes on.
+            Err(e) => json!({
+                "agent": agent,
+                "signal": "SIGKILL",
+                "records_recovery_error": e.to_string(),
+            }),
+        },
     ));
     let snap = snapshots.lock().ok().and_then(|v| v[agent as usize]);
     let restore = match snap {
