@@ -13,8 +13,7 @@
 //! `cargo bench --bench record_send [-- TICKS]` prints a markdown table
 //! (default 5 000 ticks per variant).
 
-use armada::hil::child::{ChildRecord, EdgeAge, Writer, hil_dir};
-use armada::record::{FLOW_AGES, Record, Role, TaskName};
+use armada::hil::child::{ChildRecord, Writer, agent_tick_records, hil_dir};
 use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
 use armada_runtime::histogram::new_histogram;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
@@ -23,44 +22,13 @@ use hdrhistogram::Histogram;
 
 const PERIOD_NS: u64 = 1_000_000;
 
-/// What an agent's controller hands its writer at tick `k`.
-fn records(k: u64) -> [ChildRecord; 5] {
-    let mut ages = [0u16; FLOW_AGES];
-    ages[..3].copy_from_slice(&[0, 1, (k % 3) as u16]);
-    let edge = |from, age| {
-        ChildRecord::Edge(EdgeAge {
-            tick: k,
-            from,
-            to: 1,
-            age,
-        })
-    };
-    [
-        ChildRecord::Flow(Record::Flow {
-            tick: k,
-            task: TaskName {
-                role: Role::Agent,
-                id: 1,
-            },
-            computed: true,
-            offset: 0,
-            n: 3,
-            ages,
-        }),
-        edge(0, 0),
-        edge(2, 1),
-        edge(3, (k % 3) as u32),
-        ChildRecord::Row(Record::agent_not_computed(1).at_tick(k)),
-    ]
-}
-
 /// Runs `ticks` ticks at 1 kHz, timing `send` of each tick's records.
 fn cadence(ticks: u64, mut send: impl FnMut(ChildRecord)) -> Histogram<u64> {
     let mut h = new_histogram();
     let t0 = monotonic_now_abs() + 10 * PERIOD_NS;
     for k in 0..ticks {
         sleep_until_abs(t0 + k * PERIOD_NS);
-        let rs = records(k);
+        let rs = agent_tick_records(k);
         let start = monotonic_now_abs();
         for r in rs {
             send(r);

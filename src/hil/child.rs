@@ -173,6 +173,40 @@ impl Sink for ChildSink<'_> {
     }
 }
 
+/// What agent 1's controller hands its writer in a tick `k` of a chain
+/// (its data flow with three input ages, three edge ages, its row): the
+/// records of the journal's test and of `benches/record_send.rs`.
+#[doc(hidden)]
+pub fn agent_tick_records(k: u64) -> [ChildRecord; 5] {
+    let mut ages = [0u16; crate::record::FLOW_AGES];
+    ages[..3].copy_from_slice(&[0, 1, (k % 3) as u16]);
+    let edge = |from, age| {
+        ChildRecord::Edge(EdgeAge {
+            tick: k,
+            from,
+            to: 1,
+            age,
+        })
+    };
+    [
+        ChildRecord::Flow(Record::Flow {
+            tick: k,
+            task: crate::record::TaskName {
+                role: crate::record::Role::Agent,
+                id: 1,
+            },
+            computed: true,
+            offset: 0,
+            n: 3,
+            ages,
+        }),
+        edge(0, 0),
+        edge(2, 1),
+        edge(3, (k % 3) as u32),
+        ChildRecord::Row(Record::agent_not_computed(1).at_tick(k)),
+    ]
+}
+
 /// Records a child's queue holds.
 const QUEUE_RECORDS: usize = 1 << 14;
 /// The writer commits to the journal at least every this many records
@@ -444,7 +478,6 @@ mod tests {
     use std::process::{Command, Stdio};
 
     use super::*;
-    use crate::record::{Role, TaskName};
 
     /// Set in the process the test starts: the run directory to write to.
     const CHILD_DIR: &str = "ARMADA_JOURNAL_TEST_DIR";
@@ -457,36 +490,6 @@ mod tests {
     const TICKS: u64 = 300;
     /// The writer stops at this tick, for longer than the test lasts.
     const STALL_AT: u64 = 200;
-
-    /// What an agent's controller hands its writer at tick `k`.
-    fn records(k: u64) -> [ChildRecord; 4] {
-        let mut ages = [0u16; crate::record::FLOW_AGES];
-        ages[..2].copy_from_slice(&[(k % 3) as u16, 1]);
-        let edge = |from, age| {
-            ChildRecord::Edge(EdgeAge {
-                tick: k,
-                from,
-                to: 1,
-                age,
-            })
-        };
-        [
-            ChildRecord::Flow(Record::Flow {
-                tick: k,
-                task: TaskName {
-                    role: Role::Agent,
-                    id: 1,
-                },
-                computed: true,
-                offset: 0,
-                n: 2,
-                ages,
-            }),
-            edge(0, (k % 3) as u32),
-            edge(2, 1),
-            ChildRecord::Row(Record::agent_not_computed(1).at_tick(k)),
-        ]
-    }
 
     fn run_dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("armada-journal-{name}-{}", std::process::id()));
@@ -509,9 +512,13 @@ mod tests {
         let w = Writer::spawn(dir, run_id, STEM, stall).expect("writer");
         // The ticks before the stall reach the files (and a commit), as a
         // rule; those after it only the journal.
-        (0..STALL_AT).flat_map(records).for_each(|r| w.send(r));
+        (0..STALL_AT)
+            .flat_map(agent_tick_records)
+            .for_each(|r| w.send(r));
         std::thread::sleep(Duration::from_millis(50));
-        (STALL_AT..TICKS).flat_map(records).for_each(|r| w.send(r));
+        (STALL_AT..TICKS)
+            .flat_map(agent_tick_records)
+            .for_each(|r| w.send(r));
         println!("{SENT}");
         loop {
             std::thread::sleep(Duration::from_secs(1));
@@ -527,7 +534,9 @@ mod tests {
         // What a writer that ends cleanly writes.
         let clean = run_dir("clean");
         let w = Writer::spawn(&clean, &format!("{run_id}-clean"), STEM, None).expect("writer");
-        (0..TICKS).flat_map(records).for_each(|r| w.send(r));
+        (0..TICKS)
+            .flat_map(agent_tick_records)
+            .for_each(|r| w.send(r));
         w.finish().expect("clean writer");
         assert_eq!(
             recover(&clean, &format!("{run_id}-clean"), STEM).expect("recover"),
@@ -567,7 +576,7 @@ mod tests {
             .expect("a journal");
         println!("recovered {} records", r.records);
         assert!(!r.overwritten);
-        assert!(r.records >= 4 * (TICKS - STALL_AT), "{r:?}");
+        assert!(r.records >= 5 * (TICKS - STALL_AT), "{r:?}");
         assert!(
             files(&killed) == want,
             "the recovered files differ from a clean writer's"
