@@ -219,45 +219,52 @@ const JOURNAL_ENTRIES: usize = 1 << 15;
 
 const _: () = assert!(JOURNAL_ENTRIES > QUEUE_RECORDS + COMMIT_EVERY);
 
+/// Where crash journals are: memory (tmpfs).
+const JOURNAL_DIR: &str = "/dev/shm";
+
 /// The crash journal of child `stem` of run `run_id`: in memory (tmpfs),
 /// as it only has to outlive its process, not the machine.
 pub fn journal_path(run_id: &str, stem: &str) -> PathBuf {
-    PathBuf::from("/dev/shm").join(format!("armada-{run_id}-{stem}.journal"))
+    PathBuf::from(JOURNAL_DIR).join(format!("armada-{run_id}-{stem}.journal"))
+}
+
+/// The crash journals in `/dev/shm`: each one's name without `armada-`
+/// and `.journal` (`<run id>-<stem>`).
+fn journals() -> io::Result<impl Iterator<Item = String>> {
+    Ok(std::fs::read_dir(JOURNAL_DIR)?.flatten().filter_map(|e| {
+        let name = e.file_name().into_string().ok()?;
+        Some(
+            name.strip_prefix("armada-")?
+                .strip_suffix(".journal")?
+                .to_owned(),
+        )
+    }))
 }
 
 /// Removes the journals of runs whose supervisor is gone (killed before
 /// it could recover them; a run id starts with its supervisor's pid).
 /// Their records cannot be put back: where their run directory was is not
-/// in them. Returns how many were removed.
-pub fn remove_stale_journals() -> usize {
-    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
-        return 0;
-    };
-    dir.flatten()
-        .filter(|e| {
-            let name = e.file_name();
-            let name = name.to_string_lossy();
-            name.ends_with(".journal")
-                && name
-                    .strip_prefix("armada-")
-                    .and_then(|r| r.split('-').next())
-                    .and_then(|pid| pid.parse::<u32>().ok())
-                    .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
-        })
-        .filter(|e| std::fs::remove_file(e.path()).is_ok())
-        .count()
+/// in them.
+pub fn remove_stale_journals() {
+    let Ok(all) = journals() else { return };
+    for name in all {
+        let dead = name
+            .split('-')
+            .next()
+            .and_then(|pid| pid.parse::<u32>().ok())
+            .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists());
+        if dead {
+            let _ =
+                std::fs::remove_file(Path::new(JOURNAL_DIR).join(format!("armada-{name}.journal")));
+        }
+    }
 }
 
 /// The children of run `run_id` whose journals are still there.
 pub fn journaled(run_id: &str) -> io::Result<Vec<String>> {
-    let prefix = format!("armada-{run_id}-");
-    let mut stems: Vec<String> = std::fs::read_dir("/dev/shm")?
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let stem = name.strip_prefix(&prefix)?.strip_suffix(".journal")?;
-            Some(stem.to_owned())
-        })
+    let prefix = format!("{run_id}-");
+    let mut stems: Vec<String> = journals()?
+        .filter_map(|n| n.strip_prefix(&prefix).map(str::to_owned))
         .collect();
     stems.sort();
     Ok(stems)
