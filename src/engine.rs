@@ -207,7 +207,7 @@ fn wall(gc: &GapClock<'_, impl Clock>) -> u64 {
 }
 
 /// The iceoryx2 QoS of a frame service, from the topology.
-pub(crate) fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
+pub fn frame_qos(topo: &Topology, f: FrameId) -> IpcQos {
     let q = topo.qos(f);
     IpcQos {
         max_publishers: 1,
@@ -498,6 +498,9 @@ struct ControlJob<const N: usize> {
     leader_in: LeaderState,
     /// The last outputs, recorded again on a tick the agent could not compute.
     last: Record,
+    /// Its estimator snapshot's slots in [`Frames::snapshots`], when the
+    /// run asks for snapshots.
+    snapshot: Option<std::ops::Range<usize>>,
 }
 
 impl<const N: usize> ControlJob<N> {
@@ -535,6 +538,9 @@ pub struct Frames<const N: usize> {
     control: Vec<Slot>,
     /// The control frame of the previous tick (previous-tick exchange).
     control_prev: Vec<Slot>,
+    /// The control frame's estimator snapshots, after `control` (see
+    /// [`Topology::with_estimator_snapshots`]).
+    snapshots: Vec<Slot>,
     /// Controllers that computed in this frame, with the stall total when
     /// they had their inputs (their output takes effect when the control
     /// frame is sent).
@@ -860,24 +866,33 @@ pub fn build<const N: usize>(
             leader,
             neighbours,
             last: Record::agent_not_computed(arm),
+            snapshot: match t {
+                TaskRef::Agent(i) => topo
+                    .snapshot_at(i)
+                    .map(|r| r.start - topo.controls(me).len()..r.end - topo.controls(me).len()),
+                _ => None,
+            },
         });
     }
     let no_bus = || FrameError::Setup("a frame crosses executors but there is no bus".into());
-    let publisher =
-        |port: Port, slots: usize| -> Result<Option<FramePublisher<Slot>>, FrameError> {
-            let f = FrameId { executor: me, port };
-            if slots == 0 || topo.consumers(f).is_empty() {
-                return Ok(None);
-            }
-            let bus = bus.ok_or_else(no_bus)?;
-            Ok(Some(bus.frame_publisher(
-                &f.service(),
-                &frame_qos(topo, f),
-                slots,
-            )?))
-        };
-    let samples_out = publisher(Port::Samples, plants.len())?;
-    let control_out = publisher(Port::Control, controls.len())?;
+    let publisher = |port: Port| -> Result<Option<FramePublisher<Slot>>, FrameError> {
+        let f = FrameId { executor: me, port };
+        if !topo.published(f) {
+            return Ok(None);
+        }
+        let bus = bus.ok_or_else(no_bus)?;
+        Ok(Some(bus.frame_publisher(
+            &f.service(),
+            &frame_qos(topo, f),
+            topo.slots(f),
+        )?))
+    };
+    let samples_out = publisher(Port::Samples)?;
+    let control_out = publisher(Port::Control)?;
+    let snapshot_slots = topo.slots(FrameId {
+        executor: me,
+        port: Port::Control,
+    }) - controls.len();
     let mut upstream = Vec::new();
     for (f, wanted) in w.frames.iter().zip(w.wanted) {
         let sub = bus
@@ -900,6 +915,7 @@ pub fn build<const N: usize>(
         sample_trig: vec![None; plants.len()],
         control: vec![empty; controls.len()],
         control_prev: vec![empty; controls.len()],
+        snapshots: vec![empty; snapshot_slots],
         computed: Vec::with_capacity(controls.len()),
         exchange: topo.exchange(),
         plants,
@@ -1211,11 +1227,14 @@ impl<const N: usize> Frames<N> {
         }
         if let Some(out) = self.control_out.as_mut() {
             let now = wall(t.gc);
-            let control = &self.control;
+            let (control, snapshots) = (&self.control, &self.snapshots);
             out.send_from_fn(|i| Slot {
                 sent_ns: now,
                 frame: k,
-                ..control[i]
+                ..control
+                    .get(i)
+                    .copied()
+                    .unwrap_or_else(|| snapshots[i - control.len()])
             })?;
         }
         // A controller's output takes effect when its frame is sent: every
@@ -1398,6 +1417,10 @@ impl<const N: usize> Frames<N> {
                 held: 0,
             };
             t.records.record(job.last);
+        }
+        if let Some(r) = &job.snapshot {
+            let st = task.controller().estimator().state();
+            EstimatorSnapshot::write_slots(k, me, st, &mut self.snapshots[r.clone()]);
         }
         if let Some(f) = self.replay.as_mut() {
             f.offer_snapshot(me, k, || {

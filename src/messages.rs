@@ -94,10 +94,10 @@ pub struct LeaderState {
 
 /// Agent i → its supervisor: the estimator's full state after tick k
 /// ([`EstimatorState`]), so a restarted agent resumes from it instead of
-/// Θ̂(0). Matrices are row-major in the first `dof`×`dof` entries.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("armada::EstimatorSnapshot")]
+/// Θ̂(0). Matrices are row-major in the first `dof`×`dof` entries. It
+/// travels in the agent's control frame ([`EstimatorSnapshot::write_slots`])
+/// and to a restarted agent as a file ([`EstimatorSnapshot::to_bytes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorSnapshot {
     pub tick: u64,
     pub sender: u32,
@@ -179,12 +179,6 @@ impl EstimatorSnapshot {
         }
     }
 
-    /// A copy stamped with the publish time.
-    pub fn sent_now(mut self) -> Self {
-        self.sent_ns = armada_runtime::clock::monotonic_now_abs();
-        self
-    }
-
     /// The raw bytes (a restarted agent reads them from its supervisor).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(size_of::<Self>());
@@ -231,6 +225,143 @@ impl EstimatorSnapshot {
             *x = f64::from_bits(word(k + 4));
         }
         Some(s)
+    }
+}
+
+/// Reals a slot carries (`q`, `dq`, `x`, `tau`).
+const SLOT_REALS: usize = 4 * MAX_DOF;
+
+/// Reals of an `dof`-joint estimator snapshot in a frame: `started` (0 or
+/// 1), the four vectors, then the six matrices row-major.
+const fn snapshot_reals(dof: usize) -> usize {
+    1 + 4 * dof + 6 * dof * dof
+}
+
+/// The reals of `slots` in order: each slot's `q`, `dq`, `x`, `tau`.
+fn slot_reals_mut(slots: &mut [Slot]) -> impl Iterator<Item = &mut Real> {
+    slots.iter_mut().flat_map(|s| {
+        s.q.iter_mut()
+            .chain(s.dq.iter_mut())
+            .chain(s.x.iter_mut())
+            .chain(s.tau.iter_mut())
+    })
+}
+
+impl EstimatorSnapshot {
+    /// Frame slots that carry one `dof`-joint snapshot: an agent's
+    /// estimator travels in its executor's control frame, after the
+    /// controllers' slots, when the run asks for snapshots
+    /// ([`crate::topology::Topology::with_estimator_snapshots`]).
+    pub const fn frame_slots(dof: usize) -> usize {
+        snapshot_reals(dof).div_ceil(SLOT_REALS)
+    }
+
+    /// Writes agent `sender`'s estimator state after tick `tick` into its
+    /// [`EstimatorSnapshot::frame_slots`] slots, in place (no copy of the
+    /// state in between; nothing allocated). Every slot is stamped with
+    /// the tick, the agent's task code and the dof.
+    pub fn write_slots<const N: usize>(
+        tick: u64,
+        sender: u32,
+        s: &EstimatorState<N>,
+        slots: &mut [Slot],
+    ) {
+        let task = crate::realtime::placement::TaskRef::Agent(sender).code();
+        for slot in slots.iter_mut() {
+            *slot = Slot {
+                tick,
+                task,
+                dof: N as u32,
+                frame: tick,
+                ..Slot::default()
+            };
+        }
+        let vectors = [&s.theta, &s.tau_f, &s.n, &s.prev_wn];
+        let matrices = [
+            &s.phi_m1f,
+            &s.phi_hf,
+            &s.w,
+            &s.prev_phi_m1,
+            &s.prev_phi_h,
+            &s.prev_ww,
+        ];
+        let started = [if s.started { 1.0 } else { 0.0 }];
+        let values = started
+            .into_iter()
+            .chain(vectors.into_iter().flat_map(|v| v.iter().copied()))
+            .chain(
+                matrices
+                    .into_iter()
+                    .flat_map(|m| (0..N).flat_map(move |i| (0..N).map(move |j| m[(i, j)]))),
+            );
+        for (dst, v) in slot_reals_mut(slots).zip(values) {
+            *dst = v;
+        }
+    }
+
+    /// Reads agent `sender`'s snapshot back from its frame slots, checked:
+    /// each slot must be the agent's (task code), of `dof` joints and of
+    /// one tick, `started` 0 or 1, and every value finite.
+    pub fn from_slots(sender: u32, dof: u32, slots: &[Slot]) -> Result<Self, Violation> {
+        let n = dof as usize;
+        if n == 0 || n > MAX_DOF {
+            return Err(Violation::Other("snapshot dof outside 1..=MAX_DOF"));
+        }
+        if slots.len() != Self::frame_slots(n) {
+            return Err(Violation::Other("snapshot slots: wrong count"));
+        }
+        let task = crate::realtime::placement::TaskRef::Agent(sender).code();
+        let tick = slots[0].tick;
+        for s in slots {
+            if s.task != task {
+                return Err(Violation::WrongSender {
+                    expected: task,
+                    got: s.task,
+                });
+            }
+            if s.dof != dof {
+                return Err(Violation::WrongDof {
+                    expected: dof,
+                    got: s.dof,
+                });
+            }
+            if s.tick != tick {
+                return Err(Violation::Other("snapshot slots of different ticks"));
+            }
+        }
+        let mut values = slots.iter().flat_map(|s| {
+            s.q.iter()
+                .chain(s.dq.iter())
+                .chain(s.x.iter())
+                .chain(s.tau.iter())
+                .copied()
+        });
+        let mut next = || values.next().unwrap_or(f64::NAN);
+        let started = match next() {
+            0.0 => 0,
+            1.0 => 1,
+            _ => return Err(Violation::Other("snapshot `started` is neither 0 nor 1")),
+        };
+        let mut out = Self {
+            tick,
+            sender,
+            dof,
+            sent_ns: slots[0].sent_ns,
+            started,
+            ..Self::default()
+        };
+        for v in &mut out.vectors {
+            for x in &mut v[..n] {
+                *x = next();
+            }
+        }
+        for m in &mut out.matrices {
+            for x in &mut m[..n * n] {
+                *x = next();
+            }
+        }
+        out.validate(&Expect::new(sender, tick).with_dof(dof))?;
+        Ok(out)
     }
 }
 
@@ -484,6 +615,86 @@ mod tests {
             Err(Violation::NonFinite { field: "matrices" })
         );
         assert!(EstimatorSnapshot::from_bytes(&[0u8; 10]).is_none());
+    }
+
+    fn estimator_state_3() -> EstimatorState<3> {
+        EstimatorState::<3> {
+            theta: Vector::<3>::new(1.0, 2.0, 3.0),
+            phi_m1f: Matrix::<3>::from_fn(|i, j| (i * 3 + j) as f64 + 0.5),
+            phi_hf: Matrix::<3>::from_fn(|i, j| -((i + j) as f64)),
+            tau_f: Vector::<3>::new(0.1, 0.2, 0.3),
+            w: Matrix::<3>::from_fn(|i, j| 7.0 * (i as f64) - j as f64 + 1e-300),
+            n: Vector::<3>::new(-1.0, -0.0, 1.0),
+            prev_phi_m1: Matrix::<3>::from_fn(|i, j| (i as f64) - (j as f64)),
+            prev_phi_h: Matrix::<3>::from_fn(|i, _| i as f64 + 0.25),
+            prev_ww: Matrix::<3>::from_fn(|_, j| j as f64 - 0.125),
+            prev_wn: Vector::<3>::new(9.0, 8.0, 7.0),
+            started: true,
+        }
+    }
+
+    #[test]
+    fn an_estimator_snapshot_in_frame_slots_reads_back_bit_exactly_and_checked() {
+        let st = estimator_state_3();
+        // 1 + 4·3 + 6·9 = 67 reals, 28 a slot.
+        assert_eq!(EstimatorSnapshot::frame_slots(3), 3);
+        assert_eq!(EstimatorSnapshot::frame_slots(2), 2);
+        assert_eq!(EstimatorSnapshot::frame_slots(MAX_DOF), 12);
+        let mut slots = [Slot::default(); 3];
+        EstimatorSnapshot::write_slots(42, 5, &st, &mut slots);
+        let back = EstimatorSnapshot::from_slots(5, 3, &slots).expect("valid");
+        assert_eq!(back, EstimatorSnapshot::capture(42, 5, &st));
+        assert_eq!(back.state::<3>(), st);
+        assert_eq!(back.vectors[2][1].to_bits(), (-0.0f64).to_bits());
+
+        let not_started = EstimatorState {
+            started: false,
+            ..st
+        };
+        EstimatorSnapshot::write_slots(7, 5, &not_started, &mut slots);
+        let back = EstimatorSnapshot::from_slots(5, 3, &slots).expect("valid");
+        assert_eq!((back.tick, back.started), (7, 0));
+
+        let refused = |f: &dyn Fn(&mut [Slot; 3])| {
+            let mut bad = slots;
+            f(&mut bad);
+            EstimatorSnapshot::from_slots(5, 3, &bad).expect_err("refused")
+        };
+        let agent_5 = crate::realtime::placement::TaskRef::Agent(5).code();
+        let agent_4 = crate::realtime::placement::TaskRef::Agent(4).code();
+        assert_eq!(
+            refused(&|b| b[1].task = agent_4),
+            Violation::WrongSender {
+                expected: agent_5,
+                got: agent_4
+            }
+        );
+        assert_eq!(
+            refused(&|b| b[2].dof = 2),
+            Violation::WrongDof {
+                expected: 3,
+                got: 2
+            }
+        );
+        assert_eq!(
+            refused(&|b| b[2].tick = 6),
+            Violation::Other("snapshot slots of different ticks")
+        );
+        // The 40th real: a matrix entry, in the second slot's `dq`.
+        assert_eq!(
+            refused(&|b| b[1].dq[4] = f64::INFINITY),
+            Violation::NonFinite { field: "matrices" }
+        );
+        assert_eq!(
+            refused(&|b| b[0].q[1] = f64::NAN),
+            Violation::NonFinite { field: "vectors" }
+        );
+        assert_eq!(
+            refused(&|b| b[0].q[0] = 0.5),
+            Violation::Other("snapshot `started` is neither 0 nor 1")
+        );
+        assert!(EstimatorSnapshot::from_slots(5, 3, &slots[..2]).is_err());
+        assert!(EstimatorSnapshot::from_slots(5, 0, &slots).is_err());
     }
 
     fn state() -> NeighbourState {

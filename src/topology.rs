@@ -110,6 +110,10 @@ pub struct Topology {
     /// Frames are also read by a deployment's gateway (see
     /// [`Topology::bridged_by_gateways`]).
     bridged: bool,
+    /// Slots of one agent's estimator snapshot in its control frame; 0
+    /// when the run asks for none (see
+    /// [`Topology::with_estimator_snapshots`]).
+    snapshot_slots: usize,
 }
 
 impl Topology {
@@ -236,6 +240,7 @@ impl Topology {
             consumers,
             ahead,
             bridged: false,
+            snapshot_slots: 0,
         };
         t.check_same_tick_order()?;
         Ok(t)
@@ -247,6 +252,54 @@ impl Topology {
     pub fn bridged_by_gateways(mut self) -> Self {
         self.bridged = true;
         self
+    }
+
+    /// The same topology, with every agent's estimator state after each
+    /// tick in its executor's control frame (after the controllers' slots,
+    /// [`EstimatorSnapshot::frame_slots`] slots an agent, in the
+    /// controllers' order), for a supervisor that restarts a killed agent
+    /// from it (`armada hil`). Each such frame counts one subscriber more:
+    /// the supervisor's.
+    ///
+    /// [`EstimatorSnapshot::frame_slots`]: crate::messages::EstimatorSnapshot::frame_slots
+    pub fn with_estimator_snapshots(mut self, dof: usize) -> Self {
+        self.snapshot_slots = crate::messages::EstimatorSnapshot::frame_slots(dof);
+        self
+    }
+
+    /// Where agent `agent`'s estimator snapshot lives in its executor's
+    /// control frame, if the run asks for snapshots.
+    pub fn snapshot_at(&self, agent: u32) -> Option<std::ops::Range<usize>> {
+        if self.snapshot_slots == 0 {
+            return None;
+        }
+        let at = self.location.get(&TaskRef::Agent(agent))?;
+        let controls = &self.controls[at.executor.0];
+        let before = controls[..at.slot]
+            .iter()
+            .filter(|t| matches!(t, TaskRef::Agent(_)))
+            .count();
+        let first = controls.len() + before * self.snapshot_slots;
+        Some(first..first + self.snapshot_slots)
+    }
+
+    /// Agents of executor `e` (their snapshots are in its control frame).
+    fn agents_on(&self, e: ExecutorId) -> usize {
+        self.controls[e.0]
+            .iter()
+            .filter(|t| matches!(t, TaskRef::Agent(_)))
+            .count()
+    }
+
+    /// Whether frame `f` carries estimator snapshots.
+    pub fn carries_snapshots(&self, f: FrameId) -> bool {
+        f.port == Port::Control && self.snapshot_slots > 0 && self.agents_on(f.executor) > 0
+    }
+
+    /// Whether frame `f` is published: it has slots and someone reads it
+    /// (another executor, or the supervisor its snapshots).
+    pub fn published(&self, f: FrameId) -> bool {
+        self.slots(f) > 0 && (!self.consumers(f).is_empty() || self.carries_snapshots(f))
     }
 
     /// Whether a deployment's gateways read these frames too.
@@ -419,15 +472,9 @@ impl Topology {
     pub fn slots(&self, f: FrameId) -> usize {
         match f.port {
             Port::Samples => self.plants[f.executor.0].len(),
-            Port::Control => self.controls[f.executor.0].len(),
-        }
-    }
-
-    /// The task in slot `slot` of frame `f`.
-    pub fn task_at(&self, f: FrameId, slot: usize) -> TaskRef {
-        match f.port {
-            Port::Samples => TaskRef::Plant(self.plants[f.executor.0][slot]),
-            Port::Control => self.controls[f.executor.0][slot],
+            Port::Control => {
+                self.controls[f.executor.0].len() + self.agents_on(f.executor) * self.snapshot_slots
+            }
         }
     }
 
@@ -436,7 +483,7 @@ impl Topology {
     pub fn qos(&self, f: FrameId) -> FrameQos {
         FrameQos {
             slots: self.slots(f),
-            subscribers: self.consumers(f).len() + 2,
+            subscribers: self.consumers(f).len() + 2 + usize::from(self.carries_snapshots(f)),
             nodes: self.executors() + 4,
         }
     }
@@ -547,6 +594,60 @@ mod tests {
             n + 2 + 4,
             "plants, leader, agents and tools"
         );
+    }
+
+    #[test]
+    fn estimator_snapshots_follow_the_controllers_in_their_agents_control_frames() {
+        let s = scenario("chain8");
+        let control = |e: ExecutorId| FrameId {
+            executor: e,
+            port: Port::Control,
+        };
+        // No snapshots unless asked for.
+        let plain = Topology::new(&s, &Placement::default_for(&s)).expect("topology");
+        assert_eq!(plain.snapshot_at(1), None);
+        // All agents on one executor: eight snapshots after the nine
+        // controllers' slots, in the controllers' order.
+        let order = s.graph.topological_order().map(|i| i as u32 + 1);
+        let one = Topology::new(&s, &Placement::single(8, order))
+            .expect("topology")
+            .with_estimator_snapshots(s.dof);
+        let per = crate::messages::EstimatorSnapshot::frame_slots(s.dof);
+        let f = control(ExecutorId(0));
+        assert_eq!(one.controls(ExecutorId(0)).len(), 9);
+        assert_eq!(one.slots(f), 9 + 8 * per);
+        let order: Vec<u32> = one
+            .controls(ExecutorId(0))
+            .iter()
+            .filter_map(|t| match t {
+                TaskRef::Agent(i) => Some(*i),
+                _ => None,
+            })
+            .collect();
+        for (j, &i) in order.iter().enumerate() {
+            assert_eq!(one.snapshot_at(i), Some(9 + j * per..9 + (j + 1) * per));
+        }
+        assert!(one.carries_snapshots(f) && one.published(f));
+        // One executor an agent (as `armada hil` runs them): the leader's
+        // frame carries none; an agent's is published for the supervisor
+        // even when no executor reads it, and counts its subscriber.
+        let hil = Topology::new(&s, &Placement::per_agent_on(&s, |_| 1))
+            .expect("topology")
+            .with_estimator_snapshots(s.dof);
+        let leader = control(hil.executor_of(TaskRef::Leader));
+        assert!(!hil.carries_snapshots(leader));
+        assert_eq!(hil.slots(leader), 1);
+        let last = (1..=8)
+            .map(|i| control(hil.executor_of(TaskRef::Agent(i))))
+            .find(|f| hil.consumers(*f).len() == 1)
+            .expect("an agent only its plant listens to");
+        assert_eq!(hil.slots(last), 1 + per);
+        assert_eq!(hil.qos(last).subscribers, 1 + 2 + 1);
+        let i = match hil.controls(last.executor) {
+            [TaskRef::Agent(i)] => *i,
+            other => panic!("one agent expected, got {other:?}"),
+        };
+        assert_eq!(hil.snapshot_at(i), Some(1..1 + per));
     }
 
     #[test]

@@ -3,15 +3,15 @@
 //! when the plant host's samples come, not on a clock of its own. It sleeps
 //! until just before the next sample is due, takes the newest valid one,
 //! runs the engine's control phase for that tick (waiting, bounded, for its
-//! neighbours' frames), and publishes its control frame and (agents) its
-//! estimator snapshot. Faults of the plan act here: edge drops, delays and
+//! neighbours' frames), and publishes its control frame, which carries an
+//! agent's estimator snapshot too. Faults of the plan act here: edge drops, delays and
 //! leader loss on the receiving side, agent stalls.
 
 use std::ops::ControlFlow;
 use std::time::Duration;
 
-use armada_runtime::bus::ipc::{IpcBus, IpcPublisher};
-use armada_runtime::bus::{Expect, Publish, Validate};
+use armada_runtime::bus::ipc::IpcBus;
+use armada_runtime::bus::{Expect, Validate};
 use armada_runtime::{Clock, Executor, GapClock, MonotonicClock};
 use serde::Serialize;
 
@@ -83,7 +83,6 @@ struct Follow<'a, const N: usize> {
     /// The last sample tick seen (stalls due at skipped samples start at
     /// the next one taken).
     seen: Option<u64>,
-    snapshot: Option<IpcPublisher<EstimatorSnapshot>>,
     out: ControllerOutcome,
     held_inputs: u64,
     failure: Option<String>,
@@ -147,11 +146,10 @@ impl<const N: usize> Follow<'_, N> {
 struct Built<const N: usize> {
     f: Frames<N>,
     restored_from: Option<u64>,
-    snapshot: Option<IpcPublisher<EstimatorSnapshot>>,
 }
 
 /// Builds `task`'s executor (ports, faults on the receiving side, the
-/// estimator snapshot it resumes from and its snapshot publisher).
+/// estimator snapshot it resumes from).
 fn set_up<const N: usize>(
     system: &System<N>,
     topo: &crate::topology::Topology,
@@ -182,18 +180,7 @@ fn set_up<const N: usize>(
         }
         restored_from = Some(snap.tick);
     }
-    let snapshot = match task {
-        TaskRef::Agent(i) => Some(
-            bus.publisher::<EstimatorSnapshot>(&format!("agent/{i}/estimator"))
-                .map_err(|e| e.to_string())?,
-        ),
-        _ => None,
-    };
-    Ok(Built {
-        f,
-        restored_from,
-        snapshot,
-    })
+    Ok(Built { f, restored_from })
 }
 
 /// Runs the leader or agent `role` until the run ends.
@@ -221,11 +208,7 @@ pub fn run<const N: usize>(
     // Everything is set up before the verdict: ports, tasks, monitors.
     let built = set_up::<N>(&system, &topo, task, plan, restore, bus);
     let t0 = link.report(built.as_ref().map(|_| ()).map_err(Clone::clone));
-    let Built {
-        f,
-        restored_from,
-        snapshot,
-    } = built?;
+    let Built { f, restored_from } = built?;
     let t0 = t0.ok_or("no START from the supervisor")?;
     // Every task's ports exist now: connect them before the first frame.
     f.connect().map_err(|e| e.to_string())?;
@@ -257,7 +240,6 @@ pub fn run<const N: usize>(
         last: None,
         last_arrival: None,
         seen: None,
-        snapshot,
         out: ControllerOutcome {
             role: role.to_owned(),
             generation,
@@ -293,13 +275,6 @@ pub fn run<const N: usize>(
             st.out.computed += 1;
             if me == 0 && st.plan.leader_lost(k) {
                 st.out.leader_withheld += 1;
-            }
-            if let (Some(p), Some(a)) = (st.snapshot.as_mut(), st.f.agents().next()) {
-                let snap = EstimatorSnapshot::capture(k, me, a.controller().estimator().state());
-                if let Err(e) = p.publish(&snap.sent_now()) {
-                    st.failure = Some(e.to_string());
-                    return ControlFlow::Break(());
-                }
             }
             ControlFlow::Continue(())
         },

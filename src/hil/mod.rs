@@ -15,7 +15,11 @@ use crate::scenario::Scenario;
 use crate::topology::Topology;
 
 /// The frame topology of a rehearsal: the plant host runs every plant,
-/// the leader and each agent are executors (processes) of their own.
+/// the leader and each agent are executors (processes) of their own, and
+/// each agent's control frame carries its estimator snapshot for the
+/// supervisor.
 pub fn topology(s: &Scenario) -> Result<Topology, String> {
-    Topology::new(s, &Placement::per_agent_on(s, |_| 1)).map_err(|e| format!("hil: {e}"))
+    Topology::new(s, &Placement::per_agent_on(s, |_| 1))
+        .map(|t| t.with_estimator_snapshots(s.dof))
+        .map_err(|e| format!("hil: {e}"))
 }

@@ -22,14 +22,14 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes, cleanup_dead_nodes_until};
-use armada_runtime::bus::{Checked, Expect};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::RtMode;
 use serde_json::{Value, json};
 
 use super::child::{EDGE_BYTES, EdgeAge, Link, MISSING_AGE, Writer, hil_dir};
 use super::fault::{Fault, FaultPlan};
-use crate::messages::EstimatorSnapshot;
+use crate::engine::frame_qos;
+use crate::messages::{EstimatorSnapshot, Slot};
 use crate::output;
 use crate::realtime::link::{ORPHANED_EXIT, complain, tell};
 use crate::realtime::placement::{Placement, TaskRef};
@@ -38,6 +38,7 @@ use crate::record::{RECORD_BYTES, Record, Recorder};
 use crate::scenario::Scenario;
 use crate::summary::Summary;
 use crate::system::{DofVisitor, with_dof};
+use crate::topology::{FrameId, Port};
 
 /// An edge counts as alive for graph health while the message its receiver
 /// used is at most this many ticks older than the one it needed.
@@ -214,7 +215,7 @@ struct Children<'a> {
     lines: mpsc::Receiver<(String, String)>,
     procs: Vec<Proc>,
     /// The thread that keeps the agents' estimator snapshots, and its stop.
-    keeper: Option<std::thread::JoinHandle<Result<(), String>>>,
+    keeper: Option<std::thread::JoinHandle<Result<u64, String>>>,
     keeper_stop: Arc<AtomicBool>,
 }
 
@@ -324,11 +325,19 @@ impl Children<'_> {
         }
     }
 
-    /// Stops the snapshot keeper.
-    fn stop_keeper(&mut self) {
+    /// Stops the snapshot keeper; a note if it failed or rejected
+    /// snapshots.
+    fn stop_keeper(&mut self) -> Option<String> {
         self.keeper_stop.store(true, Ordering::Relaxed);
-        if let Some(k) = self.keeper.take() {
-            let _ = k.join();
+        match self.keeper.take()?.join() {
+            Ok(Ok(0)) => None,
+            Ok(Ok(n)) => Some(format!(
+                "{n} estimator snapshots in the agents' frames failed their checks and were not kept"
+            )),
+            Ok(Err(e)) => Some(format!(
+                "no estimator snapshots were kept (a killed agent restarts from Θ̂(0)): {e}"
+            )),
+            Err(_) => Some("the estimator snapshot keeper panicked".into()),
         }
     }
 
@@ -393,7 +402,7 @@ pub fn run_hil(cfg: &HilConfig, stop: &AtomicBool) -> Result<Summary, RunError> 
     // its files, then whatever is left is killed and its shared memory
     // released.
     kids.reap(Instant::now() + STOP_GRACE);
-    kids.stop_keeper();
+    rt_notes.extend(kids.stop_keeper());
     // Every child is gone: what one had not written is in its journal. A
     // journal that cannot be read loses its records, not the run's merge.
     rt_notes.extend(recover_journals(&cfg.out, &kids.run_id));
@@ -458,35 +467,70 @@ fn recover_journals(out: &Path, run_id: &str) -> Vec<String> {
 type Snapshots = Arc<Mutex<Vec<Option<EstimatorSnapshot>>>>;
 
 /// Keeps the latest estimator snapshot of every agent in `snapshots`, off
-/// the real-time path, until `stop`.
+/// the real-time path, until `stop`: it reads each agent's control frame,
+/// where the agent writes its estimator state with its command, so the
+/// snapshot kept is that of a tick whose command the plant may have taken.
+/// A snapshot whose slots fail their checks is not kept; the count of
+/// those comes back.
 fn spawn_keeper(
     run_id: String,
-    agents: u32,
-    dof: u32,
+    scenario: Scenario,
     snapshots: Snapshots,
     stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<Result<(), String>> {
-    std::thread::spawn(move || -> Result<(), String> {
+) -> std::thread::JoinHandle<Result<u64, String>> {
+    std::thread::spawn(move || -> Result<u64, String> {
+        let topo = super::topology(&scenario)?;
+        let dof = scenario.dof as u32;
         let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
         let mut subs = Vec::new();
-        for i in 1..=agents {
+        for i in 1..=scenario.agent_count() as u32 {
+            let f = FrameId {
+                executor: topo.executor_of(TaskRef::Agent(i)),
+                port: Port::Control,
+            };
+            let at = topo
+                .snapshot_at(i)
+                .ok_or_else(|| format!("agent {i}: its frame carries no snapshot"))?;
             let sub = bus
-                .subscriber::<EstimatorSnapshot>(&format!("agent/{i}/estimator"))
+                .frame_subscriber::<Slot>(&f.service(), &frame_qos(&topo, f))
                 .map_err(|e| e.to_string())?;
-            subs.push((i, Checked::new(sub)));
+            subs.push((i, at, sub));
         }
+        let mut rejected = 0;
         while !stop.load(Ordering::Relaxed) {
-            for (i, sub) in subs.iter_mut() {
-                if let Ok(Some(r)) = sub.recv(&Expect::new(*i, 0).with_dof(dof))
-                    && r.fresh
-                    && let Ok(mut v) = snapshots.lock()
+            for (i, at, sub) in subs.iter_mut() {
+                // Every frame since the last look, oldest first.
+                while let Some(got) = sub
+                    .receive_with(|slots| {
+                        let part = slots.get(at.clone()).unwrap_or(&[]);
+                        // Slots no task wrote yet: the agent has not
+                        // computed a tick since it started.
+                        if part.first().is_some_and(|s| s.task == 0) {
+                            return None;
+                        }
+                        Some(EstimatorSnapshot::from_slots(*i, dof, part))
+                    })
+                    .map_err(|e| e.to_string())?
                 {
-                    v[*i as usize] = Some(r.value);
+                    let snap = match got {
+                        None => continue,
+                        Some(Ok(snap)) => snap,
+                        Some(Err(_)) => {
+                            rejected += 1;
+                            continue;
+                        }
+                    };
+                    if let Ok(mut v) = snapshots.lock() {
+                        let kept = &mut v[*i as usize];
+                        if kept.is_none_or(|k| snap.tick > k.tick) {
+                            *kept = Some(snap);
+                        }
+                    }
                 }
             }
             std::thread::sleep(Duration::from_micros(500));
         }
-        Ok(())
+        Ok(rejected)
     })
 }
 
@@ -518,8 +562,7 @@ fn rehearse(
     let snapshots: Snapshots = Arc::new(Mutex::new(vec![None; agents as usize + 1]));
     kids.keeper = Some(spawn_keeper(
         kids.run_id.clone(),
-        agents,
-        s.dof as u32,
+        s.clone(),
         Arc::clone(&snapshots),
         Arc::clone(&kids.keeper_stop),
     ));
