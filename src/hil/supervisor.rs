@@ -215,7 +215,7 @@ struct Children<'a> {
     lines: mpsc::Receiver<(String, String)>,
     procs: Vec<Proc>,
     /// The thread that keeps the agents' estimator snapshots, and its stop.
-    keeper: Option<std::thread::JoinHandle<Result<u64, String>>>,
+    keeper: Option<std::thread::JoinHandle<Result<Refused, String>>>,
     keeper_stop: Arc<AtomicBool>,
 }
 
@@ -325,19 +325,27 @@ impl Children<'_> {
         }
     }
 
-    /// Stops the snapshot keeper; a note if it failed or rejected
-    /// snapshots.
-    fn stop_keeper(&mut self) -> Option<String> {
+    /// Stops the snapshot keeper; a note for each agent whose snapshots
+    /// it refused, or one if it failed.
+    fn stop_keeper(&mut self) -> Vec<String> {
         self.keeper_stop.store(true, Ordering::Relaxed);
-        match self.keeper.take()?.join() {
-            Ok(Ok(0)) => None,
-            Ok(Ok(n)) => Some(format!(
-                "{n} estimator snapshots in the agents' frames failed their checks and were not kept"
-            )),
-            Ok(Err(e)) => Some(format!(
+        let Some(keeper) = self.keeper.take() else {
+            return Vec::new();
+        };
+        match keeper.join() {
+            Ok(Ok(refused)) => refused
+                .iter()
+                .map(|(i, (n, first))| {
+                    format!(
+                        "agent {i}: {n} estimator snapshots in its control frame failed their \
+                         checks and were not kept (the first: {first})"
+                    )
+                })
+                .collect(),
+            Ok(Err(e)) => vec![format!(
                 "no estimator snapshots were kept (a killed agent restarts from Θ̂(0)): {e}"
-            )),
-            Err(_) => Some("the estimator snapshot keeper panicked".into()),
+            )],
+            Err(_) => vec!["the estimator snapshot keeper panicked".into()],
         }
     }
 
@@ -463,6 +471,9 @@ fn recover_journals(out: &Path, run_id: &str) -> Vec<String> {
     notes
 }
 
+/// Per agent: snapshots refused, and the first one's fault.
+type Refused = BTreeMap<u32, (u64, armada_runtime::bus::Violation)>;
+
 /// The latest estimator snapshot of every agent (index = agent id).
 type Snapshots = Arc<Mutex<Vec<Option<EstimatorSnapshot>>>>;
 
@@ -470,15 +481,15 @@ type Snapshots = Arc<Mutex<Vec<Option<EstimatorSnapshot>>>>;
 /// the real-time path, until `stop`: it reads each agent's control frame,
 /// where the agent writes its estimator state with its command, so the
 /// snapshot kept is that of a tick whose command the plant may have taken.
-/// A snapshot whose slots fail their checks is not kept; the count of
-/// those comes back.
+/// A snapshot whose slots fail their checks is not kept; what comes back
+/// is, per agent that sent such, how many and the first one's fault.
 fn spawn_keeper(
     run_id: String,
     scenario: Scenario,
     snapshots: Snapshots,
     stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<Result<u64, String>> {
-    std::thread::spawn(move || -> Result<u64, String> {
+) -> std::thread::JoinHandle<Result<Refused, String>> {
+    std::thread::spawn(move || -> Result<Refused, String> {
         let topo = super::topology(&scenario)?;
         let dof = scenario.dof as u32;
         let bus = IpcBus::new(&run_id).map_err(|e| e.to_string())?;
@@ -496,7 +507,7 @@ fn spawn_keeper(
                 .map_err(|e| e.to_string())?;
             subs.push((i, at, sub));
         }
-        let mut rejected = 0;
+        let mut refused = Refused::new();
         while !stop.load(Ordering::Relaxed) {
             for (i, at, sub) in subs.iter_mut() {
                 // Every frame since the last look, oldest first.
@@ -515,8 +526,8 @@ fn spawn_keeper(
                     let snap = match got {
                         None => continue,
                         Some(Ok(snap)) => snap,
-                        Some(Err(_)) => {
-                            rejected += 1;
+                        Some(Err(v)) => {
+                            refused.entry(*i).or_insert((0, v)).0 += 1;
                             continue;
                         }
                     };
@@ -530,7 +541,7 @@ fn spawn_keeper(
             }
             std::thread::sleep(Duration::from_micros(500));
         }
-        Ok(rejected)
+        Ok(refused)
     })
 }
 
@@ -958,4 +969,93 @@ fn merge(
     summary.failed = failed;
     output::write_summary(&cfg.out, &summary)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::PAPER_TOML;
+    use armada_agents::estimator::EstimatorState;
+    use armada_runtime::bus::Violation;
+
+    /// Agent 1's control frame with its snapshot of `tick`, `poison`ed.
+    fn frame(topo: &crate::topology::Topology, tick: u64, poison: bool) -> Vec<Slot> {
+        let f = FrameId {
+            executor: topo.executor_of(TaskRef::Agent(1)),
+            port: Port::Control,
+        };
+        let mut slots = vec![Slot::default(); topo.slots(f)];
+        use armada_plant::math::{Matrix, Vector};
+        let st = EstimatorState::<2> {
+            theta: Vector::<2>::new(1.5, tick as f64),
+            phi_m1f: Matrix::<2>::identity(),
+            phi_hf: Matrix::<2>::zeros(),
+            tau_f: Vector::<2>::zeros(),
+            w: Matrix::<2>::identity() * 2.0,
+            n: Vector::<2>::zeros(),
+            prev_phi_m1: Matrix::<2>::zeros(),
+            prev_phi_h: Matrix::<2>::zeros(),
+            prev_ww: Matrix::<2>::zeros(),
+            prev_wn: Vector::<2>::zeros(),
+            started: true,
+        };
+        let at = topo.snapshot_at(1).expect("asked for");
+        EstimatorSnapshot::write_slots(tick, 1, &st, &mut slots[at.clone()]);
+        if poison {
+            slots[at.start].dq[0] = f64::NAN;
+        }
+        slots
+    }
+
+    #[test]
+    fn the_keeper_keeps_the_newest_good_snapshot_and_names_the_agent_of_a_refused_one() {
+        let s = Scenario::from_toml(PAPER_TOML).expect("paper");
+        let topo = super::super::topology(&s).expect("topology");
+        let run_id = format!("keeper-{}", std::process::id());
+        let bus = IpcBus::new(&run_id).expect("bus");
+        let f = FrameId {
+            executor: topo.executor_of(TaskRef::Agent(1)),
+            port: Port::Control,
+        };
+        let mut publisher = bus
+            .frame_publisher::<Slot>(&f.service(), &frame_qos(&topo, f), topo.slots(f))
+            .expect("publisher");
+        // Agent 2's frame exists too, with nothing written yet.
+        let f2 = FrameId {
+            executor: topo.executor_of(TaskRef::Agent(2)),
+            port: Port::Control,
+        };
+        let mut quiet = bus
+            .frame_publisher::<Slot>(&f2.service(), &frame_qos(&topo, f2), topo.slots(f2))
+            .expect("publisher");
+        let snapshots: Snapshots = Arc::new(Mutex::new(vec![None; 3]));
+        let stop = Arc::new(AtomicBool::new(false));
+        let keeper = spawn_keeper(run_id, s.clone(), Arc::clone(&snapshots), Arc::clone(&stop));
+        let sent = |p: &mut armada_runtime::bus::ipc::FramePublisher<Slot>, v: &[Slot]| {
+            p.send_from_fn(|i| v[i]).expect("send");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        // Wait until the keeper is subscribed: a first good frame is kept.
+        let limit = Instant::now() + Duration::from_secs(10);
+        while snapshots.lock().expect("lock")[1].is_none() {
+            assert!(Instant::now() < limit, "the keeper never kept a snapshot");
+            sent(&mut publisher, &frame(&topo, 5, false));
+        }
+        let blank = vec![Slot::default(); topo.slots(f2)];
+        sent(&mut quiet, &blank);
+        sent(&mut publisher, &frame(&topo, 7, false));
+        sent(&mut publisher, &frame(&topo, 8, true));
+        sent(&mut publisher, &frame(&topo, 6, false));
+        stop.store(true, Ordering::Relaxed);
+        let refused = keeper.join().expect("joined").expect("kept");
+        let kept = snapshots.lock().expect("lock");
+        // Tick 8 was refused, tick 6 is older than 7: 7 is kept.
+        assert_eq!(kept[1].map(|k| (k.tick, k.vectors[0][1])), Some((7, 7.0)));
+        // A frame no agent wrote into is no snapshot, not a refused one.
+        assert!(kept[2].is_none());
+        assert_eq!(
+            refused.into_iter().collect::<Vec<_>>(),
+            vec![(1, (1, Violation::NonFinite { field: "vectors" }))]
+        );
+    }
 }
