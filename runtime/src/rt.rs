@@ -226,6 +226,54 @@ fn set_fifo(priority: u8) -> Result<(), String> {
     })
 }
 
+/// Spawns `f` on a thread named `name` for work off the real-time path (a
+/// writer, a status line), at normal scheduling (SCHED_OTHER) and free to
+/// run on every online CPU.
+///
+/// Linux threads inherit their creator's policy, priority and affinity: a
+/// writer that an executor spawns after its real-time set-up would
+/// otherwise run at the executor's SCHED_FIFO priority on its core. Each of
+/// its wake-ups would then preempt every lower-priority executor there, and
+/// while it writes, the executor's own wake-up would wait (a FIFO thread
+/// does not preempt one of equal priority). The new thread's scheduling is
+/// set before this returns.
+pub fn spawn_off_real_time<F, T>(name: &str, f: F) -> std::io::Result<std::thread::JoinHandle<T>>
+where
+    F: FnOnce() -> T + Send + 'static,
+    T: Send + 'static,
+{
+    use std::os::unix::thread::JoinHandleExt;
+    let handle = std::thread::Builder::new().name(name.into()).spawn(f)?;
+    let t = handle.as_pthread_t();
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `t` is a live thread (its handle is held); `param` is valid.
+    let rc = unsafe { libc::pthread_setschedparam(t, libc::SCHED_OTHER, &param) };
+    if rc != 0 {
+        return Err(std::io::Error::other(format!(
+            "thread {name}: cannot set normal scheduling: {}",
+            errno_text(rc)
+        )));
+    }
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut all: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: sysconf takes a constant and has no preconditions.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+    for cpu in 0..online.min(libc::CPU_SETSIZE as usize) {
+        // SAFETY: `cpu` < CPU_SETSIZE, so the bit is inside `all`.
+        unsafe { libc::CPU_SET(cpu, &mut all) };
+    }
+    // SAFETY: `t` is live, `all` a valid cpu_set_t of the size passed. CPUs
+    // a cpuset forbids are left out by the kernel.
+    let rc = unsafe { libc::pthread_setaffinity_np(t, size_of::<libc::cpu_set_t>(), &all) };
+    if rc != 0 {
+        return Err(std::io::Error::other(format!(
+            "thread {name}: cannot free its CPU affinity: {}",
+            errno_text(rc)
+        )));
+    }
+    Ok(handle)
+}
+
 /// Pins the calling thread to `cpu`.
 pub fn pin_current_thread(cpu: usize) -> Result<(), String> {
     if cpu >= libc::CPU_SETSIZE as usize {
@@ -334,6 +382,59 @@ mod tests {
                 "{policy:?} (SCHED_FIFO granted before: {fifo})"
             );
             leave_real_time().expect("a normal thread stays normal");
+        })
+        .join()
+        .expect("thread");
+    }
+
+    /// The calling thread's policy and the CPUs it may run on.
+    fn scheduling() -> (ThreadSchedulePolicy, Vec<usize>) {
+        let policy = thread_priority::thread_schedule_policy().expect("policy");
+        // SAFETY: an all-zero cpu_set_t is the empty set.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        // SAFETY: `set` is a valid cpu_set_t of the size passed.
+        let rc = unsafe { libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) };
+        assert_eq!(rc, 0, "sched_getaffinity");
+        let cpus = (0..libc::CPU_SETSIZE as usize)
+            // SAFETY: every index is below CPU_SETSIZE.
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .collect();
+        (policy, cpus)
+    }
+
+    #[test]
+    fn a_thread_spawned_off_real_time_by_a_pinned_fifo_thread_is_normal_and_free() {
+        let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::thread::spawn(move || {
+            let g = apply_to_current_thread(
+                RtMode::Auto,
+                &RtRequest {
+                    priority: 10,
+                    cpu: Some(0),
+                },
+            )
+            .expect("auto never fails");
+            if g.fifo_priority.is_none() || g.cpu.is_none() || online < 2 {
+                // Not root, or one CPU: nothing to inherit that matters.
+                return;
+            }
+            // What Linux does by default: the creator's policy and CPU.
+            let inherited = std::thread::spawn(scheduling).join().expect("thread");
+            assert!(matches!(inherited.0, ThreadSchedulePolicy::Realtime(_)));
+            assert_eq!(inherited.1, vec![0]);
+            let (policy, cpus) = spawn_off_real_time("test-off-rt", scheduling)
+                .expect("spawned")
+                .join()
+                .expect("thread");
+            assert!(
+                matches!(policy, ThreadSchedulePolicy::Normal(_)),
+                "{policy:?}"
+            );
+            assert_eq!(cpus, (0..online).collect::<Vec<_>>());
+            // The creator itself is unchanged.
+            let me = scheduling();
+            assert!(matches!(me.0, ThreadSchedulePolicy::Realtime(_)));
+            assert_eq!(me.1, vec![0]);
         })
         .join()
         .expect("thread");

@@ -163,16 +163,14 @@ impl<R: Send + 'static> TelemetryReceiver<R> {
     where
         F: FnMut(R) + Send + 'static,
     {
-        let handle = std::thread::Builder::new()
-            .name("armada-telemetry".to_owned())
-            .spawn(move || {
-                let mut written = 0u64;
-                while let Some(r) = self.recv() {
-                    sink(r);
-                    written += 1;
-                }
-                (written, self.dropped())
-            })?;
+        let handle = crate::rt::spawn_off_real_time("armada-telemetry", move || {
+            let mut written = 0u64;
+            while let Some(r) = self.recv() {
+                sink(r);
+                written += 1;
+            }
+            (written, self.dropped())
+        })?;
         Ok(TelemetryWriter { handle })
     }
 }

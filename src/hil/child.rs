@@ -381,9 +381,9 @@ impl Writer {
         journal.commit(0, files.marks());
         let (tx, rx) = telemetry::<(u64, ChildRecord)>(QUEUE_RECORDS);
         let j = Arc::clone(&journal);
-        let handle = std::thread::Builder::new()
-            .name("armada-writer".into())
-            .spawn(move || write_all(&rx, &mut files, &j, WriterStall::new(stall)))?;
+        let handle = armada_runtime::rt::spawn_off_real_time("armada-writer", move || {
+            write_all(&rx, &mut files, &j, WriterStall::new(stall))
+        })?;
         Ok(Self {
             tx,
             journal,

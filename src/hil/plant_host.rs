@@ -74,7 +74,7 @@ pub fn run<const N: usize>(
             Arc::clone(&stats),
             Arc::clone(&status_stop),
         );
-        std::thread::spawn(move || {
+        armada_runtime::rt::spawn_off_real_time("armada-status", move || {
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_secs(1));
                 let v: Vec<String> = counters[..3]
@@ -84,7 +84,8 @@ pub fn run<const N: usize>(
                     .collect();
                 crate::realtime::link::tell(format_args!("HILSTATUS {}", v.join(" ")));
             }
-        });
+        })
+        .map_err(|e| e.to_string())?;
     }
     let offset = (spec.clock_offset_ms * 1e6).round() as u64;
     let period_s = spec.plant_period_s(s.period) * (1.0 + plan.drift_ppm() * 1e-6);

@@ -430,22 +430,20 @@ impl DofVisitor for Task<'_> {
         let rec_path = gdir.join(format!("{}.records", a.executor));
         let file = File::create(&rec_path).map_err(io_err(&rec_path))?;
         let (tx, rx) = telemetry::<Record>(super::record_queue_capacity(s.agent_count()));
-        let writer = std::thread::Builder::new()
-            .name("armada-writer".into())
-            .spawn(move || {
-                let mut w = BufWriter::with_capacity(1 << 20, file);
-                let mut flushed = Instant::now();
-                while let Some(r) = rx.recv() {
-                    w.write_all(&r.encode())?;
-                    // A task process that is killed loses at most the
-                    // records of the last RECORD_FLUSH.
-                    if rx.is_empty() && flushed.elapsed() >= RECORD_FLUSH {
-                        w.flush()?;
-                        flushed = Instant::now();
-                    }
+        let writer = armada_runtime::rt::spawn_off_real_time("armada-writer", move || {
+            let mut w = BufWriter::with_capacity(1 << 20, file);
+            let mut flushed = Instant::now();
+            while let Some(r) = rx.recv() {
+                w.write_all(&r.encode())?;
+                // A task process that is killed loses at most the
+                // records of the last RECORD_FLUSH.
+                if rx.is_empty() && flushed.elapsed() >= RECORD_FLUSH {
+                    w.flush()?;
+                    flushed = Instant::now();
                 }
-                w.flush()
-            })?;
+            }
+            w.flush()
+        })?;
         let bus = match IpcBus::new(&a.run_id) {
             Ok(b) => b,
             Err(e) => {
@@ -471,12 +469,12 @@ impl DofVisitor for Task<'_> {
         {
             // Off the real-time thread: the counters, once per second.
             let (live, stop) = (live.clone(), status_stop.clone());
-            std::thread::spawn(move || {
+            armada_runtime::rt::spawn_off_real_time("armada-status", move || {
                 while !stop.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_secs(1));
                     tell(format_args!("{}", live.status_line()));
                 }
-            });
+            })?;
         }
         let ledger_path = super::core_ledger_path(&a.dir);
         let ledger =
