@@ -29,7 +29,7 @@ use armada_runtime::bus::Publish;
 use armada_runtime::bus::ipc::IpcBus;
 use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
 use armada_runtime::histogram::new_histogram;
-use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
+use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 
@@ -190,6 +190,7 @@ fn main() {
         .find(|a| !a.starts_with('-'))
         .and_then(|a| a.parse().ok())
         .unwrap_or(5_000);
+    let locked = lock_memory(RtMode::Auto);
     let granted = apply_to_current_thread(
         RtMode::Auto,
         &RtRequest {
@@ -197,11 +198,11 @@ fn main() {
             cpu: Some(1),
         },
     );
-    println!("sender: {granted:?}");
+    println!("sender: {granted:?}; memory locked: {locked:?}");
     println!();
     println!("| an agent's tick sends | ticks | p50 µs | p99 µs | p99.9 µs | max µs |");
     println!("|---|---|---|---|---|---|");
-    for _ in 0..2 {
+    for _ in 0..3 {
         row(
             "control frame (1 slot) + snapshot sample (2.6 KB)",
             &variant(ticks, false),
