@@ -13,42 +13,12 @@
 //! `cargo bench --bench record_send [-- TICKS]` prints a markdown table
 //! (default 5 000 ticks per variant).
 
+mod common;
+
 use armada::hil::child::{ChildRecord, Writer, agent_tick_records, hil_dir};
-use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
-use armada_runtime::histogram::new_histogram;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
 use armada_runtime::telemetry::telemetry;
-use hdrhistogram::Histogram;
-
-const PERIOD_NS: u64 = 1_000_000;
-
-/// Runs `ticks` ticks at 1 kHz, timing `send` of each tick's records.
-fn cadence(ticks: u64, mut send: impl FnMut(ChildRecord)) -> Histogram<u64> {
-    let mut h = new_histogram();
-    let t0 = monotonic_now_abs() + 10 * PERIOD_NS;
-    for k in 0..ticks {
-        sleep_until_abs(t0 + k * PERIOD_NS);
-        let rs = agent_tick_records(k);
-        let start = monotonic_now_abs();
-        for r in rs {
-            send(r);
-        }
-        let _ = h.record(monotonic_now_abs() - start);
-    }
-    h
-}
-
-fn row(name: &str, h: &Histogram<u64>) {
-    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-    println!(
-        "| {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
-        h.len(),
-        us(0.5),
-        us(0.99),
-        us(0.999),
-        h.max() as f64 / 1e3
-    );
-}
+use common::{cadence, row};
 
 fn main() {
     let ticks: u64 = std::env::args()
@@ -77,8 +47,10 @@ fn main() {
         }
         n
     });
-    let h = cadence(ticks, |r| {
-        tx.try_send(r);
+    let h = cadence(ticks, agent_tick_records, |rs| {
+        for r in rs {
+            tx.try_send(r);
+        }
     });
     drop(tx);
     let _ = writer.join();
@@ -89,7 +61,11 @@ fn main() {
     std::fs::create_dir_all(hil_dir(&dir)).expect("bench dir");
     let run_id = format!("bench-{}", std::process::id());
     let w = Writer::spawn(&dir, &run_id, "agent-1.0", None).expect("writer");
-    let h = cadence(ticks, |r| w.send(r));
+    let h = cadence(ticks, agent_tick_records, |rs| {
+        for r in rs {
+            w.send(r);
+        }
+    });
     w.finish().expect("writer");
     armada::hil::child::recover(&dir, &run_id, "agent-1.0").expect("journal removed");
     let _ = std::fs::remove_dir_all(&dir);

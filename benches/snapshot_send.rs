@@ -14,6 +14,8 @@
 //! `cargo bench --bench snapshot_send [-- TICKS]` prints a markdown table
 //! (default 5 000 ticks per variant).
 
+mod common;
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -27,13 +29,11 @@ use armada::topology::{FrameId, Port, Topology};
 use armada_plant::math::{MAX_DOF, Real};
 use armada_runtime::bus::Publish;
 use armada_runtime::bus::ipc::IpcBus;
-use armada_runtime::clock::{monotonic_now_abs, sleep_until_abs};
-use armada_runtime::histogram::new_histogram;
+use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
+use common::{cadence, row};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
-
-const PERIOD_NS: u64 = 1_000_000;
 
 /// The snapshot as HIL agents published it on a stream of its own.
 #[repr(C)]
@@ -84,19 +84,6 @@ fn agent_frame(snapshots: bool) -> (Topology, FrameId) {
     (t, f)
 }
 
-/// Runs `ticks` ticks at 1 kHz, timing `send(k)`.
-fn cadence(ticks: u64, mut send: impl FnMut(u64)) -> Histogram<u64> {
-    let mut h = new_histogram();
-    let t0 = monotonic_now_abs() + 10 * PERIOD_NS;
-    for k in 0..ticks {
-        sleep_until_abs(t0 + k * PERIOD_NS);
-        let start = monotonic_now_abs();
-        send(k);
-        let _ = h.record(monotonic_now_abs() - start);
-    }
-    h
-}
-
 /// A thread on CPU 0 that drains agent 1's frame (and the snapshot
 /// stream, when the frame does not carry the snapshot) until `stop`:
 /// what it took.
@@ -135,18 +122,6 @@ fn reader(run_id: String, snapshots: bool, stop: Arc<AtomicBool>) -> std::thread
     })
 }
 
-fn row(name: &str, h: &Histogram<u64>) {
-    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-    println!(
-        "| {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
-        h.len(),
-        us(0.5),
-        us(0.99),
-        us(0.999),
-        h.max() as f64 / 1e3
-    );
-}
-
 /// One variant: the sender's times over `ticks` ticks.
 fn variant(ticks: u64, in_frame: bool) -> Histogram<u64> {
     let run_id = format!("bench-snap-{}-{in_frame}", std::process::id());
@@ -167,17 +142,21 @@ fn variant(ticks: u64, in_frame: bool) -> Histogram<u64> {
     let state = *system.agents[0].controller().estimator().state();
     let mut slots = vec![Slot::default(); t.slots(f)];
     let snap_at = t.snapshot_at(1);
-    let h = cadence(ticks, |k| {
-        slots[0].tick = k;
-        if let Some(at) = &snap_at {
-            EstimatorSnapshot::write_slots(k, 1, &state, &mut slots[at.clone()]);
-        }
-        out.send_from_fn(|i| slots[i]).expect("send");
-        if let Some(p) = stream.as_mut() {
-            let snap = EstimatorSnapshot::capture(k, 1, &state);
-            p.publish(&snap.into()).expect("publish");
-        }
-    });
+    let h = cadence(
+        ticks,
+        |k| k,
+        |k| {
+            slots[0].tick = k;
+            if let Some(at) = &snap_at {
+                EstimatorSnapshot::write_slots(k, 1, &state, &mut slots[at.clone()]);
+            }
+            out.send_from_fn(|i| slots[i]).expect("send");
+            if let Some(p) = stream.as_mut() {
+                let snap = EstimatorSnapshot::capture(k, 1, &state);
+                p.publish(&snap.into()).expect("publish");
+            }
+        },
+    );
     stop.store(true, Ordering::Relaxed);
     let taken = r.join().expect("reader");
     assert!(taken > 0, "the reader took nothing");

@@ -125,6 +125,24 @@ impl Default for EstimatorSnapshot {
     }
 }
 
+/// An estimator state's vectors and matrices in a snapshot's order:
+/// Θ̂, τ_f, N, previous φ_fᵀτ_f; φ_m1f, φ_hf, W, previous φ_m1, previous
+/// φ_h, previous φ_fᵀφ_f.
+#[allow(clippy::type_complexity)]
+fn state_parts<const N: usize>(s: &EstimatorState<N>) -> ([&Vector<N>; 4], [&Matrix<N>; 6]) {
+    (
+        [&s.theta, &s.tau_f, &s.n, &s.prev_wn],
+        [
+            &s.phi_m1f,
+            &s.phi_hf,
+            &s.w,
+            &s.prev_phi_m1,
+            &s.prev_phi_h,
+            &s.prev_ww,
+        ],
+    )
+}
+
 impl EstimatorSnapshot {
     /// Agent `sender`'s estimator state after tick `tick`.
     pub fn capture<const N: usize>(tick: u64, sender: u32, s: &EstimatorState<N>) -> Self {
@@ -135,22 +153,11 @@ impl EstimatorSnapshot {
             started: u64::from(s.started),
             ..Self::default()
         };
-        for (slot, v) in out
-            .vectors
-            .iter_mut()
-            .zip([&s.theta, &s.tau_f, &s.n, &s.prev_wn])
-        {
+        let (vectors, matrices) = state_parts(s);
+        for (slot, v) in out.vectors.iter_mut().zip(vectors) {
             *slot = pack(v);
         }
-        let mats = [
-            &s.phi_m1f,
-            &s.phi_hf,
-            &s.w,
-            &s.prev_phi_m1,
-            &s.prev_phi_h,
-            &s.prev_ww,
-        ];
-        for (slot, m) in out.matrices.iter_mut().zip(mats) {
+        for (slot, m) in out.matrices.iter_mut().zip(matrices) {
             for i in 0..N {
                 for j in 0..N {
                     slot[i * N + j] = m[(i, j)];
@@ -276,15 +283,7 @@ impl EstimatorSnapshot {
                 ..Slot::default()
             };
         }
-        let vectors = [&s.theta, &s.tau_f, &s.n, &s.prev_wn];
-        let matrices = [
-            &s.phi_m1f,
-            &s.phi_hf,
-            &s.w,
-            &s.prev_phi_m1,
-            &s.prev_phi_h,
-            &s.prev_ww,
-        ];
+        let (vectors, matrices) = state_parts(s);
         let started = [if s.started { 1.0 } else { 0.0 }];
         let values = started
             .into_iter()

@@ -1013,21 +1013,19 @@ mod tests {
         let topo = super::super::topology(&s).expect("topology");
         let run_id = format!("keeper-{}", std::process::id());
         let bus = IpcBus::new(&run_id).expect("bus");
-        let f = FrameId {
-            executor: topo.executor_of(TaskRef::Agent(1)),
-            port: Port::Control,
+        let control_of = |i: u32| {
+            let f = FrameId {
+                executor: topo.executor_of(TaskRef::Agent(i)),
+                port: Port::Control,
+            };
+            let p = bus
+                .frame_publisher::<Slot>(&f.service(), &frame_qos(&topo, f), topo.slots(f))
+                .expect("publisher");
+            (p, topo.slots(f))
         };
-        let mut publisher = bus
-            .frame_publisher::<Slot>(&f.service(), &frame_qos(&topo, f), topo.slots(f))
-            .expect("publisher");
+        let (mut publisher, _) = control_of(1);
         // Agent 2's frame exists too, with nothing written yet.
-        let f2 = FrameId {
-            executor: topo.executor_of(TaskRef::Agent(2)),
-            port: Port::Control,
-        };
-        let mut quiet = bus
-            .frame_publisher::<Slot>(&f2.service(), &frame_qos(&topo, f2), topo.slots(f2))
-            .expect("publisher");
+        let (mut quiet, quiet_slots) = control_of(2);
         let snapshots: Snapshots = Arc::new(Mutex::new(vec![None; 3]));
         let stop = Arc::new(AtomicBool::new(false));
         let keeper = spawn_keeper(run_id, s.clone(), Arc::clone(&snapshots), Arc::clone(&stop));
@@ -1041,7 +1039,7 @@ mod tests {
             assert!(Instant::now() < limit, "the keeper never kept a snapshot");
             sent(&mut publisher, &frame(&topo, 5, false));
         }
-        let blank = vec![Slot::default(); topo.slots(f2)];
+        let blank = vec![Slot::default(); quiet_slots];
         sent(&mut quiet, &blank);
         sent(&mut publisher, &frame(&topo, 7, false));
         sent(&mut publisher, &frame(&topo, 8, true));
