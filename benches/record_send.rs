@@ -16,24 +16,13 @@
 mod common;
 
 use armada::hil::child::{ChildRecord, Writer, agent_tick_records, hil_dir};
-use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread};
+
 use armada_runtime::telemetry::telemetry;
-use common::{cadence, row};
+use common::{cadence, row, sender_on_cpu1, ticks_arg};
 
 fn main() {
-    let ticks: u64 = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(5_000);
-    let granted = apply_to_current_thread(
-        RtMode::Auto,
-        &RtRequest {
-            priority: 70,
-            cpu: Some(1),
-        },
-    );
-    println!("sender: {granted:?}");
+    let ticks = ticks_arg();
+    sender_on_cpu1();
     println!();
     println!("| records of a tick sent through | ticks | p50 µs | p99 µs | p99.9 µs | max µs |");
     println!("|---|---|---|---|---|---|");

@@ -31,7 +31,7 @@ use armada_runtime::bus::Publish;
 use armada_runtime::bus::ipc::IpcBus;
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
-use common::{cadence, row};
+use common::{cadence, row, sender_on_cpu1, ticks_arg};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 
@@ -164,20 +164,10 @@ fn variant(ticks: u64, in_frame: bool) -> Histogram<u64> {
 }
 
 fn main() {
-    let ticks: u64 = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(5_000);
+    let ticks = ticks_arg();
     let locked = lock_memory(RtMode::Auto);
-    let granted = apply_to_current_thread(
-        RtMode::Auto,
-        &RtRequest {
-            priority: 70,
-            cpu: Some(1),
-        },
-    );
-    println!("sender: {granted:?}; memory locked: {locked:?}");
+    sender_on_cpu1();
+    println!("memory locked: {locked:?}");
     println!();
     println!("| an agent's tick sends | ticks | p50 µs | p99 µs | p99.9 µs | max µs |");
     println!("|---|---|---|---|---|---|");

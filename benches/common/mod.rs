@@ -38,3 +38,28 @@ pub fn row(name: &str, h: &Histogram<u64>) {
         h.max() as f64 / 1e3
     );
 }
+
+/// The bench's `TICKS` argument (the first that is not a flag), 5 000 if
+/// none; a value that is not a count ends the bench with a message.
+pub fn ticks_arg() -> u64 {
+    match std::env::args().skip(1).find(|a| !a.starts_with('-')) {
+        None => 5_000,
+        Some(a) => a.parse().unwrap_or_else(|_| {
+            eprintln!("TICKS: {a:?} is not a number of ticks");
+            std::process::exit(2)
+        }),
+    }
+}
+
+/// Puts the sending thread on CPU 1 at SCHED_FIFO 70 (when granted) and
+/// prints what was granted.
+pub fn sender_on_cpu1() {
+    let granted = armada_runtime::rt::apply_to_current_thread(
+        armada_runtime::rt::RtMode::Auto,
+        &armada_runtime::rt::RtRequest {
+            priority: 70,
+            cpu: Some(1),
+        },
+    );
+    println!("sender: {granted:?}");
+}
