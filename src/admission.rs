@@ -3,10 +3,11 @@
 //!
 //! The estimate adds per-task and per-executor costs taken from the
 //! benches on this project's reference machine (2 vCPU KVM guest, Linux
-//! 6.18), at the median, 2026-12-15. Measured: `cargo bench --bench
-//! frame_latency` gives 0.57–0.77 µs per agent in one executor (frame p50
-//! / N at N = 64…256), 12 µs for the paper's two-executor frame and 14–21
-//! µs per agent process sharing a core. Assumed: the split of the 12 µs
+//! 6.18), at the median. Measured: `cargo bench --bench frame_latency`
+//! gives 0.57–0.77 µs per agent in one executor (frame p50 / N at N =
+//! 64…256) and 12 µs for the paper's two-executor frame (2026-12-15), and
+//! 8–14 µs per agent process sharing a core (frame p50 / processes at N =
+//! 2…32, 2026-12-23). Assumed: the split of the 12 µs
 //! into 6 µs per executor thread, and 1 µs for a plant step in a real
 //! frame (2.5 × the 0.4 µs warm RK4 step of `cargo bench --bench
 //! control_step`; the plants' own step time is not measured in a frame).
@@ -35,7 +36,7 @@ pub const PLANT_STEP_NS: f64 = 1_000.0;
 pub const THREAD_NS: f64 = 6_000.0;
 /// The same for an executor that is a process of its own (a process switch
 /// on a shared core costs more than a thread switch on this machine), ns.
-pub const PROCESS_NS: f64 = 17_000.0;
+pub const PROCESS_NS: f64 = 12_000.0;
 
 /// One executor's estimated share.
 #[derive(Debug, Clone, PartialEq)]
@@ -212,7 +213,7 @@ mod tests {
             .count()
             == 65
         {
-            // 65 processes on CPU 1 × 17.6 µs: about 1.1 ms.
+            // 65 processes on CPU 1 × 12.6 µs: about 820 µs.
             assert!(!per_agent.fits(), "{per_agent}");
             assert!(per_agent.refusal().is_some_and(|r| r.contains("deadline")));
         }
