@@ -1225,6 +1225,47 @@ fn refused_real_time_ends_every_mode_with_an_error_naming_the_executor() {
 }
 
 #[test]
+fn a_port_that_cannot_be_opened_ends_the_run_naming_it_within_1s() {
+    let _m = machine();
+    let before = shm_entries();
+    let dir = common::temp_dir("rt-port");
+    // A service of another payload type holds the control executor's frame
+    // name from before the executors start: iceoryx2 refuses the port.
+    let (status, stderr, took) = timed(
+        Command::new(common::armada_bin())
+            .args(["run", "--duration", "5", "-q", "--out"])
+            .arg(&dir)
+            .args(["--inject-port-conflict", "1"]),
+    );
+    println!("[port conflict] {status} in {took:?}: {stderr}");
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("armada: error:"))
+        .unwrap_or_else(|| panic!("no error line: {stderr}"));
+    assert!(line.contains("/frame/1/control"), "{line}");
+    assert!(line.contains("IncompatibleTypes"), "{line}");
+    assert!(
+        line.contains("executor plants") || line.contains("executor control"),
+        "{line}"
+    );
+    let rows = std::fs::read_to_string(dir.join("trajectory.csv"))
+        .map_or(0, |t| t.lines().count().saturating_sub(1));
+    assert_eq!(rows, 0, "a run with a refused port ran ticks");
+    // Not a timing assertion of a unit of work: a run that waited for its
+    // failed executor would hang until killed.
+    assert!(took < Duration::from_secs(1), "{took:?}");
+    // Nothing left behind that breaks the next run.
+    let dir = common::temp_dir("rt-after-port");
+    let s = run(&["run", "--duration", "1"], &dir);
+    assert_eq!(s["ticks"], 1000);
+    let after = shm_entries();
+    println!("[port conflict] iceoryx2 entries in /dev/shm: {before} before, {after} after");
+    assert!(after <= before, "{before} -> {after}");
+}
+
+#[test]
 fn sigterm_during_start_up_ends_the_run_within_1s() {
     let _m = machine();
     let dir = common::temp_dir("rt-sigterm");

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use armada_runtime::baseline::HostBaseline;
-use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes_until};
+use armada_runtime::bus::ipc::{FramePublisher, IpcBus, IpcQos, cleanup_dead_nodes_until};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::ledger::CoreLedger;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
@@ -60,6 +60,10 @@ pub struct RunConfig {
     /// first record of this tick, as a writer starved of the CPU does
     /// (`--inject-writer-stall`); the tasks' queue then fills.
     pub writer_stall: Option<(u64, Duration)>,
+    /// Test hook (threads): a service of another payload type holds this
+    /// executor's control-frame name from before the executors start
+    /// (`--inject-port-conflict`), so its port cannot be opened.
+    pub port_conflict: Option<usize>,
 }
 
 impl RunConfig {
@@ -79,6 +83,7 @@ impl RunConfig {
             task_exe: None,
             inject: None,
             writer_stall: None,
+            port_conflict: None,
         }
     }
 
@@ -241,6 +246,21 @@ struct Threads<'a> {
     stop: &'a AtomicBool,
 }
 
+/// The test hook of [`RunConfig::port_conflict`]: a publisher of `u64`
+/// slices on executor `e`'s control-frame service, which the executor
+/// opens for `Slot`s; iceoryx2 then refuses it the service.
+fn port_conflict(run_id: &str, e: ExecutorId) -> Result<(IpcBus, FramePublisher<u64>), RunError> {
+    let f = crate::topology::FrameId {
+        executor: e,
+        port: crate::topology::Port::Control,
+    };
+    let bus = IpcBus::new(run_id).map_err(|e| RunError::Process(e.to_string()))?;
+    let p = bus
+        .frame_publisher::<u64>(&f.service(), &IpcQos::default(), 1)
+        .map_err(|e| RunError::Process(e.to_string()))?;
+    Ok((bus, p))
+}
+
 impl DofVisitor for Threads<'_> {
     type Output = Result<Summary, RunError>;
 
@@ -257,6 +277,11 @@ impl DofVisitor for Threads<'_> {
         output::create_dir(&cfg.out)?;
         output::write_scenario(&cfg.out, &cfg.scenario_toml)?;
         let run_id = new_run_id();
+        // Held until the run has ended (its ports are not `Send`: created here).
+        let _conflict = match cfg.port_conflict {
+            Some(e) => Some(port_conflict(&run_id, ExecutorId(e))?),
+            None => None,
+        };
         let ticks = cfg.ticks.unwrap_or(u64::MAX);
         let (tx, rx) = telemetry::<Record>(record_queue_capacity(s.agent_count()));
         let csv = output::trajectory_writer(&cfg.out)?;

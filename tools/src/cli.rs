@@ -249,6 +249,11 @@ pub struct RunArgs {
     /// `<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true, conflicts_with_all = ["processes", "deployment"])]
     pub inject_writer_stall: Option<String>,
+    /// Test hook (threads): before the executors start, open a service of
+    /// another payload type under executor E's control-frame name, so that
+    /// E cannot open its port: `<E>` (an executor's index in the placement).
+    #[arg(long, value_name = "E", hide = true, conflicts_with_all = ["processes", "deployment"])]
+    pub inject_port_conflict: Option<usize>,
 }
 
 #[derive(Debug, Args)]

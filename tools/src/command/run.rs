@@ -57,6 +57,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
         cfg.writer_stall = Some(super::parse_writer_stall("--inject-writer-stall", spec)?);
     }
     cfg.placement = super::load_placement(args.placement.as_deref(), &cfg.scenario)?;
+    if let Some(e) = args.inject_port_conflict {
+        let n = cfg.placement.executors.len();
+        anyhow::ensure!(
+            e < n,
+            "--inject-port-conflict {e}: the placement has executors 0..{n}"
+        );
+        cfg.port_conflict = Some(e);
+    }
     let admission = armada::admission::Admission::estimate(
         &cfg.placement,
         args.processes,
