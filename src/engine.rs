@@ -33,7 +33,9 @@ use armada_runtime::clock::{STALL_THRESHOLD, monotonic_now_abs};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 
-use crate::messages::{Command, EstimatorSnapshot, LeaderState, NeighbourState, Slot, pack};
+use crate::messages::{
+    Command, EstimatorSnapshot, LeaderState, Measurement, NeighbourState, Slot, pack,
+};
 use crate::realtime::placement::TaskRef;
 use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
 use crate::record::{Record, TaskName};
@@ -1293,45 +1295,12 @@ impl<const N: usize> Frames<N> {
             Src::Control(_) | Src::Remote { .. } => None,
         };
         let Some(sample) = sample.filter(|_| computed) else {
-            FlowOut::new(k, name, false).finish(t.records);
-            // No sample: no output this tick (the plant holds the last
-            // command). Its producer explains that, unless this thread
-            // itself lost the CPU since the frame woke (before or while it
-            // waited): that stall is the evidence, weighed against the
-            // lateness.
-            *t.held_inputs += 1;
-            ctx.inputs_ready(monitor);
-            let (at, stalled) = t.gc.read();
-            ctx.note_stall(monitor, stalled);
-            ctx.end_at(monitor, at);
-            if matches!(self.controls[c].role, Role::Agent(_)) && t.records.enabled() {
-                t.records.record(self.controls[c].last.at_tick(k));
-            }
+            self.without_sample(c, ctx, t);
             return Ok(());
         };
         let lag = seen_late(m.sent_ns, looked_from);
         if matches!(self.controls[c].role, Role::Leader) {
-            ctx.inputs_ready(monitor);
-            let computing_from = t.gc.stalled();
-            let tau = system.leader.torque(&sample, trig.as_ref());
-            if let Some(inj) = &t.inject {
-                inj.apply(TaskRef::Leader, k, t.gc);
-            }
-            self.control[slot].set_control(
-                TaskRef::Leader.code(),
-                k,
-                dof,
-                &sample.q,
-                &sample.dq,
-                &[0.0; MAX_DOF],
-                &tau,
-            );
-            ctx.note_stall(monitor, t.gc.stalled() + lag);
-            self.computed.push((monitor, computing_from));
-            FlowOut::new(k, name, true).finish(t.records);
-            if let Some(f) = self.replay.as_mut() {
-                f.keep(slot, &self.control[slot]);
-            }
+            self.leader_step(c, &sample, trig.as_ref(), lag, ctx, t, system);
             return Ok(());
         }
         // Agent i's bounds, input by input in the recorded order.
@@ -1344,23 +1313,7 @@ impl<const N: usize> Frames<N> {
         }
         ctx.inputs_ready(monitor);
         if ins.lost {
-            // Lost inputs: no step and no slot, as without a sample, so the
-            // plant's watchdog stops the arm. Decided from the recorded
-            // ages alone, so a replay withholds in the same ticks.
-            flow.finish(t.records);
-            let (at, stalled) = t.gc.read();
-            ctx.note_stall(monitor, stalled);
-            ctx.end_at(monitor, at);
-            if t.records.enabled() {
-                let mut r = self.controls[c].last.at_tick(k);
-                if let Record::Agent {
-                    frozen, withheld, ..
-                } = &mut r
-                {
-                    (*frozen, *withheld) = (true, true);
-                }
-                t.records.record(r);
-            }
+            self.withhold(c, flow, ctx, t);
             return Ok(());
         }
         let stalled_waiting = t.gc.stalled();
@@ -1428,6 +1381,98 @@ impl<const N: usize> Frames<N> {
             });
         }
         Ok(())
+    }
+
+    /// Controller `c` has no sample of tick `t.k` (or, in a replay, its
+    /// process did not compute that tick): no output this tick, and the
+    /// plant holds the last command. Its producer explains that, unless
+    /// this thread itself lost the CPU since the frame woke (before or
+    /// while it waited): that stall is the evidence, weighed against the
+    /// lateness.
+    fn without_sample<C: Clock, S: Sink>(
+        &mut self,
+        c: usize,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+    ) {
+        let (monitor, name) = (self.controls[c].monitor, self.controls[c].name);
+        FlowOut::new(t.k, name, false).finish(t.records);
+        *t.held_inputs += 1;
+        ctx.inputs_ready(monitor);
+        let (at, stalled) = t.gc.read();
+        ctx.note_stall(monitor, stalled);
+        ctx.end_at(monitor, at);
+        if matches!(self.controls[c].role, Role::Agent(_)) && t.records.enabled() {
+            t.records.record(self.controls[c].last.at_tick(t.k));
+        }
+    }
+
+    /// The leader (controller `c`): its torque of tick `t.k` from
+    /// `sample`, into its slot.
+    #[allow(clippy::too_many_arguments)]
+    fn leader_step<C: Clock, S: Sink>(
+        &mut self,
+        c: usize,
+        sample: &Measurement,
+        trig: Option<&JointTrig<N>>,
+        lag: u64,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+        system: &System<N>,
+    ) {
+        let (k, dof) = (t.k, N as u32);
+        let (monitor, slot, name) = {
+            let j = &self.controls[c];
+            (j.monitor, j.slot, j.name)
+        };
+        ctx.inputs_ready(monitor);
+        let computing_from = t.gc.stalled();
+        let tau = system.leader.torque(sample, trig);
+        if let Some(inj) = &t.inject {
+            inj.apply(TaskRef::Leader, k, t.gc);
+        }
+        self.control[slot].set_control(
+            TaskRef::Leader.code(),
+            k,
+            dof,
+            &sample.q,
+            &sample.dq,
+            &[0.0; MAX_DOF],
+            &tau,
+        );
+        ctx.note_stall(monitor, t.gc.stalled() + lag);
+        self.computed.push((monitor, computing_from));
+        FlowOut::new(k, name, true).finish(t.records);
+        if let Some(f) = self.replay.as_mut() {
+            f.keep(slot, &self.control[slot]);
+        }
+    }
+
+    /// Agent `c` lost an input: no step and no slot, as without a sample,
+    /// so the plant's watchdog stops the arm. Decided from the recorded
+    /// ages alone, so a replay withholds in the same ticks.
+    fn withhold<C: Clock, S: Sink>(
+        &mut self,
+        c: usize,
+        flow: FlowOut,
+        ctx: &mut impl Stamps,
+        t: &mut Tick<'_, '_, C, S>,
+    ) {
+        let monitor = self.controls[c].monitor;
+        flow.finish(t.records);
+        let (at, stalled) = t.gc.read();
+        ctx.note_stall(monitor, stalled);
+        ctx.end_at(monitor, at);
+        if t.records.enabled() {
+            let mut r = self.controls[c].last.at_tick(t.k);
+            if let Record::Agent {
+                frozen, withheld, ..
+            } = &mut r
+            {
+                (*frozen, *withheld) = (true, true);
+            }
+            t.records.record(r);
+        }
     }
 
     /// Agent `c`'s leader and neighbour inputs of tick `t.k`, each waited
