@@ -236,7 +236,8 @@ fn set_fifo(priority: u8) -> Result<(), String> {
 /// its wake-ups would then preempt every lower-priority executor there, and
 /// while it writes, the executor's own wake-up would wait (a FIFO thread
 /// does not preempt one of equal priority). The new thread's scheduling is
-/// set before this returns.
+/// set before this returns. If the kernel refuses it, the error comes back
+/// and the thread, already started, runs `f` with what it inherited.
 pub fn spawn_off_real_time<F, T>(name: &str, f: F) -> std::io::Result<std::thread::JoinHandle<T>>
 where
     F: FnOnce() -> T + Send + 'static,
