@@ -359,6 +359,10 @@ struct Upstream {
     pending_sent: u64,
     /// The command-phase pass that last read the subscriber.
     polled_in: u64,
+    /// Whether a task waits, within its deadline, for this frame's tick:
+    /// not for a frame another host sends through a gateway
+    /// ([`Topology::bridged`]), which takes what has come by then.
+    waits: bool,
 }
 
 impl Upstream {
@@ -909,6 +913,7 @@ pub fn build<const N: usize>(
             pending_tick: None,
             pending_sent: 0,
             polled_in: 0,
+            waits: !topo.bridged(),
         });
     }
     let empty = Slot::default();
@@ -1151,7 +1156,7 @@ impl<const N: usize> Frames<N> {
         }
         let start = gc.now();
         loop {
-            if self.upstream[up].poll(&mut self.table, t)? {
+            if self.upstream[up].poll(&mut self.table, t)? || !self.upstream[up].waits {
                 break;
             }
             let now = gc.now();

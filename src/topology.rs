@@ -248,7 +248,10 @@ impl Topology {
 
     /// The same topology, for one host of a deployment: its frame services
     /// let a gateway buffer more frames than an executor does, so that a
-    /// starved gateway forwards its backlog instead of losing it.
+    /// starved gateway forwards its backlog instead of losing it, and a
+    /// task does not wait within its tick for a frame of another executor
+    /// (another host's, carried by the gateway): it takes the newest that
+    /// has come, and its age is the input's staleness.
     pub fn bridged_by_gateways(mut self) -> Self {
         self.bridged = true;
         self

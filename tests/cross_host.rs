@@ -531,11 +531,17 @@ fn a_delayed_lossy_link_is_injected_by_the_seeded_plan_recorded_and_replayed() {
         (t0(0) - t0(1)) as f64 / 1e3,
         dep["hosts"][0]["summary"]["start"]
     );
-    // A 2 ms delay makes the previous tick's state at least one tick late.
-    assert!(
-        count("0") * 10 < 3000,
-        "the delay shows in the ages: {ages:?}"
-    );
+    // A 2 ms delay makes the previous tick's state at least one tick late:
+    // the frame of tick k - 1 cannot have come by tick k.
+    assert_eq!(count("0"), 0, "the delay shows in the ages: {ages:?}");
+    // Agent 1 does not wait within its tick for a frame from another host:
+    // it takes the newest that has come, so the delay shows in the ages,
+    // not as a miss in every tick (as when it waited out its deadline for
+    // a frame that could not come). What misses remain are the host's.
+    let exec = &dep["hosts"][0]["summary"]["executor"];
+    println!("cross_host: host a's executor under a 2 ms delay {exec}");
+    let missed = exec["missed"].as_u64().expect("missed ticks");
+    assert!(missed * 10 < 3000, "{exec}");
     // Every tick that used a held value of agent 2 found its frame missing.
     let held: u64 = ages
         .iter()
@@ -694,6 +700,118 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
         );
     }
     assert_replays("cross_host stall", &out);
+    let left = shm_files_with(&format!("iox2_{name}_"));
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    drop(links);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
+    let links = links();
+    if let Links::Loopback(why) = &links {
+        println!("cross_host: network namespaces unavailable ({why}); falling back to loopback");
+    }
+    let dir = temp_dir("cross-host-gateway");
+    let name = format!("gw{}", std::process::id() % 100_000);
+    let port = 27_000 + (std::process::id() % 20_000) as u16;
+    let file = write_split(&dir, &links, &name, port);
+    let mut text = std::fs::read_to_string(&file).expect("deployment");
+    // Host b's gateway (it carries the leader's and agent 2's frames to
+    // host a) crashes 1.5 s in; host b starts it again 300 ms later.
+    text = text.replace(
+        "[[hosts]]\nname = \"b\"\n",
+        "[[hosts]]\nname = \"b\"\ngateway_restart_ms = 300.0\n",
+    );
+    text.push_str("\n[[gateway_crashes]]\nhost = \"b\"\nat_s = 1.5\n");
+    std::fs::write(&file, text).expect("deployment with a gateway crash");
+    let out = dir.join("report");
+    armada_bin();
+    let (ok, stdout, stderr) = deploy(&file, &out, 4.5);
+    println!("{stdout}");
+    assert!(ok, "armada deploy failed:\n{stdout}\n{stderr}");
+    let s = summary_json(&out);
+    let dep = &s["deployment"];
+    let b = &dep["hosts"][1]["summary"];
+    assert_eq!(dep["hosts"][1]["name"], "b");
+    let events = b["gateway_events"].as_array().expect("gateway events");
+    println!("cross_host: host b gateway events {events:?}");
+    assert_eq!(events.len(), 2, "one crash, one restart: {events:?}");
+    let tick_of = |i: usize, what: &str| {
+        assert_eq!(events[i]["event"], what, "{events:?}");
+        events[i]["tick"].as_u64().expect("tick")
+    };
+    // The host's main thread wakes for the crash at its tick.
+    let crashed = tick_of(0, "gateway crashed (fault plan)");
+    assert!((1500..=1502).contains(&crashed), "{events:?}");
+    let restarted = tick_of(1, "gateway started again");
+    assert!(
+        (crashed + 300..=crashed + 330).contains(&restarted),
+        "{events:?}"
+    );
+    // What its two runs carried: every frame but those of the outage.
+    let b_out = &b["gateway"];
+    println!("cross_host: host b gateway {b_out}");
+    for f in b_out.as_array().expect("gateway frames") {
+        let frames = f["frames"].as_u64().unwrap_or(0);
+        assert!(
+            (4500 - 400..=4500 - 295).contains(&frames),
+            "frames without the ~300 ticks of the outage: {f}"
+        );
+    }
+    // Agent 1's inputs all come through that gateway: it freezes, then
+    // withholds its command (input_loss_ms, 100 ms), and plant 1's
+    // watchdog (20 ms) stops the arm; the restarted gateway brings frames
+    // again and the arm resumes after resume_after (10) fresh commands.
+    let safety = &s["safety"];
+    let agent = events_of(safety, "agent/1");
+    let plant = events_of(safety, "plant/1");
+    println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
+    let at = |ev: &[(u64, String)], what: &str| {
+        ev.iter()
+            .find(|(t, e)| *t >= crashed && e.starts_with(what))
+            .map(|(t, _)| *t)
+            .unwrap_or_else(|| panic!("no {what:?} from tick {crashed} on in {ev:?}"))
+    };
+    let within = |got: u64, range: std::ops::RangeInclusive<u64>, what: &str| {
+        assert!(
+            range.contains(&got),
+            "{what} at tick {got}, expected {range:?}"
+        );
+    };
+    let frozen = at(&agent, "adaptation frozen");
+    within(frozen, crashed..=crashed + 12, "frozen");
+    let withheld = at(&agent, "command withheld");
+    within(withheld, frozen + 85..=frozen + 100, "withheld");
+    within(
+        at(&plant, "safe stop"),
+        withheld + 19..=withheld + 20,
+        "safe stop",
+    );
+    let again = at(&agent, "commanding again");
+    within(again, restarted..=restarted + 30, "commanding again");
+    within(
+        at(&plant, "safe stop ended"),
+        again + 9..=again + 40,
+        "safe stop ended",
+    );
+    assert!(
+        events_of(safety, "plant/2").is_empty(),
+        "host b's arm needs nothing from host a and never stopped"
+    );
+    for a in s["agents"].as_array().expect("agents") {
+        println!(
+            "cross_host: agent {} after the gateway's outage: final tracking error {} rad",
+            a["id"], a["final_tracking_error_rad"]
+        );
+        assert!(
+            a["final_tracking_error_rad"]
+                .as_f64()
+                .is_some_and(|e| e < 1e-2),
+            "{a}"
+        );
+    }
+    assert_replays("cross_host gateway crash", &out);
     let left = shm_files_with(&format!("iox2_{name}_"));
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
     drop(links);

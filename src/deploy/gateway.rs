@@ -159,6 +159,18 @@ impl FrameStats {
         }
     }
 
+    /// Adds what a later run of the gateway carried on the same frame.
+    pub fn absorb(&mut self, later: &FrameStats) {
+        self.frames += later.frames;
+        self.bad += later.bad;
+        self.send_errors += later.send_errors;
+        self.dropped += later.dropped;
+        self.delayed += later.delayed;
+        self.stalled += later.stalled;
+        // Both histograms have the same bounds (`new_histogram`).
+        let _ = self.latency.add(&later.latency);
+    }
+
     /// As JSON for `summary.json`.
     pub fn to_json(&self) -> serde_json::Value {
         let h = &self.latency;
@@ -252,6 +264,11 @@ impl Gateway {
                 Err("gateway did not set up its ports within 30 s".into())
             }
         }
+    }
+
+    /// Whether the gateway thread has ended (stopped, failed or panicked).
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
     }
 
     /// Stops the gateway; what it carried.

@@ -44,7 +44,7 @@ use armada_runtime::telemetry::telemetry;
 use serde_json::{Value, json};
 use zenoh::Wait;
 
-use super::gateway::{Gateway, Plan};
+use super::gateway::{FrameStats, Gateway, Plan};
 use super::{Deployment, zconf};
 use crate::realtime::{GroupOutcome, LiveStats, Timing, run_group};
 use crate::record::Record;
@@ -156,6 +156,22 @@ fn run<const N: usize>(
     let mut plan = Plan::for_executor(&topo, me, &d.name, &run_id);
     plan.faults = d.link_faults;
     let gateway = Gateway::start(session.clone(), topo.clone(), plan.clone()).map_err(fail)?;
+    let mut gateway = GatewayKeeper {
+        crashes: d
+            .gateway_crashes
+            .iter()
+            .filter(|c| c.host == host.name)
+            .map(|c| c.tick)
+            .collect(),
+        restart: host.gateway_restart,
+        running: Some(gateway),
+        restart_at: None,
+        stats: Vec::new(),
+        events: Vec::new(),
+        session: session.clone(),
+        topo: topo.clone(),
+        plan,
+    };
 
     let locked = lock_memory(cfg.rt).map_err(|e| fail(format!("real-time setup: {e}")))?;
     let rec_path = cfg.out.join(RECORDS_FILE);
@@ -269,14 +285,14 @@ fn run<const N: usize>(
                 return (Err(e), 0);
             }
         };
-        supervise(cfg, s, t0, ticks, stop, stop_at, done, live);
+        supervise(cfg, s, t0, ticks, stop, stop_at, done, live, &mut gateway);
         let r = exec
             .join()
             .unwrap_or_else(|_| Err("executor thread panicked".into()));
         (r, t0)
     });
     drop(tx);
-    let carried = gateway.stop();
+    let (carried, gateway_events) = gateway.finish();
     let written = writer.join();
     drop(session);
     // Every node of this host's domain is gone (the executor's with its
@@ -301,10 +317,8 @@ fn run<const N: usize>(
             "listen": host.listen, "connect": host.connect,
         },
     });
-    match &carried {
-        Ok(stats) => summary["gateway"] = Value::Array(stats.iter().map(|s| s.to_json()).collect()),
-        Err(e) => summary["gateway_error"] = json!(e),
-    }
+    summary["gateway"] = Value::Array(carried.iter().map(|s| s.to_json()).collect());
+    summary["gateway_events"] = Value::Array(gateway_events);
     let failed = match (&outcome, &written) {
         (Err(e), _) => Some(e.clone()),
         (_, Ok(Err(e))) => Some(format!("records: {e}")),
@@ -358,6 +372,101 @@ fn outcome_json(o: &GroupOutcome) -> Value {
     })
 }
 
+/// The host's gateway, started again `restart` after it ends: crashed by
+/// the fault plan, failed, or panicked. Off the real-time threads: the
+/// host's main thread tends it while the executor runs.
+struct GatewayKeeper {
+    session: zenoh::Session,
+    topo: Topology,
+    plan: Plan,
+    restart: Duration,
+    /// Ticks of this host's gateway crashes still to come, ascending.
+    crashes: Vec<u64>,
+    running: Option<Gateway>,
+    restart_at: Option<Instant>,
+    /// What the gateway's runs carried, per frame, summed.
+    stats: Vec<FrameStats>,
+    /// `{tick, event}` for `summary.json`.
+    events: Vec<Value>,
+}
+
+impl GatewayKeeper {
+    /// When the next crash of the plan is due (CLOCK_MONOTONIC ns).
+    fn next_crash_ns(&self, t0: u64, period_ns: u64) -> Option<u64> {
+        self.crashes.first().map(|&k| t0 + k * period_ns)
+    }
+
+    /// Crashes the gateway if the plan says so by `tick`, notices one that
+    /// ended, and starts it again when due.
+    fn tend(&mut self, tick: u64) {
+        if self.crashes.first().is_some_and(|&k| tick >= k) {
+            self.crashes.remove(0);
+            if let Some(g) = self.running.take() {
+                let r = g.stop();
+                self.ended(tick, "gateway crashed (fault plan)", r);
+            }
+        }
+        if self.running.as_ref().is_some_and(Gateway::is_finished)
+            && let Some(g) = self.running.take()
+        {
+            let r = g.stop();
+            self.ended(tick, "gateway ended", r);
+        }
+        if self.running.is_none() && self.restart_at.is_some_and(|t| Instant::now() >= t) {
+            match Gateway::start(self.session.clone(), self.topo.clone(), self.plan.clone()) {
+                Ok(g) => {
+                    self.running = Some(g);
+                    self.restart_at = None;
+                    self.events
+                        .push(json!({ "tick": tick, "event": "gateway started again" }));
+                }
+                Err(e) => {
+                    self.restart_at = Some(Instant::now() + self.restart);
+                    self.events.push(
+                        json!({ "tick": tick, "event": "gateway did not start again", "error": e }),
+                    );
+                }
+            }
+        }
+    }
+
+    fn ended(&mut self, tick: u64, what: &str, r: Result<Vec<FrameStats>, String>) {
+        let mut event = json!({ "tick": tick, "event": what });
+        match r {
+            Ok(stats) => self.absorb(stats),
+            Err(e) => event["error"] = json!(e),
+        }
+        self.events.push(event);
+        self.restart_at = Some(Instant::now() + self.restart);
+    }
+
+    fn absorb(&mut self, stats: Vec<FrameStats>) {
+        for st in stats {
+            match self
+                .stats
+                .iter_mut()
+                .find(|s| s.frame == st.frame && s.direction == st.direction)
+            {
+                Some(s) => s.absorb(&st),
+                None => self.stats.push(st),
+            }
+        }
+    }
+
+    /// Stops the gateway; what its runs carried and its events.
+    fn finish(mut self) -> (Vec<FrameStats>, Vec<Value>) {
+        if let Some(g) = self.running.take() {
+            match g.stop() {
+                Ok(stats) => self.absorb(stats),
+                Err(e) => self
+                    .events
+                    .push(json!({ "event": "gateway failed at the end", "error": e })),
+            }
+        }
+        (self.stats, self.events)
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn supervise(
     cfg: &HostConfig,
@@ -368,13 +477,21 @@ fn supervise(
     stop_at: &AtomicU64,
     done: &AtomicBool,
     live: &LiveStats,
+    gateway: &mut GatewayKeeper,
 ) {
     let period = Duration::from_secs_f64(s.period);
+    let period_ns = period.as_nanos() as u64;
     let mut last = Instant::now();
     let mut asked = false;
     while !done.load(Ordering::SeqCst) {
-        std::thread::sleep(Duration::from_millis(10));
+        // Every 10 ms, or at the plan's next gateway crash.
+        let mut nap = Duration::from_millis(10);
+        if let Some(at) = gateway.next_crash_ns(t0, period_ns) {
+            nap = nap.min(Duration::from_nanos(at.saturating_sub(monotonic_now_abs())));
+        }
+        std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
+        gateway.tend(now_tick);
         if stop.load(Ordering::SeqCst) && !asked {
             asked = true;
             let at = now_tick.saturating_add(crate::realtime::STOP_LEAD);

@@ -52,6 +52,7 @@ pub mod zconf;
 use std::collections::{BTreeMap, BTreeSet};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use armada_agents::ExchangePolicy;
 use serde::Deserialize;
@@ -95,6 +96,8 @@ struct RawDeployment {
     start_delay_ms: Option<u64>,
     link_faults: Option<RawLinkFaults>,
     #[serde(default)]
+    gateway_crashes: Vec<RawGatewayCrash>,
+    #[serde(default)]
     edges: Vec<RawEdge>,
     #[serde(default)]
     hosts: Vec<RawHost>,
@@ -108,6 +111,24 @@ struct RawEdge {
     to: Option<u32>,
     staleness_budget_ticks: Option<u64>,
     input_loss_ms: Option<f64>,
+}
+
+/// One `[[gateway_crashes]]` entry: host `host`'s gateway ends at `at_s`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGatewayCrash {
+    host: Option<String>,
+    at_s: Option<f64>,
+}
+
+/// A gateway crash of the fault plan (`[[gateway_crashes]]`): host
+/// `host`'s gateway thread ends at once in tick `tick`, as a gateway that
+/// fails does: its Zenoh declarations and iceoryx2 ports go, and so do
+/// the frames it held. The host starts it again `gateway_restart_ms` later.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GatewayCrash {
+    pub host: String,
+    pub tick: u64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -180,6 +201,7 @@ struct RawHost {
     connect: Vec<String>,
     netns: Option<String>,
     cpu: Option<usize>,
+    gateway_restart_ms: Option<f64>,
 }
 
 /// One host of a deployment.
@@ -195,6 +217,9 @@ pub struct Host {
     pub netns: Option<String>,
     /// CPU of the host's executor (none: not pinned).
     pub cpu: Option<usize>,
+    /// A gateway that ends while the host runs is started again this long
+    /// after (`gateway_restart_ms`, default [`DEFAULT_GATEWAY_RESTART_MS`]).
+    pub gateway_restart: Duration,
 }
 
 impl Host {
@@ -242,10 +267,15 @@ pub struct Deployment {
     pub cross_edges: Vec<CrossEdge>,
     /// Link faults the gateways inject (`[link_faults]`), if any.
     pub link_faults: Option<LinkFaults>,
+    /// Gateway crashes of the fault plan, by tick.
+    pub gateway_crashes: Vec<GatewayCrash>,
 }
 
 /// Default of `start_delay_ms`.
 pub const DEFAULT_START_DELAY_MS: u64 = 300;
+
+/// Default of a host's `gateway_restart_ms`.
+pub const DEFAULT_GATEWAY_RESTART_MS: f64 = 100.0;
 
 /// Parses `tcp/<ip>:<port>`.
 pub fn parse_endpoint(s: &str) -> Result<SocketAddr, String> {
@@ -312,6 +342,52 @@ fn link_faults(r: RawLinkFaults, period_s: f64) -> Result<LinkFaults, DeployErro
     })
 }
 
+fn gateway_crashes(
+    d: &Deployment,
+    raw: Vec<RawGatewayCrash>,
+) -> Result<Vec<GatewayCrash>, DeployError> {
+    let ticks = d.scenario.ticks();
+    let mut out = Vec::with_capacity(raw.len());
+    for (i, c) in raw.into_iter().enumerate() {
+        let at = |f: &str| format!("gateway_crashes[{i}].{f}");
+        let host = c.host.ok_or_else(|| field(at("host"), "missing"))?;
+        if d.host(&host).is_err() {
+            let all: Vec<String> = d.hosts.iter().map(|h| format!("{:?}", h.name)).collect();
+            return Err(field(
+                at("host"),
+                format!("no host named {host:?} (the file names {})", all.join(", ")),
+            ));
+        }
+        if !d
+            .cross_edges
+            .iter()
+            .any(|e| e.from_host == host || e.to_host == host)
+        {
+            return Err(field(
+                at("host"),
+                format!("host {host:?} shares no edge with another host, so it has no gateway"),
+            ));
+        }
+        let at_s = c.at_s.ok_or_else(|| field(at("at_s"), "missing"))?;
+        let tick = (at_s / d.scenario.period).round();
+        if !(at_s.is_finite() && at_s >= 0.0 && tick < ticks as f64) {
+            return Err(field(
+                at("at_s"),
+                format!(
+                    "{at_s}: must be finite, >= 0 and within the scenario's {} s",
+                    ticks as f64 * d.scenario.period
+                ),
+            ));
+        }
+        out.push(GatewayCrash {
+            host,
+            tick: tick as u64,
+        });
+    }
+    out.sort_by_key(|c| c.tick);
+    Ok(out)
+}
+
 fn valid_name(s: &str) -> bool {
     !s.is_empty()
         && s.len() <= 32
@@ -371,6 +447,7 @@ impl Deployment {
             raw.start_delay_ms,
         )?;
         d.link_faults = link_faults;
+        d.gateway_crashes = gateway_crashes(&d, raw.gateway_crashes)?;
         d.edge_bounds = edge_bounds(&d, raw.edges)?;
         // Every host runs this scenario: refuse here what it would refuse.
         d.effective_scenario()?;
@@ -460,6 +537,13 @@ impl Deployment {
                     format!("{ns:?}: use 1-32 letters, digits, '-' or '_'"),
                 ));
             }
+            let restart_ms = h.gateway_restart_ms.unwrap_or(DEFAULT_GATEWAY_RESTART_MS);
+            if !(restart_ms.is_finite() && restart_ms > 0.0 && restart_ms <= 60_000.0) {
+                return Err(field(
+                    at("gateway_restart_ms"),
+                    format!("{restart_ms}: must be in (0, 60000] ms"),
+                ));
+            }
             hosts.push(Host {
                 name: hname,
                 leader: h.leader,
@@ -468,6 +552,7 @@ impl Deployment {
                 connect: h.connect,
                 netns: h.netns,
                 cpu: h.cpu,
+                gateway_restart: Duration::from_secs_f64(restart_ms * 1e-3),
             });
         }
         if leader_host.is_none() {
@@ -572,6 +657,7 @@ impl Deployment {
             start_delay_ms: start_delay_ms.unwrap_or(DEFAULT_START_DELAY_MS),
             cross_edges,
             link_faults: None,
+            gateway_crashes: Vec::new(),
         })
     }
 
@@ -959,6 +1045,62 @@ connect = ["tcp/10.77.0.1:7447"]
         assert!(err_of("").contains("`name`"));
         assert!(err_of("name = \"x\"\nscenario = \"s.toml\"").contains("no [[hosts]]"));
         assert!(err_of("name = 3").contains("not valid TOML"));
+    }
+
+    #[test]
+    fn gateway_crashes_and_restarts_are_validated_naming_the_entry() {
+        let d = load(&format!(
+            "{GOOD}\n[[gateway_crashes]]\nhost = \"b\"\nat_s = 2.5\n\
+             [[gateway_crashes]]\nhost = \"a\"\nat_s = 1.5\n"
+        ))
+        .expect("valid");
+        // By tick, whatever the order written.
+        assert_eq!(
+            d.gateway_crashes,
+            vec![
+                GatewayCrash {
+                    host: "a".into(),
+                    tick: 1500
+                },
+                GatewayCrash {
+                    host: "b".into(),
+                    tick: 2500
+                },
+            ]
+        );
+        assert!(
+            d.hosts
+                .iter()
+                .all(|h| h.gateway_restart == Duration::from_millis(100))
+        );
+        let d = load(&GOOD.replace("name = \"b\"", "name = \"b\"\ngateway_restart_ms = 300.0"))
+            .expect("valid");
+        assert_eq!(d.hosts[1].gateway_restart, Duration::from_millis(300));
+        let crash = |body: &str| err_of(&format!("{GOOD}\n[[gateway_crashes]]\n{body}\n"));
+        for (body, want) in [
+            (
+                "host = \"c\"\nat_s = 1.0",
+                "gateway_crashes[0].host`: no host named \"c\"",
+            ),
+            ("at_s = 1.0", "gateway_crashes[0].host`: missing"),
+            ("host = \"a\"", "gateway_crashes[0].at_s`: missing"),
+            (
+                "host = \"a\"\nat_s = -1.0",
+                "gateway_crashes[0].at_s`: -1: must be",
+            ),
+            ("host = \"a\"\nat_s = 1e9", "within the scenario's"),
+            ("host = \"a\"\nat_s = 1.0\nafter_ms = 3", "unknown field"),
+        ] {
+            let e = crash(body);
+            assert!(e.contains(want), "{body}: {e}");
+        }
+        for bad in ["0.0", "-5.0", "60001.0", "nan"] {
+            let e = err_of(&GOOD.replace(
+                "name = \"b\"",
+                &format!("name = \"b\"\ngateway_restart_ms = {bad}"),
+            ));
+            assert!(e.contains("hosts.b.gateway_restart_ms`"), "{bad}: {e}");
+        }
     }
 
     #[test]
