@@ -813,3 +813,93 @@ fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
     assert_replays("cross_host gateway crash", &split.out);
     split.finish();
 }
+
+/// Host a's clock estimates: `(leader tick, offset µs, applied µs, drift ppm)`.
+fn clock_estimates(s: &serde_json::Value) -> Vec<(u64, f64, f64, f64)> {
+    let c = &s["deployment"]["hosts"][0]["summary"]["clock"];
+    c["estimates"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no clock estimates: {c}"))
+        .iter()
+        .map(|e| {
+            (
+                e["tick"].as_u64().expect("tick"),
+                e["offset_us"].as_f64().expect("offset"),
+                e["applied_us"].as_f64().expect("applied"),
+                e["drift_ppm"].as_f64().expect("drift"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
+    // Host a's ticks are 400 ppm short (0.4 µs a tick): after 5 s its tick
+    // k starts 2 ms before the leader's host's.
+    let skew = |steer: bool| {
+        move |text: String| {
+            text.replace(
+                "[[hosts]]\nname = \"a\"\n",
+                "[[hosts]]\nname = \"a\"\nclock_skew_ppm = -400\n",
+            ) + &format!("\nsteer_clock = {steer}\n")
+        }
+    };
+    // `steer_clock` is a top-level key: it must come before the tables.
+    let top = |f: Box<dyn Fn(String) -> String>| {
+        move |text: String| {
+            let t = f(text);
+            let (rest, steer) = t.rsplit_once("\nsteer_clock").expect("added");
+            format!("steer_clock{steer}\n{rest}")
+        }
+    };
+    let drifting = Split::new("drift", 29_000, top(Box::new(skew(false))));
+    let s = drifting.deploy_ok(6.0);
+    let est = clock_estimates(&s);
+    println!("cross_host: host a 400 ppm fast, not steered: (tick, offset µs, applied µs) {est:?}");
+    // One estimate a second, from its second's least delayed message. The
+    // first two stand for their window's first tick (no drift known yet);
+    // from the third on each is moved to its window's last tick by the
+    // drift measured so far, which is the skew.
+    assert!(est.len() >= 5, "{est:?}");
+    for w in est[2..].windows(2) {
+        let ((k0, o0, a0, _), (k1, o1, a1, ppm)) = (w[0], w[1]);
+        assert_eq!((a0, a1), (0.0, 0.0), "not steered: {est:?}");
+        let grew = -0.4 * (k1 - k0) as f64;
+        assert!(
+            (o1 - o0 - grew).abs() < 300.0,
+            "ticks {k0}..{k1}: offset {o0} -> {o1} µs, expected {grew} µs more: {est:?}"
+        );
+        assert!((ppm + 400.0).abs() < 100.0, "drift {ppm} ppm: {est:?}");
+    }
+    let (_, last, _, _) = est[est.len() - 1];
+    assert!(last < -1500.0, "{est:?}");
+    let ages = |s: &serde_json::Value| s["deployment"]["staleness_ticks"]["2->1"]["ages"].clone();
+    println!("cross_host: edge 2->1 ages, not steered {}", ages(&s));
+    assert_replays("cross_host drift", &drifting.out);
+    drifting.finish();
+
+    let steered = Split::new("steer", 31_000, top(Box::new(skew(true))));
+    let s = steered.deploy_ok(6.0);
+    let est = clock_estimates(&s);
+    println!("cross_host: host a 400 ppm fast, steered: (tick, offset µs, applied µs) {est:?}");
+    assert!(est.len() >= 4, "{est:?}");
+    // From the second estimate on the drift is known: the schedule is set
+    // to where the unsteered offset will be half a second on, so what is
+    // left is within half a second's drift (200 µs) plus the latency's
+    // spread; and the schedule has moved by about the drift so far.
+    for &(k, offset, applied, _) in est.iter().skip(2) {
+        assert!(
+            offset.abs() < 400.0,
+            "tick {k}: offset {offset} µs left: {est:?}"
+        );
+        let drift = 0.4 * k as f64;
+        assert!(
+            (applied - drift).abs() < 500.0,
+            "tick {k}: moved {applied} µs, drift {drift} µs: {est:?}"
+        );
+    }
+    println!("cross_host: edge 2->1 ages, steered {}", ages(&s));
+    assert_tracks(&s, "a 400 ppm clock skew, steered");
+    assert_replays("cross_host steered", &steered.out);
+    steered.finish();
+}

@@ -18,7 +18,7 @@
 //! Nothing here allocates after [`Executor::add_task`].
 
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::time::Duration;
 
 use crate::clock::STALL_THRESHOLD;
@@ -29,6 +29,41 @@ use crate::ledger::{CoreLedger, LedgerSeat};
 /// Start of frame k: `t_0 + k·T`, ns.
 pub fn frame_start(epoch: Nanos, period: Nanos, k: u64) -> Nanos {
     epoch.saturating_add(period.saturating_mul(k))
+}
+
+/// An offset of an executor's schedule set from another thread, e.g. by a
+/// supervisor that keeps this host's ticks on another host's: frame k
+/// starts at `t_0 + k·T + applied`. The executor moves `applied` toward
+/// `target` by at most `slew_ns` a frame, so no period shrinks or grows by
+/// more than that.
+#[derive(Debug)]
+pub struct Steering {
+    /// Where the supervisor wants the offset, ns.
+    pub target_ns: AtomicI64,
+    /// The offset of the frame the executor last started, ns.
+    pub applied_ns: AtomicI64,
+    /// Most the offset moves in one frame, ns (> 0).
+    pub slew_ns: i64,
+}
+
+impl Steering {
+    /// An offset of 0 that moves by at most `slew_ns` a frame.
+    pub fn new(slew_ns: i64) -> Self {
+        Self {
+            target_ns: AtomicI64::new(0),
+            applied_ns: AtomicI64::new(0),
+            slew_ns: slew_ns.max(1),
+        }
+    }
+
+    /// The offset of the next frame: one slew step toward the target.
+    fn step(&self) -> i64 {
+        let applied = self.applied_ns.load(Ordering::Relaxed);
+        let target = self.target_ns.load(Ordering::Relaxed);
+        let next = applied + (target - applied).clamp(-self.slew_ns, self.slew_ns);
+        self.applied_ns.store(next, Ordering::Relaxed);
+        next
+    }
 }
 
 /// Index of a task registered with [`Executor::add_task`].
@@ -301,6 +336,7 @@ pub struct Executor<'l, C> {
     stamps: Vec<Stamp>,
     evidence: bool,
     ledger: Option<(&'l CoreLedger, LedgerSeat)>,
+    steering: Option<&'l Steering>,
 }
 
 impl<'l, C: Clock> Executor<'l, C> {
@@ -317,6 +353,7 @@ impl<'l, C: Clock> Executor<'l, C> {
             stamps: Vec::new(),
             evidence: true,
             ledger: None,
+            steering: None,
         }
     }
 
@@ -332,6 +369,12 @@ impl<'l, C: Clock> Executor<'l, C> {
     /// behind the executors `seat.ahead` as [`TickTiming::core_busy_ns`].
     pub fn with_core_ledger(mut self, ledger: &'l CoreLedger, seat: LedgerSeat) -> Self {
         self.ledger = Some((ledger, seat));
+        self
+    }
+
+    /// Offsets the schedule by what `steering` says (see [`Steering`]).
+    pub fn with_steering(mut self, steering: &'l Steering) -> Self {
+        self.steering = Some(steering);
         self
     }
 
@@ -401,7 +444,10 @@ impl<'l, C: Clock> Executor<'l, C> {
         let mut last = FrameEnd::default();
         while !limit.done(summary.ticks) {
             let tick = self.next_tick;
-            let start = frame_start(self.t0, self.period, tick);
+            let mut start = frame_start(self.t0, self.period, tick);
+            if let Some(s) = self.steering {
+                start = start.saturating_add_signed(s.step());
+            }
             if self.clock.now() > start && self.clock.advances_while_polling() {
                 summary.late_frames += 1;
             }
@@ -763,6 +809,27 @@ mod tests {
     fn frame_start_is_t0_plus_k_periods() {
         assert_eq!(frame_start(500, 1_000_000, 0), 500);
         assert_eq!(frame_start(500, 1_000_000, 3), 3_000_500);
+    }
+
+    #[test]
+    fn a_steered_schedule_moves_toward_its_target_by_at_most_the_slew_a_frame() {
+        let steer = Steering::new(1_000);
+        steer.target_ns.store(-2_500, Ordering::Relaxed);
+        let mut ex = Executor::new(SimClock::new(0), 10_000, Duration::from_millis(1))
+            .with_cpu_evidence(false)
+            .with_steering(&steer);
+        let mut starts = Vec::new();
+        ex.run(RunLimit::Ticks(5), |ctx| {
+            starts.push(ctx.frame_start());
+            ControlFlow::Continue(())
+        });
+        // −1 µs, −2 µs, then the target's −2.5 µs, and no further.
+        assert_eq!(
+            starts,
+            [9_000, 1_008_000, 2_007_500, 3_007_500, 4_007_500],
+            "{starts:?}"
+        );
+        assert_eq!(steer.applied_ns.load(Ordering::Relaxed), -2_500);
     }
 
     #[test]

@@ -29,7 +29,7 @@ pub mod telemetry;
 pub use clock::{Clock, GapClock, MonotonicClock, Nanos, SimClock, Wake};
 pub use deadline::{Miss, MissCause, MissClass, MissPolicy, TaskMonitor, TickTiming};
 pub use executor::{
-    Executor, FrameCtx, NoStamps, RunLimit, RunSummary, Stamps, TaskId, frame_start,
+    Executor, FrameCtx, NoStamps, RunLimit, RunSummary, Stamps, Steering, TaskId, frame_start,
 };
 pub use histogram::{Percentiles, percentiles};
 pub use rt::{RtError, RtGranted, RtMode, RtRequest};

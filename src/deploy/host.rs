@@ -37,6 +37,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use armada_runtime::Steering;
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes_until, remove_domain, set_domain};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
@@ -44,6 +45,7 @@ use armada_runtime::telemetry::telemetry;
 use serde_json::{Value, json};
 use zenoh::Wait;
 
+use super::clock::{self, TickClock};
 use super::gateway::{FrameStats, Gateway, Plan};
 use super::{Deployment, zconf};
 use crate::realtime::{GroupOutcome, LiveStats, Timing, run_group};
@@ -195,11 +197,29 @@ fn run<const N: usize>(
 
     let stop_at = AtomicU64::new(u64::MAX);
     let live = LiveStats::default();
+    // The fault plan's skew makes this host's ticks that much longer or
+    // shorter; the steering keeps them on the leader's host's (clock.rs).
+    let base_ns = period.as_nanos() as i128;
+    let period_ns = (base_ns + base_ns * i128::from(host.clock_skew_ppm) / 1_000_000) as u64;
+    let steering = Steering::new(clock::SLEW_NS);
+    let mut tick_clock = if host.leader {
+        TickClock::leads(&session, &d.name, &steering, host.clock_skew_ppm)
+    } else {
+        TickClock::follows(
+            &session,
+            &d.name,
+            &steering,
+            d.steer_clock,
+            host.clock_skew_ppm,
+        )
+    }
+    .map_err(fail)?;
     let timing = Timing {
-        period,
+        period: Duration::from_nanos(period_ns),
         deadline: period.mul_f64(0.7),
         spin_margin: Duration::from_micros(150),
         inject: None,
+        steering: Some(&steering),
     };
     let spec = placement.executors[me.0].clone();
     let (setup_tx, setup_rx) = mpsc::channel::<Result<String, String>>();
@@ -285,7 +305,17 @@ fn run<const N: usize>(
                 return (Err(e), 0);
             }
         };
-        supervise(cfg, s, t0, ticks, stop, stop_at, done, live, &mut gateway);
+        tick_clock.started(t0, period_ns);
+        supervise(
+            cfg,
+            s,
+            t0,
+            ticks,
+            (stop, stop_at, done),
+            live,
+            &mut gateway,
+            &mut tick_clock,
+        );
         let r = exec
             .join()
             .unwrap_or_else(|_| Err("executor thread panicked".into()));
@@ -319,6 +349,7 @@ fn run<const N: usize>(
     });
     summary["gateway"] = Value::Array(carried.iter().map(|s| s.to_json()).collect());
     summary["gateway_events"] = Value::Array(gateway_events);
+    summary["clock"] = tick_clock.to_json();
     let failed = match (&outcome, &written) {
         (Err(e), _) => Some(e.clone()),
         (_, Ok(Err(e))) => Some(format!("records: {e}")),
@@ -473,11 +504,10 @@ fn supervise(
     s: &Scenario,
     t0: u64,
     ticks: u64,
-    stop: &AtomicBool,
-    stop_at: &AtomicU64,
-    done: &AtomicBool,
+    (stop, stop_at, done): (&AtomicBool, &AtomicU64, &AtomicBool),
     live: &LiveStats,
     gateway: &mut GatewayKeeper,
+    tick_clock: &mut TickClock<'_>,
 ) {
     let period = Duration::from_secs_f64(s.period);
     let period_ns = period.as_nanos() as u64;
@@ -492,6 +522,7 @@ fn supervise(
         std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
         gateway.tend(now_tick);
+        tick_clock.tend();
         if stop.load(Ordering::SeqCst) && !asked {
             asked = true;
             let at = now_tick.saturating_add(crate::realtime::STOP_LEAD);

@@ -43,6 +43,7 @@
 //! the graph's order) as a thread of `armada run --deployment FILE --host
 //! NAME`; see [`host`] and [`gateway`].
 
+pub mod clock;
 pub mod gateway;
 pub mod host;
 pub mod merge;
@@ -94,6 +95,7 @@ struct RawDeployment {
     staleness_budget_ticks: Option<u64>,
     input_loss_ms: Option<f64>,
     start_delay_ms: Option<u64>,
+    steer_clock: Option<bool>,
     link_faults: Option<RawLinkFaults>,
     #[serde(default)]
     gateway_crashes: Vec<RawGatewayCrash>,
@@ -202,6 +204,7 @@ struct RawHost {
     netns: Option<String>,
     cpu: Option<usize>,
     gateway_restart_ms: Option<f64>,
+    clock_skew_ppm: Option<i64>,
 }
 
 /// One host of a deployment.
@@ -220,6 +223,9 @@ pub struct Host {
     /// A gateway that ends while the host runs is started again this long
     /// after (`gateway_restart_ms`, default [`DEFAULT_GATEWAY_RESTART_MS`]).
     pub gateway_restart: Duration,
+    /// Fault plan: the host's executor period is this many ppm longer (or
+    /// shorter, if negative), as a host whose oscillator is off.
+    pub clock_skew_ppm: i64,
 }
 
 impl Host {
@@ -269,6 +275,10 @@ pub struct Deployment {
     pub link_faults: Option<LinkFaults>,
     /// Gateway crashes of the fault plan, by tick.
     pub gateway_crashes: Vec<GatewayCrash>,
+    /// Whether the hosts other than the leader's move their schedules to
+    /// the leader's host's during the run (`steer_clock`, default true;
+    /// see [`clock`]).
+    pub steer_clock: bool,
 }
 
 /// Default of `start_delay_ms`.
@@ -447,6 +457,7 @@ impl Deployment {
             raw.start_delay_ms,
         )?;
         d.link_faults = link_faults;
+        d.steer_clock = raw.steer_clock.unwrap_or(true);
         d.gateway_crashes = gateway_crashes(&d, raw.gateway_crashes)?;
         d.edge_bounds = edge_bounds(&d, raw.edges)?;
         // Every host runs this scenario: refuse here what it would refuse.
@@ -544,6 +555,13 @@ impl Deployment {
                     format!("{restart_ms}: must be in (0, 60000] ms"),
                 ));
             }
+            let clock_skew_ppm = h.clock_skew_ppm.unwrap_or(0);
+            if !(-1000..=1000).contains(&clock_skew_ppm) {
+                return Err(field(
+                    at("clock_skew_ppm"),
+                    format!("{clock_skew_ppm}: must be in -1000..=1000 ppm"),
+                ));
+            }
             hosts.push(Host {
                 name: hname,
                 leader: h.leader,
@@ -553,6 +571,7 @@ impl Deployment {
                 netns: h.netns,
                 cpu: h.cpu,
                 gateway_restart: Duration::from_secs_f64(restart_ms * 1e-3),
+                clock_skew_ppm,
             });
         }
         if leader_host.is_none() {
@@ -658,6 +677,7 @@ impl Deployment {
             cross_edges,
             link_faults: None,
             gateway_crashes: Vec::new(),
+            steer_clock: true,
         })
     }
 
@@ -1101,6 +1121,32 @@ connect = ["tcp/10.77.0.1:7447"]
             ));
             assert!(e.contains("hosts.b.gateway_restart_ms`"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn clock_steering_defaults_on_and_a_skew_is_bounded() {
+        let d = load(GOOD).expect("valid");
+        assert!(d.steer_clock);
+        assert!(d.hosts.iter().all(|h| h.clock_skew_ppm == 0));
+        let d = load(
+            &format!("steer_clock = false\n{GOOD}")
+                .replace("name = \"a\"", "name = \"a\"\nclock_skew_ppm = -400"),
+        )
+        .expect("valid");
+        assert!(!d.steer_clock);
+        assert_eq!(d.hosts[0].clock_skew_ppm, -400);
+        for bad in ["1001", "-1001"] {
+            let e = err_of(&GOOD.replace(
+                "name = \"a\"",
+                &format!("name = \"a\"\nclock_skew_ppm = {bad}"),
+            ));
+            assert!(
+                e.contains("hosts.a.clock_skew_ppm`: ") && e.contains("-1000..=1000"),
+                "{bad}: {e}"
+            );
+        }
+        let e = err_of(&GOOD.replace("name = \"a\"", "name = \"a\"\nclock_skew_ppm = 1.5"));
+        assert!(e.contains("clock_skew_ppm"), "{e}");
     }
 
     #[test]

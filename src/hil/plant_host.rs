@@ -95,6 +95,7 @@ pub fn run<const N: usize>(
         deadline: period,
         spin_margin,
         inject: None,
+        steering: None,
     };
     let sink = ChildSink::new(writer, 0, Vec::new());
     let mut ready = |r: Result<(), String>| link.report(r).map(|t0| t0 + offset);

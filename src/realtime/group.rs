@@ -25,7 +25,7 @@ use crate::topology::{ExecutorId, Topology};
 
 /// Timing settings shared by every executor of a run.
 #[derive(Debug, Clone, Copy)]
-pub struct Timing {
+pub struct Timing<'a> {
     /// Tick period.
     pub period: Duration,
     /// Commands must reach their plant this long after the frame start.
@@ -34,6 +34,9 @@ pub struct Timing {
     pub spin_margin: Duration,
     /// Test hook: make one task busy for a while in one tick (a real overrun).
     pub inject: Option<Injection>,
+    /// An offset of the schedule another thread sets (a deployment's host
+    /// that follows the leader's host's ticks).
+    pub steering: Option<&'a armada_runtime::Steering>,
 }
 
 /// What an executor measured.
@@ -191,7 +194,7 @@ pub fn run_group<const N: usize, S: Sink>(
     topo: &Topology,
     me: ExecutorId,
     bus: &IpcBus,
-    timing: Timing,
+    timing: Timing<'_>,
     core: Option<(&CoreLedger, LedgerSeat)>,
     ticks: u64,
     stop_at: &AtomicU64,
@@ -230,6 +233,9 @@ pub fn run_group<const N: usize, S: Sink>(
     let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
     if let Some((ledger, seat)) = core {
         ex = ex.with_core_ledger(ledger, seat);
+    }
+    if let Some(steering) = timing.steering {
+        ex = ex.with_steering(steering);
     }
     let mut frame = new_histogram();
     let mut held_inputs = 0u64;

@@ -303,6 +303,7 @@ impl DofVisitor for Threads<'_> {
             deadline: cfg.deadline,
             spin_margin: cfg.spin_margin,
             inject: cfg.inject,
+            steering: None,
         };
         let outcomes = std::thread::scope(|scope| {
             let mut handles = Vec::new();

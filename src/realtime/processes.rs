@@ -463,6 +463,7 @@ impl DofVisitor for Task<'_> {
             deadline: a.deadline,
             spin_margin: a.spin_margin,
             inject,
+            steering: None,
         };
         let live = std::sync::Arc::new(super::LiveStats::default());
         let status_stop = std::sync::Arc::new(AtomicBool::new(false));
