@@ -216,6 +216,51 @@ fn within(got: u64, range: std::ops::RangeInclusive<u64>, what: &str) {
     );
 }
 
+/// Where the events of an outage of agent 1's input must fall, from tick
+/// `from` on: the freeze in `frozen`, the withheld command `withheld_after`
+/// ticks after it, plant 1's safe stop 19–20 ticks after that (its 20 ms
+/// watchdog counts from the last command sent), commands again in
+/// `again`, and the safe stop's end 9–40 ticks later (resume_after, 10
+/// fresh commands, once they come). Host b's arm never stops. Returns the
+/// ticks of the freeze and of commanding again.
+fn assert_outage(
+    safety: &serde_json::Value,
+    from: u64,
+    frozen: std::ops::RangeInclusive<u64>,
+    withheld_after: std::ops::RangeInclusive<u64>,
+    again: std::ops::RangeInclusive<u64>,
+) -> (u64, u64) {
+    let agent = events_of(safety, "agent/1");
+    let plant = events_of(safety, "plant/1");
+    println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
+    let at = |ev: &[(u64, String)], what: &str| first_from(ev, from, what);
+    let froze = at(&agent, "adaptation frozen");
+    within(froze, frozen, "frozen");
+    let withheld = at(&agent, "command withheld");
+    within(
+        withheld,
+        froze + withheld_after.start()..=froze + withheld_after.end(),
+        "withheld",
+    );
+    within(
+        at(&plant, "safe stop"),
+        withheld + 19..=withheld + 20,
+        "safe stop",
+    );
+    let commanding = at(&agent, "commanding again");
+    within(commanding, again, "commanding again");
+    within(
+        at(&plant, "safe stop ended"),
+        commanding + 9..=commanding + 40,
+        "safe stop ended",
+    );
+    assert!(
+        events_of(safety, "plant/2").is_empty(),
+        "host b's arm needs nothing from host a and never stopped"
+    );
+    (froze, commanding)
+}
+
 /// Asserts that every agent's final tracking error is below 1e-2 rad.
 fn assert_tracks(s: &serde_json::Value, after: &str) {
     for a in s["agents"].as_array().expect("agents") {
@@ -667,39 +712,16 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
     assert!((290..=300).contains(&stalled), "{a_in}");
     assert_eq!(a_in["fault_dropped"].as_u64(), Some(0), "{a_in}");
     // Agent 1's only input is agent 2's state of the previous tick, over
-    // the link: the newest it has through the stall is tick 1499's.
+    // the link: the newest it has through the stall is tick 1499's. From
+    // tick 1495 (a late frame before the stall, on a loaded host, may
+    // freeze adaptation for a few ticks too): age over the edge's 5 ticks
+    // freezes, over its 60 ms withholds (from the last frame's tick stamp:
+    // earlier only if the last frames before the stall came late). The
+    // stall ends with the frame of tick 1800, which releases the backlog
+    // ahead of it; when exactly the agent commands again depends on when
+    // the frames came, which the replay below checks tick for tick.
     let safety = &s["safety"];
-    let agent = events_of(safety, "agent/1");
-    let plant = events_of(safety, "plant/1");
-    println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
-    // The stall's events (a late frame before it, on a loaded host, may
-    // freeze adaptation for a few ticks too).
-    let at = |ev: &[(u64, String)], what: &str| first_from(ev, 1495, what);
-    // Age over the edge's 5 ticks freezes, over its 60 ms withholds (from
-    // the last frame's tick stamp: earlier only if the last frames before
-    // the stall came late); the watchdog (20 ms) trips 20 ticks after the
-    // last command.
-    let frozen = at(&agent, "adaptation frozen");
-    within(frozen, 1500..=1506, "frozen");
-    let withheld = at(&agent, "command withheld");
-    within(withheld, frozen + 55..=frozen + 55, "withheld");
-    within(
-        at(&plant, "safe stop"),
-        withheld + 19..=withheld + 20,
-        "safe stop",
-    );
-    // The stall ends with the frame of tick 1800, which releases the
-    // backlog ahead of it; the agent commands again and the plant resumes after
-    // resume_after (10) fresh commands. When exactly depends on when the
-    // frames came, which the replay below checks tick for tick.
-    let again = at(&agent, "commanding again");
-    within(again, 1800..=1830, "commanding again");
-    let resumed = at(&plant, "safe stop ended");
-    within(resumed, again + 9..=again + 40, "safe stop ended");
-    assert!(
-        events_of(safety, "plant/2").is_empty(),
-        "host b's arm never stopped"
-    );
+    let (frozen, _) = assert_outage(safety, 1495, 1500..=1506, 55..=55, 1800..=1830);
     let edge = &dep["staleness_ticks"]["2->1"];
     assert_eq!(edge["budget_ticks"], 5, "{edge}");
     let over = edge["over_budget_ticks"].as_u64().unwrap_or(0);
@@ -721,7 +743,7 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
     });
     assert!(lost.is_some(), "graph unhealthy at {frozen}: {health:?}");
     // Same bound as the freeze: the graph recovers when adaptation resumes.
-    let resumed_adapting = at(&agent, "adaptation resumed");
+    let resumed_adapting = first_from(&events_of(safety, "agent/1"), 1495, "adaptation resumed");
     assert_eq!(
         back.and_then(|e| e["tick"].as_u64()),
         Some(resumed_adapting),
@@ -744,72 +766,73 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
 #[test]
 fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
     // Host b's gateway (it carries the leader's and agent 2's frames to
-    // host a) crashes 1.5 s in; host b starts it again 300 ms later.
+    // host a) crashes 1.5 s in, host a's (it publishes them into host a's
+    // domain) 3.0 s in; each host starts its gateway again 300 ms later.
     let split = Split::new("gw", 27_000, |text| {
         text.replace(
-            "[[hosts]]\nname = \"b\"\n",
-            "[[hosts]]\nname = \"b\"\ngateway_restart_ms = 300.0\n",
-        ) + "\n[[gateway_crashes]]\nhost = \"b\"\nat_s = 1.5\n"
+            "\nname = \"a\"\n",
+            "\nname = \"a\"\ngateway_restart_ms = 300.0\n",
+        )
+        .replace(
+            "\nname = \"b\"\n",
+            "\nname = \"b\"\ngateway_restart_ms = 300.0\n",
+        ) + "\n[[gateway_crashes]]\nhost = \"b\"\nat_s = 1.5\n\
+               \n[[gateway_crashes]]\nhost = \"a\"\nat_s = 3.0\n"
     });
-    let s = split.deploy_ok(4.5);
+    let s = split.deploy_ok(5.0);
     let dep = &s["deployment"];
-    let b = &dep["hosts"][1]["summary"];
-    assert_eq!(dep["hosts"][1]["name"], "b");
-    let events = b["gateway_events"].as_array().expect("gateway events");
-    println!("cross_host: host b gateway events {events:?}");
-    assert_eq!(events.len(), 2, "one crash, one restart: {events:?}");
-    let tick_of = |i: usize, what: &str| {
-        assert_eq!(events[i]["event"], what, "{events:?}");
-        events[i]["tick"].as_u64().expect("tick")
-    };
-    // The host's main thread wakes for the crash at its tick.
-    let crashed = tick_of(0, "gateway crashed (fault plan)");
-    assert!((1500..=1502).contains(&crashed), "{events:?}");
-    let restarted = tick_of(1, "gateway started again");
-    assert!(
-        (crashed + 300..=crashed + 330).contains(&restarted),
-        "{events:?}"
-    );
-    // What its two runs carried: every frame but those of the outage.
-    let b_out = &b["gateway"];
-    println!("cross_host: host b gateway {b_out}");
-    for f in b_out.as_array().expect("gateway frames") {
-        let frames = f["frames"].as_u64().unwrap_or(0);
+    // (crash, restart) of host `h`'s gateway, due at tick `due`; and what
+    // its runs carried on its one frame.
+    let outage = |h: usize, name: &str, due: u64| {
+        let summary = &dep["hosts"][h]["summary"];
+        assert_eq!(dep["hosts"][h]["name"], name);
+        let events = summary["gateway_events"]
+            .as_array()
+            .expect("gateway events");
+        println!("cross_host: host {name} gateway events {events:?}");
+        assert_eq!(events.len(), 2, "one crash, one restart: {events:?}");
+        let tick_of = |i: usize, what: &str| {
+            assert_eq!(events[i]["event"], what, "{events:?}");
+            events[i]["tick"].as_u64().expect("tick")
+        };
+        // The host's main thread wakes for the crash at its tick.
+        let crashed = tick_of(0, "gateway crashed (fault plan)");
+        assert!((due..=due + 2).contains(&crashed), "{events:?}");
+        let restarted = tick_of(1, "gateway started again");
         assert!(
-            (4500 - 400..=4500 - 295).contains(&frames),
-            "frames without the ~300 ticks of the outage: {f}"
+            (crashed + 300..=crashed + 330).contains(&restarted),
+            "{events:?}"
+        );
+        let carried = &summary["gateway"][0];
+        println!("cross_host: host {name} gateway {carried}");
+        let frames = carried["frames"].as_u64().expect("frames");
+        (crashed, restarted, frames)
+    };
+    let (b_crashed, b_restarted, b_frames) = outage(1, "b", 1500);
+    let (a_crashed, a_restarted, a_frames) = outage(0, "a", 3000);
+    // Each gateway carried every frame but those of its own outage (host
+    // a's also misses those of host b's).
+    assert!(
+        (5000 - 400..=5000 - 295).contains(&b_frames),
+        "host b sent all but ~300: {b_frames}"
+    );
+    assert!(
+        (5000 - 750..=5000 - 590).contains(&a_frames),
+        "host a received all but ~600: {a_frames}"
+    );
+    // Agent 1's inputs all come through both gateways: it freezes after 10
+    // ticks, withholds its command after input_loss_ms (100 ms), and the
+    // restarted gateway brings frames again; so twice.
+    for (crashed, restarted) in [(b_crashed, b_restarted), (a_crashed, a_restarted)] {
+        assert_outage(
+            &s["safety"],
+            crashed,
+            crashed..=crashed + 12,
+            85..=100,
+            restarted..=restarted + 30,
         );
     }
-    // Agent 1's inputs all come through that gateway: it freezes, then
-    // withholds its command (input_loss_ms, 100 ms), and plant 1's
-    // watchdog (20 ms) stops the arm; the restarted gateway brings frames
-    // again and the arm resumes after resume_after (10) fresh commands.
-    let safety = &s["safety"];
-    let agent = events_of(safety, "agent/1");
-    let plant = events_of(safety, "plant/1");
-    println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
-    let at = |ev: &[(u64, String)], what: &str| first_from(ev, crashed, what);
-    let frozen = at(&agent, "adaptation frozen");
-    within(frozen, crashed..=crashed + 12, "frozen");
-    let withheld = at(&agent, "command withheld");
-    within(withheld, frozen + 85..=frozen + 100, "withheld");
-    within(
-        at(&plant, "safe stop"),
-        withheld + 19..=withheld + 20,
-        "safe stop",
-    );
-    let again = at(&agent, "commanding again");
-    within(again, restarted..=restarted + 30, "commanding again");
-    within(
-        at(&plant, "safe stop ended"),
-        again + 9..=again + 40,
-        "safe stop ended",
-    );
-    assert!(
-        events_of(safety, "plant/2").is_empty(),
-        "host b's arm needs nothing from host a and never stopped"
-    );
-    assert_tracks(&s, "the gateway's outage");
+    assert_tracks(&s, "the gateways' outages");
     assert_replays("cross_host gateway crash", &split.out);
     split.finish();
 }
