@@ -427,9 +427,11 @@ impl GatewayKeeper {
         self.crashes.first().map(|&k| t0 + k * period_ns)
     }
 
-    /// Crashes the gateway if the plan says so by `tick`, notices one that
-    /// ended, and starts it again when due.
-    fn tend(&mut self, tick: u64) {
+    /// Crashes the gateway if the plan says so by now, notices one that
+    /// ended, and starts it again when due. `now_tick` gives the tick each
+    /// event is recorded at (a start can take a while).
+    fn tend(&mut self, now_tick: &dyn Fn() -> u64) {
+        let tick = now_tick();
         if self.crashes.first().is_some_and(|&k| tick >= k) {
             self.crashes.remove(0);
             if let Some(g) = self.running.take() {
@@ -444,7 +446,11 @@ impl GatewayKeeper {
             self.ended(tick, "gateway ended", r);
         }
         if self.running.is_none() && self.restart_at.is_some_and(|t| Instant::now() >= t) {
-            match Gateway::start(self.session.clone(), self.topo.clone(), self.plan.clone()) {
+            let started =
+                Gateway::start(self.session.clone(), self.topo.clone(), self.plan.clone());
+            // The tick its ports exist from.
+            let tick = now_tick();
+            match started {
                 Ok(g) => {
                     self.running = Some(g);
                     self.restart_at = None;
@@ -521,7 +527,7 @@ fn supervise(
         }
         std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
-        gateway.tend(now_tick);
+        gateway.tend(&|| crate::realtime::current_tick(t0, period));
         tick_clock.tend();
         if stop.load(Ordering::SeqCst) && !asked {
             asked = true;
