@@ -91,7 +91,10 @@ impl FlowWriter {
                 }
                 Ok(())
             }
-            Record::Agent { .. } | Record::Miss { .. } => Ok(()),
+            Record::Agent { .. }
+            | Record::Miss { .. }
+            | Record::Snapshot { .. }
+            | Record::Sent { .. } => Ok(()),
         }
     }
 

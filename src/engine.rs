@@ -28,13 +28,15 @@ use armada_agents::NeighbourSample;
 use armada_plant::JointTrig;
 use armada_plant::math::MAX_DOF;
 use armada_runtime::bus::ipc::{FramePublisher, FrameSubscriber, IpcBus, IpcQos};
-use armada_runtime::bus::{BusError, Violation, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS};
+use armada_runtime::bus::{
+    BusError, Expect, Validate, Violation, ViolationCounts, WAIT_NAP_NS, WAIT_SPIN_NS,
+};
 use armada_runtime::clock::{STALL_THRESHOLD, monotonic_now_abs};
 use armada_runtime::telemetry::TelemetrySender;
 use armada_runtime::{Clock, GapClock, Stamps, TaskId};
 
 use crate::messages::{
-    Command, EstimatorSnapshot, LeaderState, Measurement, NeighbourState, Slot, pack,
+    Command, EstimatorSnapshot, Joints, LeaderState, Measurement, NeighbourState, Slot, pack,
 };
 use crate::realtime::placement::TaskRef;
 use crate::record::{AGE_MAX, AGE_NEVER, FLOW_AGES};
@@ -451,6 +453,18 @@ pub(crate) struct PlantJob<const N: usize> {
 }
 
 impl<const N: usize> PlantJob<N> {
+    /// Its safety layer started afresh in safe stop and no command held:
+    /// its host died (from the next tick on, [`Restart`]).
+    fn stop_afresh(&mut self) {
+        self.task.stop_afresh();
+        self.held = Command {
+            tick: 0,
+            sender: self.sender,
+            dof: N as u32,
+            ..Default::default()
+        };
+    }
+
     /// Holds `self.held` over the tick through the safety layer and
     /// records the row's plant part. `taken`: the tick of the command
     /// taken in this tick, `None` when none came (the last one is held).
@@ -724,6 +738,69 @@ impl<const N: usize> Frames<N> {
                 system.agents[i] = *a;
             }
         }
+    }
+}
+
+/// What the executor of a deployment host that died starts again from:
+/// each plant's last record and each agent's last estimator snapshot, as
+/// the host's run before kept them, and the tick it starts at.
+#[derive(Debug, Clone, Default)]
+pub struct Restart {
+    /// The first tick the executor runs.
+    pub first_tick: u64,
+    pub plants: Vec<PlantLast>,
+    pub snapshots: Vec<EstimatorSnapshot>,
+}
+
+/// A plant's last record: its state sampled at tick `tick` and the torque
+/// held over that tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantLast {
+    pub arm: u32,
+    pub tick: u64,
+    pub q: Joints,
+    pub dq: Joints,
+    pub tau: Joints,
+}
+
+impl<const N: usize> Frames<N> {
+    /// Starts this executor's tasks again as `r` says, before its first
+    /// tick: each plant's arm where its last record left it, advanced
+    /// over that tick, and then in safe stop (its drive held it) tick by
+    /// tick up to `r.first_tick`, each tick recorded; each agent from its
+    /// snapshot (from the scenario's initial estimate without one), having
+    /// received nothing yet. A replay does the same from the same records
+    /// ([`crate::replay::Feed::with_restarts`]).
+    pub fn restart(&mut self, r: &Restart, records: &impl Sink) -> Result<(), String> {
+        for p in &mut self.plants {
+            let arm = p.task.id;
+            let last = r
+                .plants
+                .iter()
+                .find(|l| l.arm == arm)
+                .ok_or_else(|| format!("plant {arm}: the run before has no record of it"))?;
+            if last.tick >= r.first_tick {
+                return Err(format!(
+                    "plant {arm}: its last record (tick {}) is not before tick {}",
+                    last.tick, r.first_tick
+                ));
+            }
+            p.task.restart_from(&last.q, &last.dq, &last.tau);
+            p.stop_afresh();
+            for k in last.tick + 1..r.first_tick {
+                p.apply_and_record(k, None, records)
+                    .map_err(|e| e.to_string())?;
+            }
+        }
+        for a in self.agents_mut() {
+            let me = a.id;
+            if let Some(snap) = r.snapshots.iter().find(|s| s.sender == me) {
+                snap.validate(&Expect::new(me, 0).with_dof(N as u32))
+                    .map_err(|v| format!("agent {me}'s estimator snapshot: {v}"))?;
+                a.resume_from(snap.tick, snap.state::<N>());
+            }
+        }
+        Ok(())
     }
 }
 
@@ -1040,6 +1117,17 @@ pub trait Sink {
     fn flows(&self) -> bool {
         self.enabled()
     }
+
+    /// Whether agents' estimator snapshots are kept ([`Record::Snapshot`],
+    /// after every tick an agent computed): a deployment's host keeps them
+    /// to start again from them.
+    fn snapshots(&self) -> bool {
+        false
+    }
+
+    /// The executor sent its control frame of tick `k` (after the records
+    /// of its controllers of that tick).
+    fn sent(&self, _k: u64) {}
 }
 
 /// A record that does not fit is dropped and its tick kept, if it is the
@@ -1048,6 +1136,54 @@ pub trait Sink {
 impl Sink for TelemetrySender<Record> {
     fn record(&self, r: Record) {
         self.try_send_keyed(r, r.tick());
+    }
+}
+
+/// A deployment host's records: a [`TelemetrySender`] that also keeps the
+/// agents' estimator snapshots ([`Sink::snapshots`]) and marks each control
+/// frame sent ([`Record::Sent`]), so that the host can start again from
+/// them and its frames leave it only once recorded
+/// ([`crate::deploy::gateway::Written`]).
+#[derive(Debug)]
+pub struct HostRecords<'a>(pub &'a TelemetrySender<Record>);
+
+impl Sink for HostRecords<'_> {
+    fn record(&self, r: Record) {
+        self.0.record(r);
+    }
+
+    fn snapshots(&self) -> bool {
+        true
+    }
+
+    fn sent(&self, k: u64) {
+        self.0.record(Record::Sent { tick: k });
+    }
+}
+
+/// Agent `agent`'s estimator state after tick `k` as its
+/// [`Record::Snapshot`] parts, into `records`; nothing allocated.
+fn record_snapshot<const N: usize>(
+    k: u64,
+    agent: u32,
+    st: &armada_agents::estimator::EstimatorState<N>,
+    records: &impl Sink,
+) {
+    let parts = crate::record::snapshot_parts(N);
+    let mut values = crate::messages::snapshot_values(st);
+    for part in 0..parts {
+        let mut reals = [[0.0; MAX_DOF]; 3];
+        for x in reals.iter_mut().flatten() {
+            *x = values.next().unwrap_or(0.0);
+        }
+        records.record(Record::Snapshot {
+            tick: k,
+            agent,
+            dof: N as u8,
+            part: part as u8,
+            parts: parts as u8,
+            reals,
+        });
     }
 }
 
@@ -1243,6 +1379,7 @@ impl<const N: usize> Frames<N> {
                     .copied()
                     .unwrap_or_else(|| snapshots[i - control.len()])
             })?;
+            t.records.sent(k);
         }
         // A controller's output takes effect when its frame is sent: every
         // stall from the moment it had its inputs to the send delayed it
@@ -1375,6 +1512,9 @@ impl<const N: usize> Frames<N> {
                 held: 0,
             };
             t.records.record(job.last);
+            if t.records.snapshots() {
+                record_snapshot(k, me, task.controller().estimator().state(), t.records);
+            }
         }
         if let Some(r) = &job.snapshot {
             let st = task.controller().estimator().state();
@@ -1569,6 +1709,7 @@ impl<const N: usize> Frames<N> {
         for input in &mut job.inputs {
             *input = NeighbourState::default();
         }
+        job.last = Record::agent_not_computed(job.name.id);
     }
 
     /// Plant `p`'s command of tick `k`.
@@ -1711,6 +1852,15 @@ impl<const N: usize> Frames<N> {
         if let Some(inj) = &t.inject {
             for p in &self.plants {
                 inj.stall(TaskRef::Plant(p.task.id), k, t.gc);
+            }
+        }
+        if let Some(f) = &self.replay
+            && f.restarts_plants()
+        {
+            for p in &mut self.plants {
+                if f.plant_stopped_afresh(k, p.task.id) {
+                    p.stop_afresh();
+                }
             }
         }
         let mut last = 0;

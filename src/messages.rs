@@ -244,6 +244,26 @@ const fn snapshot_reals(dof: usize) -> usize {
     1 + 4 * dof + 6 * dof * dof
 }
 
+/// An estimator state's reals in a snapshot's order: `started` (0 or 1),
+/// the four vectors, then the six matrices row-major
+/// ([`EstimatorSnapshot::from_values`] reads them back).
+pub fn snapshot_values<const N: usize>(s: &EstimatorState<N>) -> impl Iterator<Item = Real> + '_ {
+    let (vectors, matrices) = state_parts(s);
+    [if s.started { 1.0 } else { 0.0 }]
+        .into_iter()
+        .chain(vectors.into_iter().flat_map(|v| v.iter().copied()))
+        .chain(
+            matrices
+                .into_iter()
+                .flat_map(|m| (0..N).flat_map(move |i| (0..N).map(move |j| m[(i, j)]))),
+        )
+}
+
+/// Reals of an `dof`-joint estimator snapshot ([`snapshot_values`]).
+pub const fn snapshot_len(dof: usize) -> usize {
+    snapshot_reals(dof)
+}
+
 /// The reals of `slots` in order: each slot's `q`, `dq`, `x`, `tau`.
 fn slot_reals_mut(slots: &mut [Slot]) -> impl Iterator<Item = &mut Real> {
     slots.iter_mut().flat_map(|s| {
@@ -283,16 +303,7 @@ impl EstimatorSnapshot {
                 ..Slot::default()
             };
         }
-        let (vectors, matrices) = state_parts(s);
-        let started = [if s.started { 1.0 } else { 0.0 }];
-        let values = started
-            .into_iter()
-            .chain(vectors.into_iter().flat_map(|v| v.iter().copied()))
-            .chain(
-                matrices
-                    .into_iter()
-                    .flat_map(|m| (0..N).flat_map(move |i| (0..N).map(move |j| m[(i, j)]))),
-            );
+        let values = snapshot_values(s);
         for (dst, v) in slot_reals_mut(slots).zip(values) {
             *dst = v;
         }
@@ -328,13 +339,31 @@ impl EstimatorSnapshot {
                 return Err(Violation::Other("snapshot slots of different ticks"));
             }
         }
-        let mut values = slots.iter().flat_map(|s| {
+        let values = slots.iter().flat_map(|s| {
             s.q.iter()
                 .chain(s.dq.iter())
                 .chain(s.x.iter())
                 .chain(s.tau.iter())
                 .copied()
         });
+        Self::from_values(tick, sender, dof, slots[0].sent_ns, values)
+    }
+
+    /// Agent `sender`'s snapshot of tick `tick` from its reals in
+    /// [`snapshot_values`]' order, checked: `started` 0 or 1, every value
+    /// finite, `dof` in 1..=MAX_DOF (missing values count as not finite).
+    pub fn from_values(
+        tick: u64,
+        sender: u32,
+        dof: u32,
+        sent_ns: u64,
+        values: impl IntoIterator<Item = Real>,
+    ) -> Result<Self, Violation> {
+        let n = dof as usize;
+        if n == 0 || n > MAX_DOF {
+            return Err(Violation::Other("snapshot dof outside 1..=MAX_DOF"));
+        }
+        let mut values = values.into_iter();
         let mut next = || values.next().unwrap_or(f64::NAN);
         let started = match next() {
             0.0 => 0,
@@ -345,7 +374,7 @@ impl EstimatorSnapshot {
             tick,
             sender,
             dof,
-            sent_ns: slots[0].sent_ns,
+            sent_ns,
             started,
             ..Self::default()
         };

@@ -69,6 +69,32 @@ pub enum Record {
         n: u16,
         ages: [u16; FLOW_AGES],
     },
+    /// Part `part` of `parts` of agent `agent`'s estimator snapshot after
+    /// tick `tick`: its reals in [`crate::messages::snapshot_values`]'
+    /// order, [`SNAPSHOT_PART_REALS`] a part (the last one padded with 0).
+    /// A deployment's host keeps them so that it can start again from its
+    /// agents' last estimates ([`crate::deploy`]).
+    Snapshot {
+        tick: u64,
+        agent: u32,
+        dof: u8,
+        part: u8,
+        parts: u8,
+        reals: [Joints; 3],
+    },
+    /// The executor sent its control frame of tick `tick`: the records
+    /// before this one are all of that frame's. A deployment's host writes
+    /// its records up to here before the frame may leave the host
+    /// ([`crate::deploy::gateway::Written`]); never written to a file.
+    Sent { tick: u64 },
+}
+
+/// Reals one [`Record::Snapshot`] part carries.
+pub const SNAPSHOT_PART_REALS: usize = 3 * MAX_DOF;
+
+/// Parts of a `dof`-joint estimator snapshot.
+pub const fn snapshot_parts(dof: usize) -> usize {
+    crate::messages::snapshot_len(dof).div_ceil(SNAPSHOT_PART_REALS)
 }
 
 /// [`Record::Agent::held`] of an agent that has not computed yet.
@@ -173,9 +199,11 @@ impl std::fmt::Display for TaskName {
 impl Record {
     pub fn tick(&self) -> u64 {
         match self {
-            Record::Plant { tick, .. } | Record::Agent { tick, .. } | Record::Flow { tick, .. } => {
-                *tick
-            }
+            Record::Plant { tick, .. }
+            | Record::Agent { tick, .. }
+            | Record::Flow { tick, .. }
+            | Record::Snapshot { tick, .. }
+            | Record::Sent { tick } => *tick,
             Record::Miss { miss, .. } => miss.tick,
         }
     }
@@ -191,7 +219,10 @@ impl Record {
                 }
                 *tick = k;
             }
-            Record::Plant { tick, .. } | Record::Flow { tick, .. } => *tick = k,
+            Record::Plant { tick, .. }
+            | Record::Flow { tick, .. }
+            | Record::Snapshot { tick, .. }
+            | Record::Sent { tick } => *tick = k,
             Record::Miss { miss, .. } => miss.tick = k,
         }
         self
@@ -305,6 +336,21 @@ impl Record {
                     | (held.min(&NOT_COMPUTED) << 1)
                     | if *withheld { WITHHELD } else { 0 },
             ),
+            Record::Snapshot {
+                tick,
+                agent,
+                dof,
+                part,
+                parts,
+                reals,
+            } => (
+                4u8,
+                *tick,
+                *agent,
+                [&reals[0], &reals[1], &reals[2]],
+                u32::from(*part) | u32::from(*parts) << 8 | u32::from(*dof) << 16,
+            ),
+            Record::Sent { tick } => (5u8, *tick, 0, [&[0.0; MAX_DOF]; 3], 0),
             Record::Miss { .. } | Record::Flow { .. } => return b, // encoded above
         };
         b[0] = kind;
@@ -355,6 +401,15 @@ impl Record {
                 frozen: flags & 1 != 0,
                 withheld: flags & WITHHELD != 0,
                 held: (flags >> 1) & NOT_COMPUTED,
+            }),
+            5 => Some(Record::Sent { tick }),
+            4 => Some(Record::Snapshot {
+                tick,
+                agent: id,
+                part: flags as u8,
+                parts: (flags >> 8) as u8,
+                dof: (flags >> 16) as u8,
+                reals: [joints(0), joints(1), joints(2)],
             }),
             3 => {
                 let role = role_from(b[13])?;
@@ -693,7 +748,7 @@ impl Recorder {
                 self.misses.push((task, miss));
                 return Ok(());
             }
-            Record::Flow { .. } => return Ok(()),
+            Record::Flow { .. } | Record::Snapshot { .. } | Record::Sent { .. } => return Ok(()),
             _ => {}
         }
         let tick = r.tick();
@@ -704,7 +759,10 @@ impl Recorder {
         let of = match r {
             Record::Plant { arm, .. } => Some(arm as usize),
             Record::Agent { agent, .. } => Some(self.agents + 1 + (agent as usize).wrapping_sub(1)),
-            Record::Miss { .. } | Record::Flow { .. } => None,
+            Record::Miss { .. }
+            | Record::Flow { .. }
+            | Record::Snapshot { .. }
+            | Record::Sent { .. } => None,
         };
         // A task's records come in tick order: where one of a tick since
         // its previous record is missing, it was dropped (a full queue) and
@@ -770,7 +828,10 @@ impl Recorder {
                 }
                 row.agents.get_mut(i).map(|s| (s, [tau_c, theta, e_a]))
             }
-            Record::Miss { .. } | Record::Flow { .. } => None,
+            Record::Miss { .. }
+            | Record::Flow { .. }
+            | Record::Snapshot { .. }
+            | Record::Sent { .. } => None,
         };
         let filled = slot.map(|(slot, v)| {
             let empty = slot.is_none();

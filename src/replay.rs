@@ -43,6 +43,9 @@ pub struct Feed {
     /// every controller tick must have one.
     sparse: bool,
     resumes: Vec<Resume>,
+    /// (arm, tick): the plant's host died after its tick before; from this
+    /// tick its safety layer starts afresh in safe stop ([`crate::engine::Restart`]).
+    stopped_afresh: Vec<(u32, u64)>,
 }
 
 impl Feed {
@@ -66,7 +69,27 @@ impl Feed {
             no_ages: ControlTick::default(),
             sparse: false,
             resumes: Vec::new(),
+            stopped_afresh: Vec::new(),
         }
+    }
+
+    /// A deployment's host that died and started again: its agents resume
+    /// as `resumes` say, its plants start their safety layer afresh in
+    /// safe stop at the ticks `stopped_afresh` gives.
+    pub fn with_restarts(mut self, resumes: Vec<Resume>, stopped_afresh: Vec<(u32, u64)>) -> Self {
+        self.resumes = resumes;
+        self.stopped_afresh = stopped_afresh;
+        self
+    }
+
+    /// Whether any plant's host died in the run.
+    pub fn restarts_plants(&self) -> bool {
+        !self.stopped_afresh.is_empty()
+    }
+
+    /// Whether plant `arm`'s safety layer starts afresh in safe stop in tick `k`.
+    pub fn plant_stopped_afresh(&self, k: u64, arm: u32) -> bool {
+        self.stopped_afresh.contains(&(arm, k))
     }
 
     /// A feed of a HIL run's data flow: controller ticks without an entry
@@ -355,6 +378,8 @@ pub enum ReplayError {
     Summary(std::path::PathBuf, String),
     #[error("{0}: not an estimator snapshot")]
     Snapshot(std::path::PathBuf),
+    #[error("{0}: not a deployment's restarts: {1}")]
+    Restarts(std::path::PathBuf, String),
     #[error(
         "the run dropped {0} records its writer could not keep up with (summary.json \
          records_dropped) and does not say from which tick (no first_dropped_tick): \
@@ -387,7 +412,14 @@ struct Replayer<'a> {
     out: &'a Path,
     /// A HIL run: its fault plan and its agents' restarts.
     hil: Option<(crate::hil::fault::FaultPlan, Vec<Resume>)>,
+    /// A deployment whose hosts started again: their agents' resumes and
+    /// their plants' fresh safe stops.
+    restarts: Restarts,
 }
+
+/// A deployment's restarts: its agents' resumes, and (arm, tick) of each
+/// plant whose safety layer starts afresh in safe stop.
+type Restarts = (Vec<Resume>, Vec<(u32, u64)>);
 
 impl crate::system::DofVisitor for Replayer<'_> {
     type Output = Result<Option<crate::system::PlantError>, ReplayError>;
@@ -397,7 +429,12 @@ impl crate::system::DofVisitor for Replayer<'_> {
         let csv = crate::output::trajectory_writer(self.out)?;
         let mut recorder = crate::record::Recorder::new(s, Some(csv))?;
         let replayed = match self.hil {
-            None => system.replay(self.flow, &mut recorder),
+            None => {
+                let (resumes, stopped) = self.restarts;
+                let feed =
+                    Feed::new(self.flow, s.agent_count() + 1).with_restarts(resumes, stopped);
+                system.replay_feed(feed, &mut recorder)
+            }
             Some((plan, resumes)) => {
                 let sensors = (0..=s.agent_count() as u32)
                     .map(|i| crate::hil::hardware::Sensor::new(&s.hil, i))
@@ -505,8 +542,17 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
         reproduced.not_computed = (controllers * flow.ticks).saturating_sub(computed);
     }
     let flow_bytes_per_tick = bytes as f64 / flow.ticks.max(1) as f64;
+    let restarts = read_restarts(run)?;
     crate::output::create_dir(out)?;
-    let ended_with = crate::system::with_dof(&scenario, Replayer { flow, out, hil })?;
+    let ended_with = crate::system::with_dof(
+        &scenario,
+        Replayer {
+            flow,
+            out,
+            hil,
+            restarts,
+        },
+    )?;
     let ran = read(run.join("trajectory.csv"))?;
     let ran = String::from_utf8_lossy(&ran);
     let ran = match cut_at_drop {
@@ -521,6 +567,48 @@ pub fn replay_dir(run: &Path, out: &Path) -> Result<Outcome, ReplayError> {
         difference: compare(ran, &String::from_utf8_lossy(&again)),
         cut_at_drop,
     })
+}
+
+/// A deployment's restarts (`restarts.json` of a merged report, written by
+/// [`crate::deploy::merge`]): each restarted host's agents resume at its
+/// first tick from the snapshot file named, and its plants start their
+/// safety layer afresh in safe stop from the tick after their last record.
+/// None without the file.
+fn read_restarts(run: &Path) -> Result<Restarts, ReplayError> {
+    let path = run.join(crate::deploy::merge::RESTARTS_FILE);
+    let Ok(text) = std::fs::read(&path) else {
+        return Ok((Vec::new(), Vec::new()));
+    };
+    let bad = |why: &str| ReplayError::Restarts(path.clone(), why.to_owned());
+    let v = serde_json::from_slice::<serde_json::Value>(&text)
+        .map_err(|e| ReplayError::Restarts(path.clone(), e.to_string()))?;
+    let (mut resumes, mut stopped) = (Vec::new(), Vec::new());
+    for r in v.as_array().ok_or_else(|| bad("not a list of restarts"))? {
+        let first = r["first_tick"]
+            .as_u64()
+            .ok_or_else(|| bad("a restart without first_tick"))?;
+        for p in r["plants"].as_array().into_iter().flatten() {
+            let (Some(arm), Some(at)) = (p["arm"].as_u64(), p["stopped_afresh_at"].as_u64()) else {
+                return Err(bad("a plant without arm or stopped_afresh_at"));
+            };
+            stopped.push((arm as u32, at));
+        }
+        for a in r["agents"].as_array().into_iter().flatten() {
+            let (Some(agent), Some(file)) = (a["agent"].as_u64(), a["file"].as_str()) else {
+                return Err(bad("an agent without agent or file"));
+            };
+            let snap = run.join(file);
+            let b = read(snap.clone())?;
+            let snapshot = EstimatorSnapshot::from_bytes(&b).ok_or(ReplayError::Snapshot(snap))?;
+            resumes.push(Resume {
+                agent: agent as u32,
+                tick: first,
+                snapshot: Some(snapshot),
+                capture: None,
+            });
+        }
+    }
+    Ok((resumes, stopped))
 }
 
 /// What `summary.json` says the run dropped: `(records, first tick)`, or

@@ -540,6 +540,26 @@ impl<const N: usize> PlantGuard<N> {
         Guarded { tau, flags, event }
     }
 
+    /// The same guard started afresh in safe stop: a plant whose host died
+    /// and started again. Its drive held the arm while the host was gone
+    /// (the watchdog tripped, no previous torque, nothing refused), and it
+    /// leaves the stop by its resume rule, as after any other silence.
+    pub fn restarted(&self) -> Self {
+        let mut watchdog = Watchdog::new(self.watchdog.watchdog_ticks, self.watchdog.policy);
+        watchdog.tripped = true;
+        let mut actuator = self.actuator;
+        actuator.reset();
+        Self {
+            watchdog,
+            actuator,
+            damping: self.damping,
+            max_safe_stop_ticks: self.max_safe_stop_ticks,
+            stopped_for: 0,
+            last_good: Vector::<N>::zeros(),
+            last_refused: None,
+        }
+    }
+
     /// Whether the current safe stop has lasted longer than allowed; its
     /// length in ticks if so.
     pub fn safe_stop_exceeded(&self) -> Option<u64> {

@@ -253,8 +253,14 @@ impl<const N: usize> System<N> {
     /// Runs the frames a recorded data flow covers in lockstep, following it
     /// ([`crate::replay`]); records go to `recorder`.
     pub fn replay(&mut self, flow: DataFlow, recorder: &mut Recorder) -> Result<(), SimError> {
-        let ticks = flow.ticks;
         let feed = Feed::new(flow, self.agents.len() + 1);
+        self.replay_feed(feed, recorder)
+    }
+
+    /// [`System::replay`] of `feed` (e.g. with a deployment's restarts,
+    /// [`Feed::with_restarts`]).
+    pub fn replay_feed(&mut self, feed: Feed, recorder: &mut Recorder) -> Result<(), SimError> {
+        let ticks = feed.ticks();
         self.lockstep(ticks, Some(recorder), None, Some((feed, None)))
     }
 

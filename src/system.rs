@@ -170,6 +170,26 @@ impl<const N: usize> PlantTask<N> {
         g
     }
 
+    /// A plant whose host died and started again: the arm as the host's
+    /// last record of it has it (state `q`, `dq` sampled at its tick and
+    /// torque `tau` held over that tick), advanced over that tick, with its
+    /// safety layer started afresh in safe stop ([`PlantTask::stop_afresh`]).
+    pub fn restart_from(&mut self, q: &Joints, dq: &Joints, tau: &Joints) {
+        self.arm.set_state(ArmState {
+            q: unpack(q),
+            dq: unpack(dq),
+        });
+        self.applied = self.arm.step(&unpack(tau), self.period);
+        self.stop_afresh();
+    }
+
+    /// Starts the safety layer afresh in safe stop, from the next tick:
+    /// the host is gone and the arm's drive holds it
+    /// ([`crate::safety::PlantGuard::restarted`]).
+    pub fn stop_afresh(&mut self) {
+        self.guard = self.guard.restarted();
+    }
+
     /// An error if the arm's state, after tick `tick` was applied, is no
     /// longer finite.
     pub fn check_finite(&self, tick: u64) -> Result<(), Diverged> {

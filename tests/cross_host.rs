@@ -223,8 +223,7 @@ fn within(got: u64, range: std::ops::RangeInclusive<u64>, what: &str) {
 /// stop 19–20 ticks after the withholding (its 20 ms watchdog counts from
 /// the last command sent); commands again in `again`; the safe stop's end
 /// 9–40 ticks later (resume_after, 10 fresh commands, once they come).
-/// Host b's arm never stops. Returns the ticks of the freeze and of
-/// commanding again.
+/// Returns the ticks of the freeze and of commanding again.
 fn assert_outage(
     safety: &serde_json::Value,
     from: u64,
@@ -260,11 +259,15 @@ fn assert_outage(
         commanding + 9..=commanding + 40,
         "safe stop ended",
     );
+    (froze, commanding)
+}
+
+/// Host b's arm needs nothing from host a: it never stops.
+fn assert_b_never_stopped(safety: &serde_json::Value) {
     assert!(
         events_of(safety, "plant/2").is_empty(),
         "host b's arm needs nothing from host a and never stopped"
     );
-    (froze, commanding)
 }
 
 /// Asserts that every agent's final tracking error is below 1e-2 rad.
@@ -728,6 +731,7 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
     // the frames came, which the replay below checks tick for tick.
     let safety = &s["safety"];
     let (frozen, _) = assert_outage(safety, 1495, 1500..=1506, 55..=55, 1800..=1830);
+    assert_b_never_stopped(safety);
     let edge = &dep["staleness_ticks"]["2->1"];
     assert_eq!(edge["budget_ticks"], 5, "{edge}");
     let over = edge["over_budget_ticks"].as_u64().unwrap_or(0);
@@ -841,8 +845,135 @@ fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
             restarted..=u64::MAX,
         );
     }
+    assert_b_never_stopped(&s["safety"]);
     assert_tracks(&s, "the gateways' outages");
     assert_replays("cross_host gateway crash", &split.out);
+    split.finish();
+}
+
+/// The column `name` of `trajectory.csv` text, by tick.
+fn column(csv: &str, name: &str) -> Vec<String> {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let i = header
+        .iter()
+        .position(|c| *c == name)
+        .unwrap_or_else(|| panic!("no column {name} in {header:?}"));
+    lines
+        .map(|l| l.split(',').nth(i).unwrap_or("").to_owned())
+        .collect()
+}
+
+#[test]
+fn a_host_that_dies_starts_again_from_its_agents_snapshots_and_the_run_replays() {
+    // Host b (the leader, agent 2 and their arms) kills itself with SIGKILL
+    // 2 s in; `armada deploy` starts it again 200 ms after it died, from
+    // its run directory. Safe stops are allowed to last 5 s, so that a
+    // slow restart on a loaded host does not end the run.
+    let split = Split::new("restart", 31_000, |text| {
+        text.replace("\nname = \"b\"\n", "\nname = \"b\"\nrestart_ms = 200.0\n")
+            + "\n[[host_crashes]]\nhost = \"b\"\nat_s = 2.0\n"
+    });
+    let scenario = split.dir.join("paper-previous-tick.toml");
+    let text = std::fs::read_to_string(&scenario).expect("scenario");
+    let text = common::replace_once(
+        &text,
+        "max_safe_stop_ms = 1000.0",
+        "max_safe_stop_ms = 5000.0",
+    );
+    std::fs::write(&scenario, text).expect("scenario, changed");
+    let s = split.deploy_ok(5.0);
+    let dep = &s["deployment"];
+    println!("cross_host: restarts {}", dep["restarts"]);
+    let died = dep["restarts"].as_array().expect("restarts");
+    assert_eq!(died.len(), 1, "{died:?}");
+    assert_eq!(died[0]["host"], "b");
+    assert_eq!(died[0]["ended"], "died (signal 9)");
+    // What host b started again from, as the report tells the replay.
+    let restarts: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(split.out.join("restarts.json")).expect("restarts.json"),
+    )
+    .expect("restarts.json parses");
+    println!("cross_host: {restarts}");
+    let r = &restarts[0];
+    let first = r["first_tick"].as_u64().expect("first tick");
+    let snap_tick = r["agents"][0]["snapshot_tick"].as_u64().expect("snapshot");
+    assert_eq!(r["agents"][0]["agent"], 2);
+    // The host died once its tick 2000 was due and starts again no sooner
+    // than 200 ms after.
+    assert!(first >= 2200, "first tick {first}");
+    let csv = std::fs::read_to_string(split.out.join("trajectory.csv")).expect("trajectory");
+    let held2 = column(&csv, "held2");
+    assert_eq!(held2.len(), 5000, "every tick has a row");
+    // The snapshot is agent 2's state after the last tick it computed
+    // before it died: what its peers last received from it.
+    let last_computed = (0..first as usize)
+        .rev()
+        .find(|&k| held2[k] == "0")
+        .expect("agent 2 computed before it died") as u64;
+    assert_eq!(snap_tick, last_computed, "{held2:?}");
+    assert!(snap_tick < first);
+    let snapshot = std::fs::read(
+        split
+            .out
+            .join(r["agents"][0]["file"].as_str().expect("file")),
+    )
+    .expect("snapshot file");
+    // Θ̂ is the snapshot's first vector (after tick, sender, dof, started).
+    let theta_of = |j: usize| -> f64 {
+        let at = 32 + 8 * j;
+        f64::from_le_bytes(snapshot[at..at + 8].try_into().expect("8 bytes"))
+    };
+    for j in 0..2 {
+        let recorded: f64 = column(&csv, &format!("theta2_{}", j + 1))[snap_tick as usize]
+            .parse()
+            .expect("theta");
+        assert_eq!(
+            theta_of(j).to_bits(),
+            recorded.to_bits(),
+            "theta2_{}",
+            j + 1
+        );
+    }
+    // Agent 2 starts again from it: its first estimate after the restart
+    // is within 2 % of its arm's masses (0.5, 1.0 kg), where Θ̂(0) is
+    // (1.5, 0.5) kg.
+    let again = (first as usize..5000)
+        .find(|&k| held2[k] == "0")
+        .expect("agent 2 computes again");
+    for (j, mass) in [(1, 0.5), (2, 1.0)] {
+        let th: f64 = column(&csv, &format!("theta2_{j}"))[again]
+            .parse()
+            .expect("theta");
+        assert!(
+            (th - mass).abs() <= 0.02 * mass,
+            "theta2_{j} = {th} at tick {again}"
+        );
+    }
+    // Host b's arms were in safe stop from the tick after their last
+    // record until commands came again; agent 1, whose input is agent 2's
+    // state, froze, withheld, and commanded again after the restart.
+    for p in r["plants"].as_array().expect("plants") {
+        let arm = p["arm"].as_u64().expect("arm");
+        let events = events_of(&s["safety"], &format!("plant/{arm}"));
+        println!("cross_host: plant {arm} {events:?}");
+        let at = p["stopped_afresh_at"].as_u64().expect("stopped at");
+        assert_eq!(first_from(&events, 0, "safe stop"), at, "{events:?}");
+        within(
+            first_from(&events, at, "safe stop ended"),
+            first + 9..=first + 60,
+            "host b's arm's safe stop ended",
+        );
+    }
+    assert_outage(
+        &s["safety"],
+        snap_tick,
+        0..=snap_tick + 12,
+        85..=100,
+        first..=u64::MAX,
+    );
+    assert_tracks(&s, "host b's restart");
+    assert_replays("cross_host host restart", &split.out);
     split.finish();
 }
 

@@ -74,6 +74,15 @@ impl<const N: usize> SimulatedArm<N> {
         &self.state
     }
 
+    /// Puts the arm in state `s` (its joint angles' sines and cosines
+    /// follow), as a restarted host finds the arm it left.
+    pub fn set_state(&mut self, s: ArmState<N>) {
+        self.state = s;
+        if self.trig.is_some() {
+            self.trig = Some(JointTrig::of(&s.q));
+        }
+    }
+
     /// The sines and cosines of the current joint angles
     /// ([`JointTrig::of`] `state().q`), kept when `N == 2`.
     pub fn joint_trig(&self) -> Option<&JointTrig<N>> {

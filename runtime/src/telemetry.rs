@@ -138,10 +138,16 @@ impl<R: Send + 'static> TelemetryReceiver<R> {
     /// [`WRITER_NAP`] whenever it is empty; `None` once all senders are
     /// gone and the queue is empty.
     pub fn recv(&self) -> Option<R> {
+        self.recv_napping(WRITER_NAP)
+    }
+
+    /// [`Self::recv`], sleeping `nap` whenever the queue is empty (a
+    /// writer that others wait for naps less).
+    pub fn recv_napping(&self, nap: Duration) -> Option<R> {
         loop {
             match self.rx.try_recv() {
                 Ok(r) => return Some(r),
-                Err(TryRecvError::Empty) => std::thread::sleep(WRITER_NAP),
+                Err(TryRecvError::Empty) => std::thread::sleep(nap),
                 Err(TryRecvError::Disconnected) => return None,
             }
         }

@@ -42,10 +42,7 @@ pub const WINDOW: usize = 10;
 pub const SLEW_NS: i64 = 1_000;
 
 enum Role {
-    Leads {
-        publisher: zenoh::pubsub::Publisher<'static>,
-        sent: Option<Instant>,
-    },
+    Leads,
     Follows {
         /// Kept for its declaration; its callback stamps each message.
         _sub: zenoh::pubsub::Subscriber<()>,
@@ -66,6 +63,10 @@ enum Role {
 /// host's (follows it).
 pub struct TickClock<'a> {
     role: Role,
+    /// Every host says where its schedule is, so that a host that starts
+    /// again while the others run can join them ([`join`]).
+    publisher: zenoh::pubsub::Publisher<'static>,
+    sent: Option<Instant>,
     /// This host's tick 0, CLOCK_MONOTONIC ns, and its executor's period.
     t0: u64,
     period_ns: u64,
@@ -90,59 +91,72 @@ impl std::fmt::Debug for TickClock<'_> {
     }
 }
 
-/// The key of the clock messages of deployment `name`.
-pub fn clock_key(name: &str) -> String {
-    format!("armada/{name}/ctl/clock")
+/// The key of host `host`'s clock messages in deployment `name`.
+pub fn clock_key(name: &str, host: &str) -> String {
+    format!("armada/{name}/ctl/clock/{host}")
+}
+
+fn clock_publisher(
+    session: &zenoh::Session,
+    deployment: &str,
+    host: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    let key = clock_key(deployment, host);
+    session
+        .declare_publisher(key.clone())
+        .express(true)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .wait()
+        .map_err(|e| format!("zenoh publisher {key}: {e}"))
+}
+
+/// A subscriber, and the messages its callback stamped.
+type Stamped = (
+    zenoh::pubsub::Subscriber<()>,
+    crossbeam::channel::Receiver<(u64, Vec<u8>)>,
+);
+
+/// A subscriber to `key` whose callback stamps each message as it comes
+/// (CLOCK_MONOTONIC ns): read later from a supervising loop (every 10 ms),
+/// a message would look up to 10 ms late.
+fn stamped(session: &zenoh::Session, key: String) -> Result<Stamped, String> {
+    let (tx, got) = crossbeam::channel::bounded(64);
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            let arrival = monotonic_now_abs();
+            let _ = tx.try_send((arrival, sample.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(|e| format!("zenoh subscriber {key}: {e}"))?;
+    Ok((sub, got))
 }
 
 impl<'a> TickClock<'a> {
-    /// The leader's host's side; `period_ns` is its executor's period.
+    /// The leader's host's side.
     pub fn leads(
         session: &zenoh::Session,
         deployment: &str,
+        host: &str,
         steering: &'a Steering,
         skew_ppm: i64,
     ) -> Result<Self, String> {
-        let key = clock_key(deployment);
-        let publisher = session
-            .declare_publisher(key.clone())
-            .express(true)
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .wait()
-            .map_err(|e| format!("zenoh publisher {key}: {e}"))?;
-        Ok(Self::new(
-            Role::Leads {
-                publisher,
-                sent: None,
-            },
-            steering,
-            false,
-            skew_ppm,
-        ))
+        let publisher = clock_publisher(session, deployment, host)?;
+        Ok(Self::new(Role::Leads, publisher, steering, false, skew_ppm))
     }
 
-    /// Another host's side: subscribes before the start, so the first
-    /// message is not missed.
+    /// Another host's side (`host`, following `leader_host`): subscribes
+    /// before the start, so the first message is not missed.
     pub fn follows(
         session: &zenoh::Session,
         deployment: &str,
+        (host, leader_host): (&str, &str),
         steering: &'a Steering,
         steer: bool,
         skew_ppm: i64,
     ) -> Result<Self, String> {
-        let key = clock_key(deployment);
-        // Stamped in Zenoh's own thread as it comes: read later from the
-        // supervising loop (every 10 ms), a message would look up to 10 ms
-        // late, in step with the loops of both hosts.
-        let (tx, got) = crossbeam::channel::bounded(64);
-        let _sub = session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                let arrival = monotonic_now_abs();
-                let _ = tx.try_send((arrival, sample.payload().to_bytes().into_owned()));
-            })
-            .wait()
-            .map_err(|e| format!("zenoh subscriber {key}: {e}"))?;
+        let publisher = clock_publisher(session, deployment, host)?;
+        let (_sub, got) = stamped(session, clock_key(deployment, leader_host))?;
         Ok(Self::new(
             Role::Follows {
                 _sub,
@@ -151,15 +165,24 @@ impl<'a> TickClock<'a> {
                 last: None,
                 slope: 0.0,
             },
+            publisher,
             steering,
             steer,
             skew_ppm,
         ))
     }
 
-    fn new(role: Role, steering: &'a Steering, steer: bool, skew_ppm: i64) -> Self {
+    fn new(
+        role: Role,
+        publisher: zenoh::pubsub::Publisher<'static>,
+        steering: &'a Steering,
+        steer: bool,
+        skew_ppm: i64,
+    ) -> Self {
         Self {
             role,
+            publisher,
+            sent: None,
             t0: 0,
             period_ns: 1,
             steering,
@@ -177,7 +200,8 @@ impl<'a> TickClock<'a> {
         self.period_ns = period_ns.max(1);
     }
 
-    /// Sends (leader) or reads (others) what is due; off the real-time
+    /// Says where this host's schedule is when due and, on a host that
+    /// follows, reads the leader's host's messages; off the real-time
     /// threads, from the host's supervising loop.
     pub fn tend(&mut self) {
         let now = monotonic_now_abs();
@@ -186,19 +210,15 @@ impl<'a> TickClock<'a> {
         }
         let applied = self.steering.applied_ns.load(Ordering::Relaxed);
         let (t0, period) = (self.t0, self.period_ns);
+        if self.sent.is_none_or(|s| s.elapsed() >= CLOCK_EVERY) {
+            self.sent = Some(Instant::now());
+            let since = (now as i64 - t0 as i64 - applied).max(0) as u64;
+            let k = since / period;
+            let into = since - k * period;
+            let _ = self.publisher.put(format!("clock {k} {into}")).wait();
+        }
         match &mut self.role {
-            Role::Leads { publisher, sent } => {
-                if sent.is_some_and(|s| s.elapsed() < CLOCK_EVERY) {
-                    return;
-                }
-                *sent = Some(Instant::now());
-                let since = (now as i64 - t0 as i64 - applied).max(0) as u64;
-                let k = since / period;
-                let into = since - k * period;
-                if publisher.put(format!("clock {k} {into}")).wait().is_ok() {
-                    self.messages += 1;
-                }
-            }
+            Role::Leads => {}
             Role::Follows {
                 got,
                 window,
@@ -262,7 +282,7 @@ impl<'a> TickClock<'a> {
     /// For `summary.json`.
     pub fn to_json(&self) -> Value {
         let role = match self.role {
-            Role::Leads { .. } => "says where its schedule is",
+            Role::Leads => "says where its schedule is",
             Role::Follows { .. } => "follows the leader's host",
         };
         json!({
@@ -275,6 +295,77 @@ impl<'a> TickClock<'a> {
             "applied_us": self.steering.applied_ns.load(Ordering::Relaxed) as f64 / 1e3,
         })
     }
+}
+
+/// How long a host that starts again listens to the other hosts' clock
+/// messages once the first has come ([`join`]).
+pub const JOIN_LISTEN: Duration = Duration::from_millis(350);
+
+/// The tick 0 of a host that starts while the others run (it died and
+/// starts again), CLOCK_MONOTONIC ns, from the clock messages of the hosts
+/// `others`. A message `clock <k> <ns>` says its sender's tick k began ns
+/// before it was sent, so this host's tick 0 (of period `period_ns`) is k
+/// periods before (arrival − ns), late by the message's latency; of the
+/// estimates heard for [`JOIN_LISTEN`] after the first, the earliest is
+/// kept (the least delayed: the same bias as the start's). Gives up after
+/// `timeout`, or when `stop` is set. Also returns a note for
+/// `summary.json`.
+pub fn join(
+    session: &zenoh::Session,
+    deployment: &str,
+    others: &[&str],
+    period_ns: u64,
+    timeout: Duration,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<(u64, Value), String> {
+    let subs = others
+        .iter()
+        .map(|h| stamped(session, clock_key(deployment, h)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let began = Instant::now();
+    let mut first: Option<Instant> = None;
+    let mut estimates: Vec<u64> = Vec::new();
+    let mut unreadable = 0u64;
+    loop {
+        for (_, got) in &subs {
+            while let Ok((arrival, payload)) = got.try_recv() {
+                let Some((k, into)) = parse(&String::from_utf8_lossy(&payload)) else {
+                    unreadable += 1;
+                    continue;
+                };
+                let before = k.saturating_mul(period_ns).saturating_add(into);
+                if let Some(t0) = arrival.checked_sub(before) {
+                    estimates.push(t0);
+                    first.get_or_insert_with(Instant::now);
+                }
+            }
+        }
+        if first.is_some_and(|f| f.elapsed() >= JOIN_LISTEN) {
+            break;
+        }
+        if began.elapsed() >= timeout {
+            return Err(format!(
+                "no clock message from another host ({}) within {} s",
+                others.join(", "),
+                timeout.as_secs()
+            ));
+        }
+        if stop.load(Ordering::SeqCst) {
+            return Err("stopped while joining the other hosts' clock".into());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let t0 = estimates.iter().copied().min().unwrap_or(0);
+    let latest = estimates.iter().copied().max().unwrap_or(0);
+    Ok((
+        t0,
+        json!({
+            "joined": others,
+            "messages": estimates.len(),
+            "unreadable": unreadable,
+            "spread_us": (latest - t0) as f64 / 1e3,
+        }),
+    ))
 }
 
 /// `clock <k> <ns>` → (k, ns).

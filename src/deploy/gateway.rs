@@ -209,6 +209,31 @@ pub struct Plan {
     pub inbound: Vec<FrameId>,
     /// Faults injected on inbound frames (`[link_faults]`).
     pub faults: Option<super::LinkFaults>,
+    /// Output commit: a local frame of tick k leaves the host only once
+    /// this is above k, i.e. once the host's records up to that frame are
+    /// written ([`Written`]). None: frames leave as they come.
+    pub written: Option<Written>,
+}
+
+/// How far a host's records are written: one more than the last tick whose
+/// frames may leave the host. The records writer raises it; a gateway
+/// forwards a frame of tick k once it is above k. So whatever another host
+/// received from this one is in this host's records, even if it is killed
+/// the next moment: a host that starts again, and a replay of the whole
+/// deployment, see every output its peers used.
+#[derive(Debug, Clone, Default)]
+pub struct Written(pub Arc<std::sync::atomic::AtomicU64>);
+
+impl Written {
+    /// Frames of ticks up to `tick` may leave.
+    pub fn through(&self, tick: u64) {
+        self.0.fetch_max(tick + 1, Ordering::Release);
+    }
+
+    /// Whether the frame of tick `tick` may leave.
+    pub fn allows(&self, tick: u64) -> bool {
+        self.0.load(Ordering::Acquire) > tick
+    }
 }
 
 impl Plan {
@@ -231,6 +256,7 @@ impl Plan {
             outbound,
             inbound,
             faults: None,
+            written: None,
         }
     }
 }
@@ -286,6 +312,32 @@ struct Out {
     sub: FrameSubscriber<Slot>,
     publisher: zenoh::pubsub::Publisher<'static>,
     stats: FrameStats,
+    /// Frames read whose records are not written yet: (tick, encoded).
+    waiting: std::collections::VecDeque<(u64, Vec<u8>)>,
+    /// Buffers of frames sent, for the next ones.
+    spare: Vec<Vec<u8>>,
+}
+
+impl Out {
+    /// Sends the frames waiting that `written` lets leave, oldest first.
+    fn send_due(&mut self, written: Option<&Written>) -> bool {
+        let mut sent = false;
+        while let Some((tick, _)) = self.waiting.front() {
+            if written.is_some_and(|w| !w.allows(*tick)) {
+                break;
+            }
+            let Some((_, frame)) = self.waiting.pop_front() else {
+                break;
+            };
+            sent = true;
+            self.stats.frames += 1;
+            if self.publisher.put(frame.as_slice()).wait().is_err() {
+                self.stats.send_errors += 1;
+            }
+            self.spare.push(frame);
+        }
+        sent
+    }
 }
 
 /// The due time of a frame held by a link stall until the stall ends.
@@ -322,7 +374,7 @@ impl In {
 /// Makes timed sleeps of this (normal-priority) thread end close to when
 /// asked: the default timer slack of 50 µs would add that much latency to
 /// every frame that comes while the gateway sleeps.
-fn tight_timer_slack() {
+pub fn tight_timer_slack() {
     // SAFETY: PR_SET_TIMERSLACK takes a value in ns and affects only the
     // calling thread.
     unsafe {
@@ -359,6 +411,8 @@ fn run(
                 sub,
                 publisher,
                 stats: FrameStats::new(f, "out"),
+                waiting: std::collections::VecDeque::new(),
+                spare: Vec::new(),
             });
         }
         let mut ins = Vec::new();
@@ -395,28 +449,32 @@ fn run(
         }
     };
     tight_timer_slack();
-    let mut buf = Vec::with_capacity(4 + 64 * SLOT_BYTES);
     let mut slots: Vec<Slot> = Vec::with_capacity(64);
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
         for o in &mut outs {
             loop {
-                let got = o.sub.receive_with(|s| encode(s, &mut buf));
+                let mut frame = o.spare.pop().unwrap_or_default();
+                let got = o.sub.receive_with(|s| {
+                    encode(s, &mut frame);
+                    s.first().map_or(0, |s| s.frame)
+                });
                 match got {
-                    Ok(Some(())) => {
+                    Ok(Some(tick)) => {
                         busy = true;
-                        o.stats.frames += 1;
-                        if o.publisher.put(buf.as_slice()).wait().is_err() {
-                            o.stats.send_errors += 1;
-                        }
+                        o.waiting.push_back((tick, frame));
                     }
-                    Ok(None) => break,
+                    Ok(None) => {
+                        o.spare.push(frame);
+                        break;
+                    }
                     Err(_) => {
                         o.stats.send_errors += 1;
                         break;
                     }
                 }
             }
+            busy |= o.send_due(plan.written.as_ref());
         }
         for i in &mut ins {
             while let Ok(Some(sample)) = i.sub.try_recv() {

@@ -46,7 +46,7 @@ use serde_json::{Value, json};
 use zenoh::Wait;
 
 use super::clock::{self, TickClock};
-use super::gateway::{FrameStats, Gateway, Plan};
+use super::gateway::{FrameStats, Gateway, Plan, tight_timer_slack};
 use super::{Deployment, zconf};
 use crate::realtime::{GroupOutcome, LiveStats, Timing, run_group};
 use crate::record::Record;
@@ -66,6 +66,9 @@ pub struct HostConfig {
     pub ticks: Option<u64>,
     pub rt: RtMode,
     pub status: bool,
+    /// The run directory of this host's run before, which died: start
+    /// again from it ([`super::restart`]), joining the others' ticks.
+    pub resume: Option<PathBuf>,
 }
 
 /// Why a host's run failed.
@@ -145,6 +148,11 @@ fn run<const N: usize>(
     let run_id = format!("{}-{}", d.name, host.name);
     let ticks = cfg.ticks.unwrap_or_else(|| s.ticks());
     let period = Duration::from_secs_f64(s.period);
+    let resumed = match &cfg.resume {
+        Some(dir) => Some(super::restart::from_dir(dir, &host).map_err(fail)?),
+        None => None,
+    };
+    let restart = std::sync::OnceLock::new();
 
     // Zenoh: peer mode, no scouting, no gossip, the file's endpoints only.
     let zc = zconf::build(&zconf::Endpoints {
@@ -157,6 +165,8 @@ fn run<const N: usize>(
         .map_err(|e| fail(format!("zenoh session: {e}")))?;
     let mut plan = Plan::for_executor(&topo, me, &d.name, &run_id);
     plan.faults = d.link_faults;
+    let written = super::gateway::Written::default();
+    plan.written = Some(written.clone());
     let gateway = Gateway::start(session.clone(), topo.clone(), plan.clone()).map_err(fail)?;
     let mut gateway = GatewayKeeper {
         crashes: d
@@ -178,17 +188,24 @@ fn run<const N: usize>(
     let locked = lock_memory(cfg.rt).map_err(|e| fail(format!("real-time setup: {e}")))?;
     let rec_path = cfg.out.join(RECORDS_FILE);
     let file = File::create(&rec_path).map_err(|e| fail(format!("{}: {e}", rec_path.display())))?;
-    let (tx, rx) = telemetry::<Record>(crate::realtime::record_queue_capacity(s.agent_count()));
+    // The agents' snapshots come on top of the other records.
+    let capacity = crate::realtime::record_queue_capacity(s.agent_count())
+        + crate::record::snapshot_parts(N) * s.agent_count() * 256;
+    let (tx, rx) = telemetry::<Record>(capacity);
     let writer = std::thread::Builder::new()
         .name("armada-writer".into())
         .spawn(move || -> std::io::Result<()> {
+            tight_timer_slack();
             let mut w = BufWriter::with_capacity(1 << 20, file);
-            let mut flushed = Instant::now();
-            while let Some(r) = rx.recv() {
-                w.write_all(&r.encode())?;
-                if rx.is_empty() && flushed.elapsed() >= Duration::from_millis(50) {
-                    w.flush()?;
-                    flushed = Instant::now();
+            while let Some(r) = rx.recv_napping(WRITER_NAP) {
+                match r {
+                    // Output commit: the frame of that tick may leave the
+                    // host once everything before it is written.
+                    Record::Sent { tick } => {
+                        w.flush()?;
+                        written.through(tick);
+                    }
+                    r => w.write_all(&r.encode())?,
                 }
             }
             w.flush()
@@ -203,11 +220,18 @@ fn run<const N: usize>(
     let period_ns = (base_ns + base_ns * i128::from(host.clock_skew_ppm) / 1_000_000) as u64;
     let steering = Steering::new(clock::SLEW_NS);
     let mut tick_clock = if host.leader {
-        TickClock::leads(&session, &d.name, &steering, host.clock_skew_ppm)
+        TickClock::leads(
+            &session,
+            &d.name,
+            &host.name,
+            &steering,
+            host.clock_skew_ppm,
+        )
     } else {
         TickClock::follows(
             &session,
             &d.name,
+            (&host.name, &d.leader_host().name),
             &steering,
             d.steer_clock,
             host.clock_skew_ppm,
@@ -227,8 +251,9 @@ fn run<const N: usize>(
     let done = AtomicBool::new(false);
     let mut start_note = json!(null);
     let (outcome, t0_abs) = std::thread::scope(|scope| {
-        let (system, topo, tx, run_id, live, stop_at, done) =
-            (&system, &topo, &tx, &run_id, &live, &stop_at, &done);
+        let (system, topo, tx, run_id, live, stop_at, done, restart) = (
+            &system, &topo, &tx, &run_id, &live, &stop_at, &done, &restart,
+        );
         let rt = cfg.rt;
         let exec = std::thread::Builder::new()
             .name(format!("armada-{}", spec.name))
@@ -260,9 +285,21 @@ fn run<const N: usize>(
                     }
                     t0_rx.recv().ok().flatten()
                 };
+                let sink = crate::engine::HostRecords(tx);
                 let r = run_group(
-                    system, topo, me, &bus, timing, None, ticks, stop_at, tx, &mut ready, live,
+                    system,
+                    topo,
+                    me,
+                    &bus,
+                    timing,
                     None,
+                    ticks,
+                    stop_at,
+                    &sink,
+                    &mut ready,
+                    live,
+                    None,
+                    Some(restart),
                 )
                 .map_err(|e| e.to_string());
                 done.store(true, Ordering::SeqCst);
@@ -287,10 +324,24 @@ fn run<const N: usize>(
                 );
             }
         };
-        let t0 = if host.leader {
-            lead_start(&session, d, &host.name, stop)
-        } else {
-            follow_start(&session, d, &host.name, stop)
+        let t0 = match &resumed {
+            Some((from, note)) => {
+                join_running(&session, d, &host.name, period_ns, stop).map(|(t0, mut joined)| {
+                    // The first tick that starts after the plants have
+                    // caught up with it (they take well under a ms).
+                    let soon = monotonic_now_abs() + JOIN_LEAD.as_nanos() as u64;
+                    let first = soon.saturating_sub(t0).div_ceil(period_ns);
+                    let _ = restart.set(crate::engine::Restart {
+                        first_tick: first,
+                        ..from.clone()
+                    });
+                    joined["first_tick"] = json!(first);
+                    joined["resumed"] = note.clone();
+                    (t0, joined)
+                })
+            }
+            None if host.leader => lead_start(&session, d, &host.name, stop),
+            None => follow_start(&session, d, &host.name, stop),
         };
         let t0 = match t0 {
             Ok((t0, note)) => {
@@ -306,10 +357,18 @@ fn run<const N: usize>(
             }
         };
         tick_clock.started(t0, period_ns);
+        let crash = if cfg.resume.is_none() {
+            d.host_crashes
+                .iter()
+                .find(|c| c.host == host.name)
+                .map(|c| c.tick)
+        } else {
+            None
+        };
         supervise(
             cfg,
             s,
-            t0,
+            (t0, crash),
             ticks,
             (stop, stop_at, done),
             live,
@@ -508,7 +567,7 @@ impl GatewayKeeper {
 fn supervise(
     cfg: &HostConfig,
     s: &Scenario,
-    t0: u64,
+    (t0, crash): (u64, Option<u64>),
     ticks: u64,
     (stop, stop_at, done): (&AtomicBool, &AtomicU64, &AtomicBool),
     live: &LiveStats,
@@ -522,11 +581,23 @@ fn supervise(
     while !done.load(Ordering::SeqCst) {
         // Every 10 ms, or at the plan's next gateway crash.
         let mut nap = Duration::from_millis(10);
-        if let Some(at) = gateway.next_crash_ns(t0, period_ns) {
+        let crash_ns = crash.map(|k| t0 + k * period_ns);
+        for at in [gateway.next_crash_ns(t0, period_ns), crash_ns]
+            .into_iter()
+            .flatten()
+        {
             nap = nap.min(Duration::from_nanos(at.saturating_sub(monotonic_now_abs())));
         }
         std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
+        if crash.is_some_and(|k| now_tick >= k) {
+            // The fault plan's host crash: this process dies at once, as a
+            // host that loses power does; nothing is flushed or removed.
+            // SAFETY: kill(2) on this process's own pid with a valid signal.
+            unsafe {
+                libc::kill(libc::getpid(), libc::SIGKILL);
+            }
+        }
         gateway.tend(&|| crate::realtime::current_tick(t0, period));
         tick_clock.tend();
         if stop.load(Ordering::SeqCst) && !asked {
@@ -549,6 +620,27 @@ fn supervise(
             ));
         }
     }
+}
+
+/// How long the records writer sleeps when it has nothing to write: the
+/// host's frames to other hosts wait for it ([`super::gateway::Written`]).
+const WRITER_NAP: Duration = Duration::from_micros(100);
+
+/// How long after joining the others a restarted host's first tick starts
+/// at the earliest.
+const JOIN_LEAD: Duration = Duration::from_millis(50);
+
+/// A host that starts again: its tick 0 from the other hosts' clock
+/// messages ([`clock::join`]).
+fn join_running(
+    session: &zenoh::Session,
+    d: &Deployment,
+    me: &str,
+    period_ns: u64,
+    stop: &AtomicBool,
+) -> Result<(u64, Value), String> {
+    let others: Vec<&str> = d.host_names().into_iter().filter(|h| *h != me).collect();
+    clock::join(session, &d.name, &others, period_ns, START_TIMEOUT, stop)
 }
 
 fn ctl_key(d: &Deployment, what: &str) -> String {

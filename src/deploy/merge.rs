@@ -24,8 +24,7 @@
 //! - `staleness.csv`: `edge,age_ticks,count`.
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
-use std::io::{BufReader, Read};
+use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,7 +35,7 @@ use serde_json::{Value, json};
 use super::host::{HostError, RECORDS_FILE, START_TIMEOUT, host_dir};
 use super::{DeployError, Deployment};
 use crate::output;
-use crate::record::{AGE_NEVER, RECORD_BYTES, Record, Recorder, Role};
+use crate::record::{AGE_NEVER, Record, Recorder, Role};
 use crate::summary::Summary;
 
 /// Settings of `armada deploy`.
@@ -129,9 +128,8 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
     };
     let file = fs::canonicalize(&cfg.file)
         .map_err(|e| DeployRunError::Other(format!("{}: {e}", cfg.file.display())))?;
-    let mut children: Vec<(String, Child)> = Vec::new();
-    for h in &d.hosts {
-        let dir = host_dir(&cfg.out, &h.name);
+    let spawn = |h: &super::Host, generation: u32| -> Result<Child, DeployRunError> {
+        let dir = generation_dir(&cfg.out, &h.name, generation);
         let _ = fs::remove_dir_all(&dir);
         let mut cmd = match &h.netns {
             Some(ns) => {
@@ -150,17 +148,32 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
             .arg(&dir)
             .arg("--rt")
             .arg(&cfg.rt);
+        if let Some(g) = generation.checked_sub(1) {
+            cmd.arg("--resume")
+                .arg(generation_dir(&cfg.out, &h.name, g));
+        }
         if let Some(s) = cfg.duration {
             cmd.arg("--duration").arg(s.to_string());
         }
-        match cmd.spawn() {
+        cmd.spawn()
+            .map_err(|e| DeployRunError::Other(format!("cannot start host {:?}: {e}", h.name)))
+    };
+    for h in &d.hosts {
+        for g in 1.. {
+            let dir = generation_dir(&cfg.out, &h.name, g);
+            if !dir.exists() {
+                break;
+            }
+            let _ = fs::remove_dir_all(&dir);
+        }
+    }
+    let mut children: Vec<(String, Child)> = Vec::new();
+    for h in &d.hosts {
+        match spawn(h, 0) {
             Ok(c) => children.push((h.name.clone(), c)),
             Err(e) => {
                 terminate(&mut children);
-                return Err(DeployRunError::Other(format!(
-                    "cannot start host {:?}: {e}",
-                    h.name
-                )));
+                return Err(e);
             }
         }
     }
@@ -168,35 +181,68 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
     let limit =
         Instant::now() + Duration::from_secs_f64(secs) + START_TIMEOUT + Duration::from_secs(30);
     let mut ended = vec![false; children.len()];
+    let mut generation = vec![0u32; children.len()];
+    // A host that died and starts again then (its `restart_ms`).
+    let mut restart_at: Vec<Option<Instant>> = vec![None; children.len()];
+    let mut restarts: Vec<Value> = Vec::new();
     let mut failed: Vec<HostFailure> = Vec::new();
     let mut died: Option<DeployRunError> = None;
     loop {
         std::thread::sleep(Duration::from_millis(10));
-        for ((name, c), done) in children.iter_mut().zip(ended.iter_mut()) {
-            if *done {
+        for (i, (name, c)) in children.iter_mut().enumerate() {
+            if ended[i] {
                 continue;
             }
-            match c.try_wait() {
-                Ok(Some(st)) => {
-                    *done = true;
-                    if !st.success() {
-                        failed.push(HostFailure {
-                            host: name.clone(),
-                            how: describe(st),
-                        });
-                    }
+            let how = match c.try_wait() {
+                Ok(Some(st)) if st.success() => None,
+                Ok(Some(st)) => Some(describe(st)),
+                Ok(None) => continue,
+                Err(e) => Some(format!("cannot be waited for: {e}")),
+            };
+            ended[i] = true;
+            let Some(how) = how else { continue };
+            match d.hosts[i].restart {
+                Some(after) if !stop.load(Ordering::SeqCst) => {
+                    restarts.push(json!({
+                        "host": name, "generation": generation[i], "ended": how,
+                        "restart_ms": after.as_secs_f64() * 1e3,
+                    }));
+                    restart_at[i] = Some(Instant::now() + after);
                 }
-                Ok(None) => {}
-                Err(e) => {
-                    *done = true;
-                    failed.push(HostFailure {
-                        host: name.clone(),
-                        how: format!("cannot be waited for: {e}"),
-                    });
-                }
+                _ => failed.push(HostFailure {
+                    host: name.clone(),
+                    how,
+                }),
             }
         }
-        if ended.iter().all(|&d| d) {
+        // A host starts again while another still runs (it joins their ticks).
+        for i in 0..children.len() {
+            let Some(at) = restart_at[i] else { continue };
+            if !(0..ended.len()).any(|j| j != i && !ended[j]) {
+                restart_at[i] = None;
+                failed.push(HostFailure {
+                    host: d.hosts[i].name.clone(),
+                    how: "died, and no other host ran to start again with".into(),
+                });
+                continue;
+            }
+            if Instant::now() < at {
+                continue;
+            }
+            restart_at[i] = None;
+            generation[i] += 1;
+            match spawn(&d.hosts[i], generation[i]) {
+                Ok(c) => {
+                    children[i].1 = c;
+                    ended[i] = false;
+                }
+                Err(e) => failed.push(HostFailure {
+                    host: d.hosts[i].name.clone(),
+                    how: e.to_string(),
+                }),
+            }
+        }
+        if ended.iter().all(|&d| d) && restart_at.iter().all(Option::is_none) {
             break;
         }
         if stop.load(Ordering::SeqCst) {
@@ -221,10 +267,24 @@ pub fn deploy(cfg: &DeployConfig, stop: &AtomicBool) -> Result<Summary, DeployRu
         let (prefix, root) = super::host::ipc_domain(&d.name, &h.name);
         armada_runtime::bus::ipc::remove_domain(&prefix, &root);
     }
-    let summary = merge(d, &cfg.out, died.as_ref().map(ToString::to_string))?;
+    let mut summary = merge(d, &cfg.out, died.as_ref().map(ToString::to_string))?;
+    if let Some(dep) = summary.deployment.as_mut() {
+        dep["restarts"] = Value::Array(restarts);
+        output::write_summary(&cfg.out, &summary)
+            .map_err(|e| DeployRunError::Other(e.to_string()))?;
+    }
     match died {
         Some(e) => Err(e),
         None => Ok(summary),
+    }
+}
+
+/// The run directory of host `name`'s run `generation` (0: its first; a
+/// host that died and started again runs generation 1, and so on).
+pub fn generation_dir(report: &Path, name: &str, generation: u32) -> PathBuf {
+    match generation {
+        0 => host_dir(report, name),
+        g => report.join("hosts").join(format!("{name}.{g}")),
     }
 }
 
@@ -247,18 +307,7 @@ fn input_sources(d: &Deployment, to: u32) -> Vec<u32> {
 }
 
 fn read_records(path: &Path) -> Vec<Record> {
-    let Ok(f) = File::open(path) else {
-        return Vec::new();
-    };
-    let mut r = BufReader::new(f);
-    let mut buf = [0u8; RECORD_BYTES];
-    let mut out = Vec::new();
-    while r.read_exact(&mut buf).is_ok() {
-        if let Some(rec) = Record::decode(&buf) {
-            out.push(rec);
-        }
-    }
-    out
+    super::restart::read_records(path).unwrap_or_default()
 }
 
 /// The safety timeline of host `h`'s own plants and agents over every tick
@@ -351,20 +400,42 @@ pub fn merge(
     // (`[[edges]]`, else the deployment's).
     let mut fresh: BTreeMap<u64, Vec<(u32, u32)>> = BTreeMap::new();
     let mut hosts = Vec::new();
+    let mut restarts = Vec::new();
     for h in &d.hosts {
-        let dir = host_dir(out, &h.name);
-        let records = read_records(&dir.join(RECORDS_FILE));
-        let host_summary: Value = fs::read_to_string(dir.join("summary.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .unwrap_or(Value::Null);
+        let mut records = Vec::new();
+        let mut summaries = Vec::new();
+        let mut before: Option<Vec<Record>> = None;
+        for g in 0u32.. {
+            let dir = generation_dir(out, &h.name, g);
+            if g > 0 && !dir.exists() {
+                break;
+            }
+            let recs = read_records(&dir.join(RECORDS_FILE));
+            if let Some(prev) = &before {
+                let (gap, restart) = restart_gap(h, g, prev, &recs, out).map_err(|e| other(&e))?;
+                records.extend(gap);
+                restarts.push(restart);
+            }
+            summaries.push(
+                fs::read_to_string(dir.join("summary.json"))
+                    .ok()
+                    .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+                    .unwrap_or(Value::Null),
+            );
+            records.extend_from_slice(&recs);
+            before = Some(recs);
+        }
         let own_safety = host_safety(&s, h, &records);
-        hosts.push(json!({
+        let mut entry = json!({
             "name": h.name,
             "records": records.len(),
-            "summary": host_summary,
+            "summary": summaries.first().cloned().unwrap_or(Value::Null),
             "safety": own_safety,
-        }));
+        });
+        if summaries.len() > 1 {
+            entry["restarted_runs"] = Value::Array(summaries.split_off(1));
+        }
+        hosts.push(entry);
         for r in records {
             if let Record::Flow {
                 tick,
@@ -479,7 +550,109 @@ pub fn merge(
     }));
     summary.failed = failed;
     output::write_summary(out, &summary).map_err(|e| other(&e))?;
+    let text = serde_json::to_string_pretty(&restarts).map_err(|e| other(&e))?;
+    fs::write(out.join(RESTARTS_FILE), text).map_err(|e| other(&e))?;
     Ok(summary)
+}
+
+/// The restarts of a merged report's hosts (`armada replay` reads them).
+pub const RESTARTS_FILE: &str = "restarts.json";
+
+/// What host `h`'s controllers did from their last record of its run
+/// before (`prev`, which died) up to the first tick of run `generation`
+/// (`next`): nothing. Each has a data flow record of a tick it did not
+/// compute, and an agent its last computed outputs held, as the engine
+/// records a controller that did not compute. (Its plants' ticks are in
+/// `next`: the host recorded them when it started again.) Also the
+/// restart as `restarts.json` tells it, with each agent's snapshot written
+/// next to it.
+fn restart_gap(
+    h: &super::Host,
+    generation: u32,
+    prev: &[Record],
+    next: &[Record],
+    out: &Path,
+) -> std::io::Result<(Vec<Record>, Value)> {
+    use crate::record::TaskName;
+    let first = next
+        .iter()
+        .filter_map(|r| match r {
+            Record::Flow { tick, .. } => Some(*tick),
+            _ => None,
+        })
+        .min()
+        .unwrap_or(0);
+    let mut controllers: Vec<TaskName> = h
+        .agents
+        .iter()
+        .map(|&id| TaskName {
+            role: Role::Agent,
+            id,
+        })
+        .collect();
+    if h.leader {
+        controllers.insert(
+            0,
+            TaskName {
+                role: Role::Leader,
+                id: 0,
+            },
+        );
+    }
+    let mut gap = Vec::new();
+    for task in controllers {
+        let last_flow = prev
+            .iter()
+            .filter_map(|r| match r {
+                Record::Flow { tick, task: t, .. } if *t == task => Some(*tick),
+                _ => None,
+            })
+            .max();
+        let outputs = prev
+            .iter()
+            .rev()
+            .find(|r| matches!(r, Record::Agent { agent, held: 0, .. } if task.role == Role::Agent && *agent == task.id))
+            .copied()
+            .unwrap_or_else(|| Record::agent_not_computed(task.id));
+        let from = last_flow.map_or(0, |k| k + 1);
+        for k in from..first {
+            gap.push(Record::Flow {
+                tick: k,
+                task,
+                computed: false,
+                offset: 0,
+                n: 0,
+                ages: [0; crate::record::FLOW_AGES],
+            });
+            if task.role == Role::Agent {
+                gap.push(outputs.at_tick(k));
+            }
+        }
+    }
+    let mut plants = Vec::new();
+    for r in prev {
+        if let Record::Plant { tick, arm, .. } = *r {
+            match plants.iter_mut().find(|(a, _)| *a == arm) {
+                Some(p) => p.1 = tick,
+                None => plants.push((arm, tick)),
+            }
+        }
+    }
+    let snapshots = super::restart::last_snapshots(prev).map_err(std::io::Error::other)?;
+    let mut agents = Vec::new();
+    for snap in snapshots.iter().filter(|s| h.agents.contains(&s.sender)) {
+        let file = format!("restart-agent-{}.{generation}.bin", snap.sender);
+        fs::write(out.join(&file), snap.to_bytes())?;
+        agents.push(json!({ "agent": snap.sender, "snapshot_tick": snap.tick, "file": file }));
+    }
+    let restart = json!({
+        "host": h.name,
+        "generation": generation,
+        "first_tick": first,
+        "plants": plants.iter().map(|&(arm, last)| json!({ "arm": arm, "last_tick": last, "stopped_afresh_at": last + 1 })).collect::<Vec<_>>(),
+        "agents": agents,
+    });
+    Ok((gap, restart))
 }
 
 /// The arm or agent a `trajectory.csv` column belongs to (`q1_2` → 1,

@@ -48,6 +48,7 @@ pub mod gateway;
 pub mod host;
 pub mod merge;
 pub mod netbench;
+pub mod restart;
 pub mod zconf;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -98,7 +99,9 @@ struct RawDeployment {
     steer_clock: Option<bool>,
     link_faults: Option<RawLinkFaults>,
     #[serde(default)]
-    gateway_crashes: Vec<RawGatewayCrash>,
+    gateway_crashes: Vec<RawCrash>,
+    #[serde(default)]
+    host_crashes: Vec<RawCrash>,
     #[serde(default)]
     edges: Vec<RawEdge>,
     #[serde(default)]
@@ -115,20 +118,24 @@ struct RawEdge {
     input_loss_ms: Option<f64>,
 }
 
-/// One `[[gateway_crashes]]` entry: host `host`'s gateway ends at `at_s`.
+/// One `[[gateway_crashes]]` or `[[host_crashes]]` entry: host `host`'s
+/// gateway, or the host itself, ends at `at_s`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawGatewayCrash {
+struct RawCrash {
     host: Option<String>,
     at_s: Option<f64>,
 }
 
-/// A gateway crash of the fault plan (`[[gateway_crashes]]`): host
-/// `host`'s gateway thread ends at once in tick `tick`, as a gateway that
-/// fails does: its Zenoh declarations and iceoryx2 ports go, and so do
-/// the frames it held. The host starts it again `gateway_restart_ms` later.
+/// A crash of the fault plan in tick `tick`. Of a gateway
+/// (`[[gateway_crashes]]`): host `host`'s gateway thread ends at once, as
+/// a gateway that fails does: its Zenoh declarations and iceoryx2 ports
+/// go, and so do the frames it held; the host starts it again
+/// `gateway_restart_ms` later. Of a host (`[[host_crashes]]`): the host's
+/// process kills itself with SIGKILL, as a host that dies does; `armada
+/// deploy` starts it again `restart_ms` later if the host has that key.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct GatewayCrash {
+pub struct Crash {
     pub host: String,
     pub tick: u64,
 }
@@ -204,6 +211,7 @@ struct RawHost {
     netns: Option<String>,
     cpu: Option<usize>,
     gateway_restart_ms: Option<f64>,
+    restart_ms: Option<f64>,
     clock_skew_ppm: Option<i64>,
 }
 
@@ -223,6 +231,9 @@ pub struct Host {
     /// A gateway that ends while the host runs is started again this long
     /// after (`gateway_restart_ms`, default [`DEFAULT_GATEWAY_RESTART_MS`]).
     pub gateway_restart: Duration,
+    /// `armada deploy` starts the host again this long after it dies
+    /// (`restart_ms`), resuming from its run directory; none: it stays dead.
+    pub restart: Option<Duration>,
     /// Fault plan: the host's executor period is this many ppm longer (or
     /// shorter, if negative), as a host whose oscillator is off.
     pub clock_skew_ppm: i64,
@@ -274,7 +285,9 @@ pub struct Deployment {
     /// Link faults the gateways inject (`[link_faults]`), if any.
     pub link_faults: Option<LinkFaults>,
     /// Gateway crashes of the fault plan, by tick.
-    pub gateway_crashes: Vec<GatewayCrash>,
+    pub gateway_crashes: Vec<Crash>,
+    /// Host crashes of the fault plan, by tick.
+    pub host_crashes: Vec<Crash>,
     /// Whether the hosts other than the leader's move their schedules to
     /// the leader's host's during the run (`steer_clock`, default true;
     /// see [`clock`]).
@@ -352,14 +365,13 @@ fn link_faults(r: RawLinkFaults, period_s: f64) -> Result<LinkFaults, DeployErro
     })
 }
 
-fn gateway_crashes(
-    d: &Deployment,
-    raw: Vec<RawGatewayCrash>,
-) -> Result<Vec<GatewayCrash>, DeployError> {
+/// The `key` entries (`gateway_crashes`, `host_crashes`), validated; a
+/// gateway crash needs a host with a cross-host edge.
+fn crashes(d: &Deployment, raw: Vec<RawCrash>, key: &str) -> Result<Vec<Crash>, DeployError> {
     let ticks = d.scenario.ticks();
     let mut out = Vec::with_capacity(raw.len());
     for (i, c) in raw.into_iter().enumerate() {
-        let at = |f: &str| format!("gateway_crashes[{i}].{f}");
+        let at = |f: &str| format!("{key}[{i}].{f}");
         let host = c.host.ok_or_else(|| field(at("host"), "missing"))?;
         if d.host(&host).is_err() {
             let all: Vec<String> = d.hosts.iter().map(|h| format!("{:?}", h.name)).collect();
@@ -368,10 +380,11 @@ fn gateway_crashes(
                 format!("no host named {host:?} (the file names {})", all.join(", ")),
             ));
         }
-        if !d
-            .cross_edges
-            .iter()
-            .any(|e| e.from_host == host || e.to_host == host)
+        if key == "gateway_crashes"
+            && !d
+                .cross_edges
+                .iter()
+                .any(|e| e.from_host == host || e.to_host == host)
         {
             return Err(field(
                 at("host"),
@@ -389,7 +402,7 @@ fn gateway_crashes(
                 ),
             ));
         }
-        out.push(GatewayCrash {
+        out.push(Crash {
             host,
             tick: tick as u64,
         });
@@ -458,7 +471,8 @@ impl Deployment {
         )?;
         d.link_faults = link_faults;
         d.steer_clock = raw.steer_clock.unwrap_or(true);
-        d.gateway_crashes = gateway_crashes(&d, raw.gateway_crashes)?;
+        d.gateway_crashes = crashes(&d, raw.gateway_crashes, "gateway_crashes")?;
+        d.host_crashes = crashes(&d, raw.host_crashes, "host_crashes")?;
         d.edge_bounds = edge_bounds(&d, raw.edges)?;
         // Every host runs this scenario: refuse here what it would refuse.
         d.effective_scenario()?;
@@ -555,6 +569,18 @@ impl Deployment {
                     format!("{restart_ms}: must be in (0, 60000] ms"),
                 ));
             }
+            let restart = match h.restart_ms {
+                None => None,
+                Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 60_000.0 => {
+                    Some(Duration::from_secs_f64(ms * 1e-3))
+                }
+                Some(ms) => {
+                    return Err(field(
+                        at("restart_ms"),
+                        format!("{ms}: must be in (0, 60000] ms"),
+                    ));
+                }
+            };
             let clock_skew_ppm = h.clock_skew_ppm.unwrap_or(0);
             if !(-1000..=1000).contains(&clock_skew_ppm) {
                 return Err(field(
@@ -571,6 +597,7 @@ impl Deployment {
                 netns: h.netns,
                 cpu: h.cpu,
                 gateway_restart: Duration::from_secs_f64(restart_ms * 1e-3),
+                restart,
                 clock_skew_ppm,
             });
         }
@@ -677,6 +704,7 @@ impl Deployment {
             cross_edges,
             link_faults: None,
             gateway_crashes: Vec::new(),
+            host_crashes: Vec::new(),
             steer_clock: true,
         })
     }
@@ -1078,11 +1106,11 @@ connect = ["tcp/10.77.0.1:7447"]
         assert_eq!(
             d.gateway_crashes,
             vec![
-                GatewayCrash {
+                Crash {
                     host: "a".into(),
                     tick: 1500
                 },
-                GatewayCrash {
+                Crash {
                     host: "b".into(),
                     tick: 2500
                 },

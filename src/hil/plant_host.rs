@@ -112,6 +112,7 @@ pub fn run<const N: usize>(
         &mut ready,
         &stats,
         Some(hardware),
+        None,
     );
     status_stop.store(true, Ordering::Relaxed);
     let o = ran.map_err(|e| e.to_string())?;

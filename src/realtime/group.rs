@@ -188,6 +188,9 @@ impl GroupOutcome {
 /// (CLOCK_MONOTONIC ns of tick 0), or `None` when the run is called off.
 /// `core`: the run's core ledger and this executor's seat in it.
 /// `hardware`: run the executor's plants as emulated hardware.
+/// `restart`: set by the time `ready` answers when the executor starts
+/// again from a run before ([`crate::engine::Restart`]): its tasks do,
+/// and it runs from that first tick up to tick `ticks`.
 #[allow(clippy::too_many_arguments)]
 pub fn run_group<const N: usize, S: Sink>(
     system: &System<N>,
@@ -202,6 +205,7 @@ pub fn run_group<const N: usize, S: Sink>(
     ready: &mut dyn FnMut(Result<(), String>) -> Option<u64>,
     live: &super::LiveStats,
     hardware: Option<Hardware<N>>,
+    restart: Option<&std::sync::OnceLock<crate::engine::Restart>>,
 ) -> Result<GroupOutcome, GroupError> {
     // Everything is set up before the verdict: ports, tasks, monitors.
     let built = build(system, topo, me, Some(bus)).map(|mut f| {
@@ -231,6 +235,15 @@ pub fn run_group<const N: usize, S: Sink>(
         return Err(GroupError::Setup(e.to_string()));
     }
     let mut ex = ex.with_clock(MonotonicClock::with_epoch(t0_abs, timing.spin_margin));
+    let mut ticks = ticks;
+    if let Some(r) = restart.and_then(std::sync::OnceLock::get) {
+        if let Err(e) = f.restart(r, records) {
+            stop_at.fetch_min(0, Ordering::SeqCst);
+            return Err(GroupError::Setup(e));
+        }
+        ex = ex.with_first_tick(r.first_tick);
+        ticks = ticks.saturating_sub(r.first_tick);
+    }
     if let Some((ledger, seat)) = core {
         ex = ex.with_core_ledger(ledger, seat);
     }

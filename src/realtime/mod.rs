@@ -359,6 +359,7 @@ impl DofVisitor for Threads<'_> {
                             &mut ready,
                             live,
                             None,
+                            None,
                         );
                         match (rt_result, outcome) {
                             (Some(Err(e)), _) => Err(failed(e)),

@@ -494,6 +494,7 @@ impl DofVisitor for Task<'_> {
             &mut ready,
             &live,
             None,
+            None,
         );
         status_stop.store(true, Ordering::Relaxed);
         let lost = RecordsLost::of(&tx);

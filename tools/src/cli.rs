@@ -229,6 +229,10 @@ pub struct RunArgs {
     /// The host of --deployment to run.
     #[arg(long, value_name = "NAME", requires = "deployment")]
     pub host: Option<String>,
+    /// With --deployment: start the host again from the run directory of
+    /// its run before (which died), joining the other hosts' ticks.
+    #[arg(long, value_name = "DIR", requires = "deployment")]
+    pub resume: Option<PathBuf>,
     /// Test hook: make an agent compute for extra µs in one tick, a real
     /// overrun: `agent/<i>@<tick>:<µs>`.
     #[arg(long, value_name = "SPEC", hide = true)]

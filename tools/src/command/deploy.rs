@@ -47,6 +47,7 @@ pub fn run_host(
         ticks,
         rt,
         status: !args.output.json,
+        resume: args.resume.clone(),
     };
     let summary = run_one_host(&cfg, stop)?;
     if args.output.json {
