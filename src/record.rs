@@ -1046,6 +1046,32 @@ mod tests {
         let mut bad = a.encode();
         bad[0] = 9;
         assert!(Record::decode(&bad).is_none());
+        // A snapshot part keeps its place and every bit; a frame mark its tick.
+        let p = Record::Snapshot {
+            tick: 7,
+            agent: 2,
+            dof: 2,
+            part: 1,
+            parts: 2,
+            reals: [q, [0.25; MAX_DOF], [-1e300; MAX_DOF]],
+        };
+        let d = Record::decode(&p.encode()).unwrap();
+        assert_eq!(d.encode(), p.encode());
+        assert!(matches!(
+            d,
+            Record::Snapshot {
+                tick: 7,
+                agent: 2,
+                dof: 2,
+                part: 1,
+                parts: 2,
+                ..
+            }
+        ));
+        assert_eq!(
+            Record::decode(&Record::Sent { tick: 9 }.encode()),
+            Some(Record::Sent { tick: 9 })
+        );
     }
 
     /// A shared buffer standing in for `trajectory.csv`.

@@ -7,9 +7,12 @@
 //! ends unsuccessfully while others still run is reported by name; the
 //! others get SIGTERM (they stop within five ticks and write their files)
 //! and SIGKILL 3 s later if they have not ended. The whole deployment is
-//! bounded: the run's length plus the start time-out plus 30 s. Once every
-//! host has ended, the files of every host's iceoryx2 domain that are still
-//! there (those of a killed host) are removed.
+//! bounded: the run's length plus the start time-out plus 30 s. A host
+//! with `restart_ms` that dies is started again that long after, from its
+//! run directory (`--resume`, [`super::restart`]), into
+//! `OUT/hosts/NAME.<run>`. Once every host has ended, the files of every
+//! host's iceoryx2 domain that are still there (those of a killed host)
+//! are removed.
 //!
 //! The report directory then holds, besides `hosts/<name>/` (each host's
 //! own files plus its columns of the trajectory, `trajectory.csv`):
@@ -21,7 +24,9 @@
 //!   hil` records it) and graph health (ticks in which every agent is
 //!   reachable from the leader over edges no older than the staleness
 //!   budget, and each loss and recovery);
-//! - `staleness.csv`: `edge,age_ticks,count`.
+//! - `staleness.csv`: `edge,age_ticks,count`;
+//! - `restarts.json` and `restart-agent-<i>.<run>.bin`: each restart of a
+//!   host, which `armada replay` follows.
 
 use std::collections::BTreeMap;
 use std::fs;

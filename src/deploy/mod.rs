@@ -1152,6 +1152,47 @@ connect = ["tcp/10.77.0.1:7447"]
     }
 
     #[test]
+    fn host_crashes_and_restarts_are_validated_naming_the_entry() {
+        let d = load(&format!(
+            "{}\n[[host_crashes]]\nhost = \"b\"\nat_s = 2.0\n",
+            GOOD.replace("name = \"b\"", "name = \"b\"\nrestart_ms = 250.0")
+        ))
+        .expect("valid");
+        assert_eq!(
+            d.host_crashes,
+            vec![Crash {
+                host: "b".into(),
+                tick: 2000
+            }]
+        );
+        assert_eq!(d.hosts[1].restart, Some(Duration::from_millis(250)));
+        assert_eq!(
+            d.hosts[0].restart, None,
+            "a host that dies stays dead by default"
+        );
+        for (body, want) in [
+            (
+                "host = \"c\"\nat_s = 1.0",
+                "host_crashes[0].host`: no host named \"c\"",
+            ),
+            ("at_s = 1.0", "host_crashes[0].host`: missing"),
+            (
+                "host = \"a\"\nat_s = -1.0",
+                "host_crashes[0].at_s`: -1: must be",
+            ),
+            ("host = \"a\"\nat_s = 1.0\nrestart = true", "unknown field"),
+        ] {
+            let e = err_of(&format!("{GOOD}\n[[host_crashes]]\n{body}\n"));
+            assert!(e.contains(want), "{body}: {e}");
+        }
+        for bad in ["0.0", "-5.0", "60001.0", "nan"] {
+            let e =
+                err_of(&GOOD.replace("name = \"b\"", &format!("name = \"b\"\nrestart_ms = {bad}")));
+            assert!(e.contains("hosts.b.restart_ms`"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
     fn clock_steering_defaults_on_and_a_skew_is_bounded() {
         let d = load(GOOD).expect("valid");
         assert!(d.steer_clock);
