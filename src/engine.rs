@@ -1379,8 +1379,10 @@ impl<const N: usize> Frames<N> {
                     .copied()
                     .unwrap_or_else(|| snapshots[i - control.len()])
             })?;
-            t.records.sent(k);
         }
+        // Also without a publisher (nothing reads this frame): the mark is
+        // what lets a deployment host's writer know its records are whole.
+        t.records.sent(k);
         // A controller's output takes effect when its frame is sent: every
         // stall from the moment it had its inputs to the send delayed it
         // (its own computing, the controllers after it, the send).

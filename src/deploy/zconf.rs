@@ -11,7 +11,11 @@
 //! - `listen/endpoints` and `connect/endpoints`: exactly the deployment
 //!   file's endpoints of the host, nothing else (an empty `listen` listens
 //!   nowhere, instead of Zenoh's default of every interface);
-//! - `adminspace/enabled = false`: no admin space queries answered.
+//! - `adminspace/enabled = false`: no admin space queries answered;
+//! - `connect/retry`: a host that lost its peer (which died and starts
+//!   again) tries to connect every 100 ms at first, at most every 500 ms
+//!   (Zenoh's defaults: 1 s, then up to 4 s), so that a restarted host
+//!   that listens is reached soon.
 //!
 //! No environment variable or file is consulted (`ZENOH_CONFIG` is
 //! ignored): [`build`] starts from `zenoh::Config::default()`.
@@ -52,6 +56,10 @@ fn settings(e: &Endpoints) -> Vec<(&'static str, String)> {
         ("adminspace/enabled", "false".into()),
         ("listen/endpoints", json_list(&e.listen)),
         ("connect/endpoints", json_list(&e.connect)),
+        (
+            "connect/retry",
+            "{ period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2 }".into(),
+        ),
     ]
 }
 
@@ -102,6 +110,9 @@ mod tests {
             read_back(&c, "connect/endpoints"),
             Some(json!(["tcp/10.77.0.2:7447"]))
         );
+        let retry = read_back(&c, "connect/retry").expect("retry");
+        assert_eq!(retry["period_init_ms"], json!(100), "{retry}");
+        assert_eq!(retry["period_max_ms"], json!(500), "{retry}");
     }
 
     #[test]
