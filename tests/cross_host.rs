@@ -864,15 +864,93 @@ fn column(csv: &str, name: &str) -> Vec<String> {
         .collect()
 }
 
+/// What the report says of host `host`'s restart (`restarts.json`), checked
+/// against the merged trajectory `csv` of `ticks` rows: agent `agent`
+/// resumed from its state after the last tick it computed before it died
+/// (what its peers last received from it), bit for bit; its first estimate
+/// after the restart is within 2 % of its arm's `masses` (Θ̂(0) is 200 %
+/// and 50 % off); the host's arms were in safe stop from the tick after
+/// their last record until 9–60 ticks after the first tick. Returns the
+/// snapshot's tick and the first tick.
+fn assert_resumed(
+    out: &Path,
+    s: &serde_json::Value,
+    csv: &str,
+    (host, agent, masses): (&str, u32, [f64; 2]),
+    died_at: u64,
+) -> (u64, u64) {
+    let restarts: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("restarts.json")).expect("restarts.json"),
+    )
+    .expect("restarts.json parses");
+    let r = restarts
+        .as_array()
+        .expect("restarts")
+        .iter()
+        .find(|r| r["host"] == host)
+        .unwrap_or_else(|| panic!("no restart of host {host}: {restarts}"));
+    println!("cross_host: {r}");
+    let first = r["first_tick"].as_u64().expect("first tick");
+    let snap_tick = r["agents"][0]["snapshot_tick"].as_u64().expect("snapshot");
+    assert_eq!(r["agents"][0]["agent"], agent);
+    // The host died once its tick was due and starts again no sooner than
+    // 200 ms after.
+    assert!(first >= died_at + 200, "first tick {first}");
+    let held = column(csv, &format!("held{agent}"));
+    let last_computed = (0..first as usize)
+        .rev()
+        .find(|&k| held[k] == "0")
+        .expect("computed before it died") as u64;
+    assert_eq!(snap_tick, last_computed, "agent {agent}");
+    let snapshot = std::fs::read(out.join(r["agents"][0]["file"].as_str().expect("file")))
+        .expect("snapshot file");
+    // Θ̂ is the snapshot's first vector (after tick, sender, dof, started).
+    for (j, mass) in masses.iter().enumerate() {
+        let at = 32 + 8 * j;
+        let kept = f64::from_le_bytes(snapshot[at..at + 8].try_into().expect("8 bytes"));
+        let theta = column(csv, &format!("theta{agent}_{}", j + 1));
+        let recorded: f64 = theta[snap_tick as usize].parse().expect("theta");
+        assert_eq!(kept.to_bits(), recorded.to_bits(), "theta{agent}_{}", j + 1);
+        let again = (first as usize..held.len())
+            .find(|&k| held[k] == "0")
+            .expect("computes again");
+        let th: f64 = theta[again].parse().expect("theta");
+        assert!(
+            (th - mass).abs() <= 0.02 * mass,
+            "theta{agent}_{} = {th} at tick {again}",
+            j + 1
+        );
+    }
+    for p in r["plants"].as_array().expect("plants") {
+        let arm = p["arm"].as_u64().expect("arm");
+        let events = events_of(&s["safety"], &format!("plant/{arm}"));
+        println!("cross_host: plant {arm} {events:?}");
+        let at = p["stopped_afresh_at"].as_u64().expect("stopped at");
+        assert_eq!(
+            first_from(&events, died_at.saturating_sub(100), "safe stop"),
+            at
+        );
+        within(
+            first_from(&events, at, "safe stop ended"),
+            first + 9..=first + 60,
+            "the restarted host's arm's safe stop ended",
+        );
+    }
+    (snap_tick, first)
+}
+
 #[test]
 fn a_host_that_dies_starts_again_from_its_agents_snapshots_and_the_run_replays() {
     // Host b (the leader, agent 2 and their arms) kills itself with SIGKILL
-    // 2 s in; `armada deploy` starts it again 200 ms after it died, from
-    // its run directory. Safe stops are allowed to last 5 s, so that a
-    // slow restart on a loaded host does not end the run.
+    // 2 s in, host a (agent 1 and its arm) 3.5 s in; `armada deploy` starts
+    // each again 200 ms after it died, from its run directory. Safe stops
+    // may last 5 s, so that a slow restart on a loaded host does not end
+    // the run.
     let split = Split::new("restart", 31_000, |text| {
-        text.replace("\nname = \"b\"\n", "\nname = \"b\"\nrestart_ms = 200.0\n")
-            + "\n[[host_crashes]]\nhost = \"b\"\nat_s = 2.0\n"
+        text.replace("\nname = \"a\"\n", "\nname = \"a\"\nrestart_ms = 200.0\n")
+            .replace("\nname = \"b\"\n", "\nname = \"b\"\nrestart_ms = 200.0\n")
+            + "\n[[host_crashes]]\nhost = \"b\"\nat_s = 2.0\n\
+               \n[[host_crashes]]\nhost = \"a\"\nat_s = 3.5\n"
     });
     let scenario = split.dir.join("paper-previous-tick.toml");
     let text = std::fs::read_to_string(&scenario).expect("scenario");
@@ -882,98 +960,31 @@ fn a_host_that_dies_starts_again_from_its_agents_snapshots_and_the_run_replays()
         "max_safe_stop_ms = 5000.0",
     );
     std::fs::write(&scenario, text).expect("scenario, changed");
-    let s = split.deploy_ok(5.0);
-    let dep = &s["deployment"];
-    println!("cross_host: restarts {}", dep["restarts"]);
-    let died = dep["restarts"].as_array().expect("restarts");
-    assert_eq!(died.len(), 1, "{died:?}");
-    assert_eq!(died[0]["host"], "b");
-    assert_eq!(died[0]["ended"], "died (signal 9)");
-    // What host b started again from, as the report tells the replay.
-    let restarts: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(split.out.join("restarts.json")).expect("restarts.json"),
-    )
-    .expect("restarts.json parses");
-    println!("cross_host: {restarts}");
-    let r = &restarts[0];
-    let first = r["first_tick"].as_u64().expect("first tick");
-    let snap_tick = r["agents"][0]["snapshot_tick"].as_u64().expect("snapshot");
-    assert_eq!(r["agents"][0]["agent"], 2);
-    // The host died once its tick 2000 was due and starts again no sooner
-    // than 200 ms after.
-    assert!(first >= 2200, "first tick {first}");
-    let csv = std::fs::read_to_string(split.out.join("trajectory.csv")).expect("trajectory");
-    let held2 = column(&csv, "held2");
-    assert_eq!(held2.len(), 5000, "every tick has a row");
-    // The snapshot is agent 2's state after the last tick it computed
-    // before it died: what its peers last received from it.
-    let last_computed = (0..first as usize)
-        .rev()
-        .find(|&k| held2[k] == "0")
-        .expect("agent 2 computed before it died") as u64;
-    assert_eq!(snap_tick, last_computed, "{held2:?}");
-    assert!(snap_tick < first);
-    let snapshot = std::fs::read(
-        split
-            .out
-            .join(r["agents"][0]["file"].as_str().expect("file")),
-    )
-    .expect("snapshot file");
-    // Θ̂ is the snapshot's first vector (after tick, sender, dof, started).
-    let theta_of = |j: usize| -> f64 {
-        let at = 32 + 8 * j;
-        f64::from_le_bytes(snapshot[at..at + 8].try_into().expect("8 bytes"))
-    };
-    for j in 0..2 {
-        let recorded: f64 = column(&csv, &format!("theta2_{}", j + 1))[snap_tick as usize]
-            .parse()
-            .expect("theta");
+    let s = split.deploy_ok(5.5);
+    let died = s["deployment"]["restarts"].as_array().expect("restarts");
+    println!("cross_host: restarts {died:?}");
+    assert_eq!(died.len(), 2, "{died:?}");
+    for (d, host) in died.iter().zip(["b", "a"]) {
         assert_eq!(
-            theta_of(j).to_bits(),
-            recorded.to_bits(),
-            "theta2_{}",
-            j + 1
+            (d["host"].as_str(), d["ended"].as_str()),
+            (Some(host), Some("died (signal 9)"))
         );
     }
-    // Agent 2 starts again from it: its first estimate after the restart
-    // is within 2 % of its arm's masses (0.5, 1.0 kg), where Θ̂(0) is
-    // (1.5, 0.5) kg.
-    let again = (first as usize..5000)
-        .find(|&k| held2[k] == "0")
-        .expect("agent 2 computes again");
-    for (j, mass) in [(1, 0.5), (2, 1.0)] {
-        let th: f64 = column(&csv, &format!("theta2_{j}"))[again]
-            .parse()
-            .expect("theta");
-        assert!(
-            (th - mass).abs() <= 0.02 * mass,
-            "theta2_{j} = {th} at tick {again}"
-        );
-    }
-    // Host b's arms were in safe stop from the tick after their last
-    // record until commands came again; agent 1, whose input is agent 2's
-    // state, froze, withheld, and commanded again after the restart.
-    for p in r["plants"].as_array().expect("plants") {
-        let arm = p["arm"].as_u64().expect("arm");
-        let events = events_of(&s["safety"], &format!("plant/{arm}"));
-        println!("cross_host: plant {arm} {events:?}");
-        let at = p["stopped_afresh_at"].as_u64().expect("stopped at");
-        assert_eq!(first_from(&events, 0, "safe stop"), at, "{events:?}");
-        within(
-            first_from(&events, at, "safe stop ended"),
-            first + 9..=first + 60,
-            "host b's arm's safe stop ended",
-        );
-    }
+    let csv = std::fs::read_to_string(split.out.join("trajectory.csv")).expect("trajectory");
+    assert_eq!(column(&csv, "t").len(), 5500, "every tick has a row");
+    let (b_snap, b_first) = assert_resumed(&split.out, &s, &csv, ("b", 2, [0.5, 1.0]), 2000);
+    assert_resumed(&split.out, &s, &csv, ("a", 1, [1.0, 1.35]), 3500);
+    // Agent 1, whose input is agent 2's state, froze, withheld and
+    // commanded again after host b's restart.
     assert_outage(
         &s["safety"],
-        snap_tick,
-        0..=snap_tick + 12,
+        b_snap,
+        0..=b_snap + 12,
         85..=100,
-        first..=u64::MAX,
+        b_first..=u64::MAX,
     );
-    assert_tracks(&s, "host b's restart");
-    assert_replays("cross_host host restart", &split.out);
+    assert_tracks(&s, "both hosts' restarts");
+    assert_replays("cross_host host restarts", &split.out);
     split.finish();
 }
 

@@ -142,6 +142,10 @@ pub struct FrameStats {
     pub delayed: u64,
     /// Inbound: frames held by the plan's link stall.
     pub stalled: u64,
+    /// Outbound: frames given up on because the host's records did not
+    /// reach them while [`MAX_UNRECORDED`] newer ones waited (output
+    /// commit; a records writer that stopped).
+    pub unrecorded: u64,
 }
 
 impl FrameStats {
@@ -156,6 +160,7 @@ impl FrameStats {
             dropped: 0,
             delayed: 0,
             stalled: 0,
+            unrecorded: 0,
         }
     }
 
@@ -167,6 +172,7 @@ impl FrameStats {
         self.dropped += later.dropped;
         self.delayed += later.delayed;
         self.stalled += later.stalled;
+        self.unrecorded += later.unrecorded;
         // Both histograms have the same bounds (`new_histogram`).
         let _ = self.latency.add(&later.latency);
     }
@@ -182,6 +188,9 @@ impl FrameStats {
             "bad": self.bad,
             "send_errors": self.send_errors,
         });
+        if self.direction == "out" {
+            v["unrecorded"] = serde_json::json!(self.unrecorded);
+        }
         if self.direction == "in" {
             v["fault_dropped"] = serde_json::json!(self.dropped);
             v["fault_delayed"] = serde_json::json!(self.delayed);
@@ -318,9 +327,19 @@ struct Out {
     spare: Vec<Vec<u8>>,
 }
 
+/// Most frames a gateway keeps waiting for the host's records (output
+/// commit); beyond, the oldest is given up on and counted.
+pub const MAX_UNRECORDED: usize = 1024;
+
 impl Out {
     /// Sends the frames waiting that `written` lets leave, oldest first.
     fn send_due(&mut self, written: Option<&Written>) -> bool {
+        while self.waiting.len() > MAX_UNRECORDED {
+            if let Some((_, frame)) = self.waiting.pop_front() {
+                self.stats.unrecorded += 1;
+                self.spare.push(frame);
+            }
+        }
         let mut sent = false;
         while let Some((tick, _)) = self.waiting.front() {
             if written.is_some_and(|w| !w.allows(*tick)) {
