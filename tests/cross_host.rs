@@ -209,6 +209,17 @@ fn first_from(events: &[(u64, String)], from: u64, what: &str) -> u64 {
         .unwrap_or_else(|| panic!("no {what:?} from tick {from} on in {events:?}"))
 }
 
+/// The tick of the last event of `events` up to tick `until` that starts
+/// with `what`.
+fn last_until(events: &[(u64, String)], until: u64, what: &str) -> u64 {
+    events
+        .iter()
+        .filter(|(t, e)| *t <= until && e.starts_with(what))
+        .map(|(t, _)| *t)
+        .next_back()
+        .unwrap_or_else(|| panic!("no {what:?} up to tick {until} in {events:?}"))
+}
+
 fn within(got: u64, range: std::ops::RangeInclusive<u64>, what: &str) {
     assert!(
         range.contains(&got),
@@ -235,12 +246,7 @@ fn assert_outage(
     let plant = events_of(safety, "plant/1");
     println!("cross_host: agent 1 {agent:?}\ncross_host: plant 1 {plant:?}");
     let withheld = first_from(&agent, from, "command withheld");
-    let froze = agent
-        .iter()
-        .filter(|(t, e)| *t <= withheld && e.starts_with("adaptation frozen"))
-        .map(|(t, _)| *t)
-        .next_back()
-        .unwrap_or_else(|| panic!("no freeze before tick {withheld}: {agent:?}"));
+    let froze = last_until(&agent, withheld, "adaptation frozen");
     within(froze, frozen, "frozen");
     within(
         withheld,
@@ -582,12 +588,7 @@ fn a_killed_host_stops_the_arms_that_need_it_and_nothing_is_left_in_shared_memor
     // The freeze that led to it: the last one before (start-up or a late
     // frame on a loaded host may have frozen adaptation for a few ticks
     // earlier in the run).
-    let frozen = agent
-        .iter()
-        .filter(|(t, e)| *t <= withheld && e.starts_with("adaptation frozen"))
-        .map(|(t, _)| *t)
-        .next_back()
-        .unwrap_or_else(|| panic!("no freeze before tick {withheld}: {agent:?}"));
+    let frozen = last_until(&agent, withheld, "adaptation frozen");
     let stop = at(&plant, "safe stop");
     // Ages count from the last frame that came: freeze after more than 10
     // ticks, withhold after more than 100; the watchdog trips 20 ticks
