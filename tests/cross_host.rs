@@ -1007,6 +1007,24 @@ fn clock_estimates(s: &serde_json::Value) -> Vec<(u64, f64, f64, f64)> {
         .collect()
 }
 
+/// Host a's least delayed clock message of each window: `(its leader
+/// tick, its offset µs, as it came)`.
+fn clock_messages(s: &serde_json::Value) -> Vec<(u64, f64)> {
+    let c = &s["deployment"]["hosts"][0]["summary"]["clock"];
+    c["estimates"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no clock estimates: {c}"))
+        .iter()
+        .map(|e| {
+            let m = &e["message"];
+            (
+                m["tick"].as_u64().expect("message tick"),
+                m["offset_us"].as_f64().expect("message offset"),
+            )
+        })
+        .collect()
+}
+
 #[test]
 fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
     // Host a's ticks are 400 ppm short (0.4 µs a tick): after 5 s its tick
@@ -1030,46 +1048,83 @@ fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
     let drifting = Split::new("drift", 29_000, top(Box::new(skew(false))));
     let s = drifting.deploy_ok(6.0);
     let est = clock_estimates(&s);
-    println!("cross_host: host a 400 ppm fast, not steered: (tick, offset µs, applied µs) {est:?}");
-    // One estimate a second, from its second's least delayed message. The
-    // first two stand for their window's first tick (no drift known yet);
-    // from the third on each is moved to its window's last tick by the
-    // drift measured so far: the offset grows by the skew, 0.4 µs a tick,
-    // less each second's latency noise, and reaches two ticks' worth.
-    assert!(est.len() >= 5, "{est:?}");
-    for w in est[2..].windows(2) {
-        let ((k0, o0, a0, _), (k1, o1, a1, _)) = (w[0], w[1]);
-        assert_eq!((a0, a1), (0.0, 0.0), "not steered: {est:?}");
-        let grew = -0.4 * (k1 - k0) as f64;
+    println!(
+        "cross_host: host a 400 ppm fast, not steered: (tick, offset µs, applied µs, drift ppm) {est:?}"
+    );
+    // On one machine the hosts share CLOCK_MONOTONIC, so how much later
+    // host a's tick k starts than host b's is known: their t0 apart, less
+    // 400 ns a tick (host a's period is 999 600 ns). Each estimate rests on
+    // its second's least delayed message, whose offset is that truth less
+    // the message's latency: never above it whatever the host does, and,
+    // as long as one message of ten a second comes within a tick (what
+    // steering needs too), less than a tick below it. It reaches −2 ms.
+    let hosts = &s["deployment"]["hosts"];
+    let t0 = |i: usize| {
+        hosts[i]["summary"]["t0_abs_ns"]
+            .as_i64()
+            .expect("t0_abs_ns")
+    };
+    assert_eq!(
+        (hosts[0]["name"].as_str(), hosts[1]["name"].as_str()),
+        (Some("a"), Some("b"))
+    );
+    let truth_us = |k: u64| (t0(0) - t0(1) - 400 * k as i64) as f64 / 1e3;
+    let messages = clock_messages(&s);
+    assert!(messages.len() >= 5, "{messages:?}");
+    for &(k, offset) in &messages {
+        let truth = truth_us(k);
         assert!(
-            (o1 - o0 - grew).abs() < 300.0,
-            "ticks {k0}..{k1}: offset {o0} -> {o1} µs, expected {grew} µs more: {est:?}"
+            offset <= truth + 1e-3 && offset > truth - 1000.0,
+            "tick {k}: the least delayed message's offset {offset} µs, the schedules' {truth} µs: {messages:?}"
         );
     }
-    let (_, last, _, _) = est[est.len() - 1];
-    assert!(last < -1500.0, "{est:?}");
+    assert!(est.iter().all(|e| e.2 == 0.0), "not steered: {est:?}");
+    let &(k_last, last) = messages.last().expect("messages");
+    assert!(last < -1500.0, "tick {k_last}: {last} µs: {messages:?}");
     let ages = |s: &serde_json::Value| s["deployment"]["staleness_ticks"]["2->1"]["ages"].clone();
     println!("cross_host: edge 2->1 ages, not steered {}", ages(&s));
     assert_replays("cross_host drift", &drifting.out);
     drifting.finish();
 
     let steered = Split::new("steer", 31_000, top(Box::new(skew(true))));
-    let s = steered.deploy_ok(6.0);
-    let est = clock_estimates(&s);
-    println!("cross_host: host a 400 ppm fast, steered: (tick, offset µs, applied µs) {est:?}");
-    // Steered, the offset never grows to a tick (1000 µs; unsteered it
-    // passes 1500 µs), so agent 1's input is the tick it asks for in all
-    // but a few ticks. How close the ticks stay is printed above.
-    assert!(est.len() >= 4, "{est:?}");
-    for &(k, offset, _, _) in est.iter().skip(1) {
+    let steered_s = steered.deploy_ok(6.0);
+    let est = clock_estimates(&steered_s);
+    println!(
+        "cross_host: host a 400 ppm fast, steered: (tick, offset µs, applied µs, drift ppm) {est:?}"
+    );
+    // Steered, host a's tick k starts `applied` later than unsteered. Its
+    // true offset from host b's tick k (the schedules', as above) stays
+    // within a tick from the third second on: the first second's estimate
+    // knows no drift, and the schedule moves at most 1 µs a tick, so the
+    // second's drift (0.4 ms at 400 ppm) is caught up within the third.
+    let hosts = &steered_s["deployment"]["hosts"];
+    let t0 = |i: usize| {
+        hosts[i]["summary"]["t0_abs_ns"]
+            .as_i64()
+            .expect("t0_abs_ns")
+    };
+    let truth_us = |k: u64| (t0(0) - t0(1) - 400 * k as i64) as f64 / 1e3;
+    assert!(est.len() >= 5, "{est:?}");
+    let offsets: Vec<(u64, f64)> = est.iter().map(|e| (e.0, truth_us(e.0) + e.2)).collect();
+    println!("cross_host: steered, true offsets (tick, µs) {offsets:?}");
+    for &(k, offset) in offsets.iter().filter(|o| o.0 >= 2500) {
         assert!(
             offset.abs() < 1000.0,
-            "tick {k}: offset {offset} µs left: {est:?}"
+            "tick {k}: host a's tick starts {offset} µs after host b's: {offsets:?}"
         );
     }
-    let fresh = ages(&s)["0"].as_u64().unwrap_or(0);
-    assert!(fresh * 100 >= 6000 * 95, "ages {}", ages(&s));
-    println!("cross_host: edge 2->1 ages, steered {}", ages(&s));
+    // Agent 1 asks for agent 2's output of the tick before: steered, it
+    // has that tick more often than unsteered (how often depends on the
+    // link's latency too: both counts are printed).
+    let fresh = |s: &serde_json::Value| ages(s)["0"].as_u64().unwrap_or(0);
+    println!("cross_host: edge 2->1 ages, steered {}", ages(&steered_s));
+    assert!(
+        fresh(&steered_s) > fresh(&s),
+        "fresh inputs steered {} against {} unsteered",
+        fresh(&steered_s),
+        fresh(&s)
+    );
+    let s = steered_s;
     assert_tracks(&s, "a 400 ppm clock skew, steered");
     assert_replays("cross_host steered", &steered.out);
     steered.finish();

@@ -11,8 +11,9 @@
 //! minus (arrival − ns into the tick). Each estimate is low by that
 //! message's latency, so every [`WINDOW`] messages it keeps the highest
 //! (the least delayed), each first moved to the window's first tick by the
-//! drift measured between the previous windows: the offset less the
-//! link's smallest latency, the same bias the start had. It then sets its
+//! drift measured so far (across up to [`BASELINE`] windows, so one
+//! window whose messages all came late moves it little): the offset less
+//! the link's smallest latency, the same bias the start had. It then sets its
 //! schedule's offset ([`armada_runtime::Steering`], reached at most
 //! [`SLEW_NS`] a tick) to minus that estimate as it will be in the middle
 //! of the next window, so its ticks stay where the start put them, within
@@ -37,6 +38,13 @@ pub const CLOCK_EVERY: Duration = Duration::from_millis(100);
 /// Messages per offset estimate (one estimate a second).
 pub const WINDOW: usize = 10;
 
+/// Windows the drift is measured across: the slope from the oldest of the
+/// last this many windows' estimates to the newest. Each estimate is off by
+/// its window's least latency, so over n windows the drift is off by at
+/// most the latency's spread over n seconds (from 1 s after the start on),
+/// and a rate that changes shows within half a minute.
+pub const BASELINE: usize = 30;
+
 /// Most a host's schedule moves in one tick, ns: 1 µs a 1 ms tick is a
 /// rate change of 1000 ppm, far more than clocks drift.
 pub const SLEW_NS: i64 = 1_000;
@@ -52,8 +60,9 @@ enum Role {
         /// offset then): how much later this host's tick would start
         /// unsteered, low by the message's latency.
         window: Vec<(u64, i64)>,
-        /// The last window's estimate of that, at its first tick.
-        last: Option<(u64, f64)>,
+        /// The last [`BASELINE`] windows' estimates of that, each at its
+        /// window's first tick, oldest first.
+        history: std::collections::VecDeque<(u64, f64)>,
         /// How much it grows a tick, ns (the clocks' drift).
         slope: f64,
     },
@@ -75,7 +84,7 @@ pub struct TickClock<'a> {
     skew_ppm: i64,
     messages: u64,
     unreadable: u64,
-    /// One a window: `{tick, offset_us, applied_us}`.
+    /// One a window: `{tick, offset_us, applied_us, drift_ppm, message}`.
     estimates: Vec<Value>,
 }
 
@@ -162,7 +171,7 @@ impl<'a> TickClock<'a> {
                 _sub,
                 got,
                 window: Vec::with_capacity(WINDOW),
-                last: None,
+                history: std::collections::VecDeque::with_capacity(BASELINE + 1),
                 slope: 0.0,
             },
             publisher,
@@ -222,7 +231,7 @@ impl<'a> TickClock<'a> {
             Role::Follows {
                 got,
                 window,
-                last,
+                history,
                 slope,
                 ..
             } => {
@@ -247,17 +256,21 @@ impl<'a> TickClock<'a> {
                     // or last message would stand for it, whichever the
                     // drift favours).
                     let (first, end) = (window[0].0, k);
-                    let at_first = window
+                    let (at_first, chosen) = window
                         .iter()
-                        .map(|&(ki, u)| u as f64 - *slope * (ki - first) as f64)
-                        .fold(f64::MIN, f64::max);
+                        .map(|&(ki, u)| (u as f64 - *slope * (ki - first) as f64, (ki, u)))
+                        .fold((f64::MIN, (first, 0)), |a, b| if b.0 > a.0 { b } else { a });
                     window.clear();
-                    if let Some((k_prev, u_prev)) = *last
-                        && first > k_prev
-                    {
-                        *slope = (at_first - u_prev) / (first - k_prev) as f64;
+                    history.push_back((first, at_first));
+                    if history.len() > BASELINE {
+                        history.pop_front();
                     }
-                    *last = Some((first, at_first));
+                    if let (Some(&(k_old, u_old)), Some(&(k_new, u_new))) =
+                        (history.front(), history.back())
+                        && k_new > k_old
+                    {
+                        *slope = (u_new - u_old) / (k_new - k_old) as f64;
+                    }
                     let unsteered = at_first + *slope * (end - first) as f64;
                     let applied = self.steering.applied_ns.load(Ordering::Relaxed);
                     if self.steer {
@@ -273,6 +286,12 @@ impl<'a> TickClock<'a> {
                         "offset_us": (unsteered + applied as f64) / 1e3,
                         "applied_us": applied as f64 / 1e3,
                         "drift_ppm": *slope * 1e6 / period as f64,
+                        // The message it rests on, as it came: low by that
+                        // message's latency alone, nothing moved by the drift.
+                        "message": {
+                            "tick": chosen.0,
+                            "offset_us": chosen.1 as f64 / 1e3,
+                        },
                     }));
                 }
             }
