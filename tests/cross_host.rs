@@ -1025,6 +1025,26 @@ fn clock_messages(s: &serde_json::Value) -> Vec<(u64, f64)> {
         .collect()
 }
 
+/// How much later host a's tick k starts than host b's, µs, unsteered,
+/// from their schedules: on one machine both count `t0_abs_ns` on the
+/// same CLOCK_MONOTONIC, and host a's period is `skew_ppm` off 1 ms.
+fn true_offset_us(s: &serde_json::Value, skew_ppm: i64) -> impl Fn(u64) -> f64 + use<> {
+    let hosts = &s["deployment"]["hosts"];
+    assert_eq!(
+        (hosts[0]["name"].as_str(), hosts[1]["name"].as_str()),
+        (Some("a"), Some("b"))
+    );
+    let t0 = |i: usize| {
+        hosts[i]["summary"]["t0_abs_ns"]
+            .as_i64()
+            .expect("t0_abs_ns")
+    };
+    let apart = t0(0) - t0(1);
+    // The scenario's period, 1 ms, `skew_ppm` off: ns a tick.
+    let per_tick = 1_000_000 * skew_ppm / 1_000_000;
+    move |k| (apart + per_tick * k as i64) as f64 / 1e3
+}
+
 #[test]
 fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
     // Host a's ticks are 400 ppm short (0.4 µs a tick): after 5 s its tick
@@ -1058,17 +1078,7 @@ fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
     // the message's latency: never above it whatever the host does, and,
     // as long as one message of ten a second comes within a tick (what
     // steering needs too), less than a tick below it. It reaches −2 ms.
-    let hosts = &s["deployment"]["hosts"];
-    let t0 = |i: usize| {
-        hosts[i]["summary"]["t0_abs_ns"]
-            .as_i64()
-            .expect("t0_abs_ns")
-    };
-    assert_eq!(
-        (hosts[0]["name"].as_str(), hosts[1]["name"].as_str()),
-        (Some("a"), Some("b"))
-    );
-    let truth_us = |k: u64| (t0(0) - t0(1) - 400 * k as i64) as f64 / 1e3;
+    let truth_us = true_offset_us(&s, -400);
     let messages = clock_messages(&s);
     assert!(messages.len() >= 5, "{messages:?}");
     for &(k, offset) in &messages {
@@ -1097,13 +1107,7 @@ fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
     // within a tick from the third second on: the first second's estimate
     // knows no drift, and the schedule moves at most 1 µs a tick, so the
     // second's drift (0.4 ms at 400 ppm) is caught up within the third.
-    let hosts = &steered_s["deployment"]["hosts"];
-    let t0 = |i: usize| {
-        hosts[i]["summary"]["t0_abs_ns"]
-            .as_i64()
-            .expect("t0_abs_ns")
-    };
-    let truth_us = |k: u64| (t0(0) - t0(1) - 400 * k as i64) as f64 / 1e3;
+    let truth_us = true_offset_us(&steered_s, -400);
     assert!(est.len() >= 5, "{est:?}");
     let offsets: Vec<(u64, f64)> = est.iter().map(|e| (e.0, truth_us(e.0) + e.2)).collect();
     println!("cross_host: steered, true offsets (tick, µs) {offsets:?}");
