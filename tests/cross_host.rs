@@ -989,19 +989,26 @@ fn a_host_that_dies_starts_again_from_its_agents_snapshots_and_the_run_replays()
     split.finish();
 }
 
-/// Host a's clock estimates: `(leader tick, offset µs, applied µs, drift ppm)`.
-fn clock_estimates(s: &serde_json::Value) -> Vec<(u64, f64, f64, f64)> {
+/// Host a's clock estimates, as `summary.json` has them.
+fn estimates(s: &serde_json::Value) -> &Vec<serde_json::Value> {
     let c = &s["deployment"]["hosts"][0]["summary"]["clock"];
     c["estimates"]
         .as_array()
         .unwrap_or_else(|| panic!("no clock estimates: {c}"))
+}
+
+/// Host a's clock estimates: `(leader tick, offset µs, applied µs, drift ppm)`.
+fn clock_estimates(s: &serde_json::Value) -> Vec<(u64, f64, f64, f64)> {
+    let f = |e: &serde_json::Value, k: &str| e[k].as_f64().unwrap_or_else(|| panic!("{k}: {e}"));
+    estimates(s)
         .iter()
         .map(|e| {
+            let tick = e["tick"].as_u64().expect("tick");
             (
-                e["tick"].as_u64().expect("tick"),
-                e["offset_us"].as_f64().expect("offset"),
-                e["applied_us"].as_f64().expect("applied"),
-                e["drift_ppm"].as_f64().expect("drift"),
+                tick,
+                f(e, "offset_us"),
+                f(e, "applied_us"),
+                f(e, "drift_ppm"),
             )
         })
         .collect()
@@ -1010,17 +1017,12 @@ fn clock_estimates(s: &serde_json::Value) -> Vec<(u64, f64, f64, f64)> {
 /// Host a's least delayed clock message of each window: `(its leader
 /// tick, its offset µs, as it came)`.
 fn clock_messages(s: &serde_json::Value) -> Vec<(u64, f64)> {
-    let c = &s["deployment"]["hosts"][0]["summary"]["clock"];
-    c["estimates"]
-        .as_array()
-        .unwrap_or_else(|| panic!("no clock estimates: {c}"))
+    estimates(s)
         .iter()
         .map(|e| {
             let m = &e["message"];
-            (
-                m["tick"].as_u64().expect("message tick"),
-                m["offset_us"].as_f64().expect("message offset"),
-            )
+            let tick = m["tick"].as_u64().expect("message tick");
+            (tick, m["offset_us"].as_f64().expect("message offset"))
         })
         .collect()
 }
