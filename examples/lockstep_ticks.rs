@@ -2,9 +2,13 @@
 //!
 //! ```text
 //! cargo build --release --example lockstep_ticks
-//! valgrind --tool=callgrind --toggle-collect='*System*simulate*' \
+//! valgrind --tool=callgrind --separate-threads=yes --toggle-collect='*lockstep_as*' \
+//!     --toggle-collect='*write_batches*' \
 //!     target/release/examples/lockstep_ticks [off|csv] [SCENARIO.toml]
 //! ```
+//!
+//! (`System::simulate` is inlined: the ticks run in `lockstep_as`, the
+//! CSV writer thread in `write_batches`.)
 //!
 //! `off` (the default) records nothing; `csv` writes `trajectory.csv` to
 //! `io::sink()`. Without a file, the embedded paper scenario.

@@ -1042,9 +1042,8 @@ fn true_offset_us(s: &serde_json::Value, skew_ppm: i64) -> impl Fn(u64) -> f64 +
             .expect("t0_abs_ns")
     };
     let apart = t0(0) - t0(1);
-    // The scenario's period, 1 ms, `skew_ppm` off: ns a tick.
-    let per_tick = 1_000_000 * skew_ppm / 1_000_000;
-    move |k| (apart + per_tick * k as i64) as f64 / 1e3
+    // A 1 ms period `skew_ppm` off differs by `skew_ppm` ns a tick.
+    move |k| (apart + skew_ppm * k as i64) as f64 / 1e3
 }
 
 #[test]
@@ -1130,8 +1129,7 @@ fn a_host_whose_clock_runs_fast_drifts_off_the_leaders_ticks_unless_steered() {
         fresh(&steered_s),
         fresh(&s)
     );
-    let s = steered_s;
-    assert_tracks(&s, "a 400 ppm clock skew, steered");
+    assert_tracks(&steered_s, "a 400 ppm clock skew, steered");
     assert_replays("cross_host steered", &steered.out);
     steered.finish();
 }

@@ -286,8 +286,9 @@ impl<'a> TickClock<'a> {
                         "offset_us": (unsteered + applied as f64) / 1e3,
                         "applied_us": applied as f64 / 1e3,
                         "drift_ppm": *slope * 1e6 / period as f64,
-                        // The message it rests on, as it came: low by that
-                        // message's latency alone, nothing moved by the drift.
+                        // The message it rests on, as it came and unsteered
+                        // (`applied_us` not added): low by that message's
+                        // latency alone, nothing moved by the drift.
                         "message": {
                             "tick": chosen.0,
                             "offset_us": chosen.1 as f64 / 1e3,
