@@ -2,7 +2,7 @@
 //! sinusoids with its own exact model (feedback linearisation),
 //! τ_0 = M_0(q̈_d + K_d(q̇_d − q̇_0) + K_p(q_d − q_0)) + C_0 q̇_0 + G_0.
 
-use armada_plant::math::sin_cos;
+use armada_plant::math::{sin_cos, sin_cos2};
 use armada_plant::{ArmModel, JointTrig};
 
 use crate::math::{Real, Vector};
@@ -77,12 +77,30 @@ impl<const N: usize> Reference<N> {
         let mut ddq = Vector::<N>::zeros();
         for (j, r) in self.joints.iter().enumerate() {
             q[j] = r.offset;
+        }
+        let mut add = |j: usize, s: &SineTerm, (sin, cos): (Real, Real)| {
+            q[j] += s.amplitude * sin;
+            dq[j] += s.amplitude * s.omega * cos;
+            ddq[j] -= s.amplitude * s.omega * s.omega * sin;
+        };
+        // The terms' sines two at a time ([`sin_cos2`]: the bits of one at
+        // a time); each joint still sums its own terms in their order.
+        let mut pending: Option<(usize, &SineTerm, Real)> = None;
+        for (j, r) in self.joints.iter().enumerate() {
             for s in &r.terms {
-                let (sin, cos) = sin_cos(s.omega * t + s.phase);
-                q[j] += s.amplitude * sin;
-                dq[j] += s.amplitude * s.omega * cos;
-                ddq[j] -= s.amplitude * s.omega * s.omega * sin;
+                let x = s.omega * t + s.phase;
+                match pending.take() {
+                    None => pending = Some((j, s, x)),
+                    Some((i, p, y)) => {
+                        let [a, b] = sin_cos2([y, x]);
+                        add(i, p, a);
+                        add(j, s, b);
+                    }
+                }
             }
+        }
+        if let Some((i, p, y)) = pending {
+            add(i, p, sin_cos(y));
         }
         (q, dq, ddq)
     }

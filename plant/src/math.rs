@@ -1,7 +1,8 @@
 //! Scalar and fixed-size linear-algebra aliases shared by the crate, and
-//! the crate's deterministic [`sin_cos`] with the per-joint [`JointTrig`].
+//! the crate's deterministic [`sin_cos`] (and [`sin_cos2`], two at once)
+//! with the per-joint [`JointTrig`].
 
-pub use crate::trig::sin_cos;
+pub use crate::trig::{sin_cos, sin_cos2};
 
 /// The scalar type of every physical quantity.
 pub type Real = f64;
@@ -36,7 +37,15 @@ impl<const N: usize> JointTrig<N> {
             sin: [0.0; N],
             cos: [0.0; N],
         };
-        for j in 0..N {
+        // Joints in pairs ([`sin_cos2`]), the last one of an odd count alone.
+        let mut j = 0;
+        while j + 1 < N {
+            let [a, b] = sin_cos2([q[j], q[j + 1]]);
+            (out.sin[j], out.cos[j]) = a;
+            (out.sin[j + 1], out.cos[j + 1]) = b;
+            j += 2;
+        }
+        if j < N {
             (out.sin[j], out.cos[j]) = sin_cos(q[j]);
         }
         out

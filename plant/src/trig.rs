@@ -29,6 +29,7 @@
 //! > software is freely granted, provided that this notice
 //! > is preserved.
 
+use crate::lanes::F2;
 use crate::math::Real;
 
 // sin kernel, |x| ≤ π/4: sin x ≈ x + S1 x³ + … + S6 x¹³ (error < 2^-58).
@@ -125,6 +126,78 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
         2 => (-s, -c),
         _ => (-c, s),
     }
+}
+
+/// [`sin_cos`] of two angles at once: `[(sin x₀, cos x₀), (sin x₁, cos x₁)]`,
+/// the same bits as two calls.
+///
+/// Where both angles are in the ranges a control loop lives in
+/// (2^-27·√2 ≤ |x| < 2^20·π/2, one reduction round enough) the two run in
+/// the lanes of one SSE2 register ([`F2`]): the reduction, both kernels and
+/// the quadrant's choice are the scalar path's IEEE operations lane by
+/// lane. An angle at most π/4 is reduced by nothing (`n = 0`, `y = x`
+/// exactly) and takes [`sin_kernel_exact`], as in [`sin_cos`]; every other
+/// case (a tiny, huge or non-finite angle, a reduction that cancels) is
+/// [`sin_cos`] for both.
+#[inline]
+pub fn sin_cos2(x: [Real; 2]) -> [(Real, Real); 2] {
+    let ix = [high_word(x[0]) & 0x7fff_ffff, high_word(x[1]) & 0x7fff_ffff];
+    let laned = |i: u32| (0x3e46_a09e..0x4139_21fb).contains(&i);
+    if !(laned(ix[0]) && laned(ix[1])) {
+        return [sin_cos(x[0]), sin_cos(x[1])];
+    }
+    let small = [ix[0] <= 0x3fe9_21fb, ix[1] <= 0x3fe9_21fb];
+    let xs = F2::from_array(x);
+    // The first round of `rem_pio2_medium` in both lanes; a small lane
+    // takes f = 0, so r = x, w = 0 and y = (x, 0) exactly.
+    let f = xs * F2::splat(INV_PIO2) + F2::splat(TO_INT) - F2::splat(TO_INT);
+    let f = F2::new(
+        if small[0] { 0.0 } else { f.lo() },
+        if small[1] { 0.0 } else { f.hi() },
+    );
+    let r = xs - f * F2::splat(PIO2_1);
+    let w = f * F2::splat(PIO2_1T);
+    let y0 = r - w;
+    let exponent = |v: Real| ((high_word(v) >> 20) & 0x7ff) as i32;
+    let y0s = y0.to_array();
+    for j in 0..2 {
+        // A medium lane the scalar path would round again (directed
+        // rounding only) or reduce further (cancellation): scalar.
+        if !small[j]
+            && (y0s[j] < -PIO4 || y0s[j] > PIO4 || (ix[j] >> 20) as i32 - exponent(y0s[j]) > 16)
+        {
+            return [sin_cos(x[0]), sin_cos(x[1])];
+        }
+    }
+    let y1 = (r - y0) - w;
+    let z = y0 * y0;
+    let zw = z * z;
+    let sr = F2::splat(S2)
+        + z * (F2::splat(S3) + z * F2::splat(S4))
+        + z * zw * (F2::splat(S5) + z * F2::splat(S6));
+    let v = z * y0;
+    let exact = (y0 + v * (F2::splat(S1) + z * sr)).to_array();
+    let tail = (y0 - ((z * (F2::splat(0.5) * y1 - v * sr) - y1) - v * F2::splat(S1))).to_array();
+    let cr = z * (F2::splat(C1) + z * (F2::splat(C2) + z * F2::splat(C3)))
+        + zw * zw * (F2::splat(C4) + z * (F2::splat(C5) + z * F2::splat(C6)));
+    let hz = F2::splat(0.5) * z;
+    let cw = F2::splat(1.0) - hz;
+    let c = (cw + (((F2::splat(1.0) - cw) - hz) + (z * cr - y0 * y1))).to_array();
+    let n = f.to_array();
+    let pick = |j: usize| {
+        if small[j] {
+            return (exact[j], c[j]);
+        }
+        let (s, c) = (tail[j], c[j]);
+        // |f| < 2^20 + 1: the conversion is exact.
+        match (n[j] as i32) & 3 {
+            0 => (s, c),
+            1 => (c, -s),
+            2 => (-s, -c),
+            _ => (-c, s),
+        }
+    };
+    [pick(0), pick(1)]
 }
 
 #[inline(always)]

@@ -149,3 +149,49 @@ fn absolute_error_is_below_1e_15() {
     println!("|x| <= 1e3: max absolute difference {worst:e}");
     assert!(worst <= 1e-15, "{worst:e}");
 }
+
+/// `sin_cos2` gives, in every pair, the bits `sin_cos` gives one angle at
+/// a time: both lanes small, medium or mixed, and every case that leaves
+/// the lanes (tiny, huge, non-finite, a cancelling reduction).
+#[test]
+fn two_at_a_time_are_the_bits_of_one_at_a_time() {
+    let same = |a: (f64, f64), b: (f64, f64)| {
+        a.0.to_bits() == b.0.to_bits() && a.1.to_bits() == b.1.to_bits()
+    };
+    let mut rng = Stream(4);
+    let mut pool: Vec<f64> = Vec::new();
+    for _ in 0..200_000 {
+        pool.push(rng.uniform(-1.0, 1.0));
+        pool.push(rng.uniform(-1e3, 1e3));
+        pool.push(rng.uniform(-4.0, 4.0));
+    }
+    for k in -700i32..=700 {
+        pool.extend(around(f64::from(k) * FRAC_PI_2, 8));
+    }
+    let edges = [
+        0.0,
+        -0.0,
+        f64::from_bits(1),
+        2f64.powi(-27) * std::f64::consts::SQRT_2,
+        std::f64::consts::FRAC_PI_4,
+        f64::from_bits(0x3fe9_21fb_ffff_ffff),
+        2f64.powi(20) * FRAC_PI_2,
+        1e22,
+        f64::MAX,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for x in edges {
+        pool.extend(around(x, 4));
+        pool.extend(around(-x, 4));
+    }
+    let mut checked = 0u64;
+    for pair in pool.chunks_exact(2).chain(pool[1..].chunks_exact(2)) {
+        let [a, b] = super::sin_cos2([pair[0], pair[1]]);
+        assert!(same(a, sin_cos(pair[0])), "lane 0 of {pair:?}");
+        assert!(same(b, sin_cos(pair[1])), "lane 1 of {pair:?}");
+        checked += 1;
+    }
+    assert!(checked > 600_000, "{checked} pairs");
+}
