@@ -1,12 +1,18 @@
 //! Lockstep simulation speed (ticks per second): the paper example with
 //! recording off and on (CSV to a sink), the generated 8-agent chain and a
 //! 64-agent tree. Simulated seconds per wall second = ticks/s × period.
+//!
+//! Two host probes run with them (`host/…`): a guest's speed per
+//! instruction changes from day to day, and they tell a slower host from
+//! slower code when two days' figures are set side by side.
 
+use std::hint::black_box;
 use std::time::Duration;
 
 use armada::record::Recorder;
 use armada::scenario::{PAPER_TOML, Scenario};
 use armada::system::System;
+
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 
 const CHAIN8: &str = include_str!("../scenarios/chain8.toml");
@@ -57,5 +63,40 @@ fn benches(c: &mut Criterion) {
     bench(c, "tree64_6s/record_off", &tree64, false);
 }
 
-criterion_group!(sim, benches);
+/// One dependent chain of f64 multiply-then-add (its latency: the clock the
+/// guest gets) and eight independent chains (their throughput: the share of
+/// the core it gets), 10^6 operations each.
+fn host(c: &mut Criterion) {
+    const OPS: u64 = 1_000_000;
+    let mut g = c.benchmark_group("host");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .throughput(Throughput::Elements(OPS));
+    g.bench_function("fp_chain", |b| {
+        b.iter(|| {
+            let (m, a) = black_box((0.999_999_f64, 1e-6_f64));
+            let mut x = black_box(1.0_f64);
+            for _ in 0..OPS {
+                x = x * m + a;
+            }
+            x
+        })
+    });
+    g.bench_function("fp_8_chains", |b| {
+        b.iter(|| {
+            let (m, a) = black_box((0.999_999_f64, 1e-6_f64));
+            let mut x = black_box([1.0_f64; 8]);
+            for _ in 0..OPS / 8 {
+                for v in &mut x {
+                    *v = *v * m + a;
+                }
+            }
+            x
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(sim, benches, host);
 criterion_main!(sim);

@@ -11,7 +11,13 @@
 //! CSV writer thread in `write_batches`.)
 //!
 //! `off` (the default) records nothing; `csv` writes `trajectory.csv` to
-//! `io::sink()`. Without a file, the embedded paper scenario.
+//! `io::sink()`. Without a file (or with `paper`), the embedded paper
+//! scenario.
+//!
+//! A third argument runs the ticks that many times, each from the same
+//! start, and prints the fastest and the median run's wall time: on a host
+//! whose speed changes from second to second, the fastest of many short
+//! runs is the figure that least depends on what else the host ran.
 
 use armada::record::Recorder;
 use armada::scenario::{PAPER_TOML, Scenario};
@@ -24,19 +30,41 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some("csv") => true,
         Some(other) => return Err(format!("recording: `{other}`, expected `off` or `csv`").into()),
     };
-    let text = match args.next() {
+    let text = match args.next().as_deref() {
+        None | Some("paper") => PAPER_TOML.to_owned(),
         Some(path) => std::fs::read_to_string(path)?,
-        None => PAPER_TOML.to_owned(),
+    };
+    let runs: usize = match args.next() {
+        None => 1,
+        Some(n) => n
+            .parse()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or(format!("runs: `{n}`, expected a positive integer"))?,
     };
     let s = Scenario::from_toml(&text)?;
     if s.dof != 2 {
         return Err(format!("dof = {}: this program runs 2-joint scenarios", s.dof).into());
     }
-    let mut system = System::<2>::new(&s)?;
-    let mut rec = record
-        .then(|| Recorder::new(&s, Some(Box::new(std::io::sink()))))
-        .transpose()?;
-    system.simulate(s.ticks(), rec.as_mut(), None)?;
+    let start = System::<2>::new(&s)?;
+    let mut walls = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let mut system = start.clone();
+        let mut rec = record
+            .then(|| Recorder::new(&s, Some(Box::new(std::io::sink()))))
+            .transpose()?;
+        let t = std::time::Instant::now();
+        system.simulate(s.ticks(), rec.as_mut(), None)?;
+        walls.push(t.elapsed().as_secs_f64() * 1e3);
+    }
     println!("{} ticks", s.ticks());
+    if runs > 1 {
+        walls.sort_by(f64::total_cmp);
+        println!(
+            "{runs} runs: fastest {:.3} ms, median {:.3} ms",
+            walls[0],
+            walls[runs / 2]
+        );
+    }
     Ok(())
 }
