@@ -133,12 +133,12 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
 ///
 /// Where both angles are in the ranges a control loop lives in
 /// (2^-27·√2 ≤ |x| < 2^20·π/2, one reduction round enough) the two run in
-/// the lanes of one SSE2 register ([`F2`]): the reduction, both kernels and
-/// the quadrant's choice are the scalar path's IEEE operations lane by
-/// lane. An angle at most π/4 is reduced by nothing (`n = 0`, `y = x`
-/// exactly) and takes [`sin_kernel_exact`], as in [`sin_cos`]; every other
-/// case (a tiny, huge or non-finite angle, a reduction that cancels) is
-/// [`sin_cos`] for both.
+/// the lanes of one SSE2 register (`F2`): the reduction and both kernels
+/// are the scalar path's IEEE operations, lane by lane, and the quadrant is
+/// chosen per angle. An angle at most π/4 is reduced by nothing (`n = 0`,
+/// `y = x` exactly) and takes the exact-argument sine kernel, as in
+/// [`sin_cos`]; every other case (a tiny, huge or non-finite angle, a
+/// reduction that cancels) is [`sin_cos`] for both.
 #[inline]
 pub fn sin_cos2(x: [Real; 2]) -> [(Real, Real); 2] {
     let ix = [high_word(x[0]) & 0x7fff_ffff, high_word(x[1]) & 0x7fff_ffff];
