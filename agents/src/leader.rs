@@ -187,3 +187,87 @@ impl<const N: usize> Leader<N> {
         self.model.inverse_dynamics_at(q, dq, &v, trig)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reference one term at a time, each joint's terms in order.
+    fn one_at_a_time<const N: usize>(
+        r: &Reference<N>,
+        t: Real,
+    ) -> (Vector<N>, Vector<N>, Vector<N>) {
+        let (mut q, mut dq, mut ddq) = (Vector::<N>::zeros(), Vector::zeros(), Vector::zeros());
+        for (j, joint) in r.joints.iter().enumerate() {
+            q[j] = joint.offset;
+            for s in &joint.terms {
+                let (sin, cos) = sin_cos(s.omega * t + s.phase);
+                q[j] += s.amplitude * sin;
+                dq[j] += s.amplitude * s.omega * cos;
+                ddq[j] -= s.amplitude * s.omega * s.omega * sin;
+            }
+        }
+        (q, dq, ddq)
+    }
+
+    fn joint(offset: Real, terms: &[(Real, Real, Real)]) -> JointReference {
+        JointReference {
+            offset,
+            terms: terms
+                .iter()
+                .map(|&(amplitude, omega, phase)| SineTerm {
+                    amplitude,
+                    omega,
+                    phase,
+                })
+                .collect(),
+        }
+    }
+
+    fn bits<const N: usize>(v: &Vector<N>) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// Terms taken two at a time (across joints, an odd one left alone)
+    /// give the bits of one at a time.
+    #[test]
+    fn sampled_in_pairs_is_the_bits_of_one_term_at_a_time() {
+        let three = Reference::<3>::new([
+            joint(0.1, &[(0.5, 2.0, 0.0), (0.2, 7.0, 0.3), (0.05, 13.0, -1.0)]),
+            joint(-0.4, &[]),
+            joint(1.5, &[(0.5, 3.0, 0.0), (0.1, 0.5, 2.0)]),
+        ])
+        .expect("reference");
+        let two = Reference::<2>::new([
+            joint(0.0, &[(0.5, 2.0, 0.0)]),
+            joint(std::f64::consts::FRAC_PI_2, &[(0.5, 3.0, 0.0)]),
+        ])
+        .expect("reference");
+        let odd = Reference::<2>::new([
+            joint(0.0, &[(0.5, 2.0, 0.0), (1e-9, 1e5, 0.0)]),
+            joint(1.0, &[(3.0, 1e7, 0.5)]),
+        ])
+        .expect("reference");
+        for k in 0..20_000u32 {
+            let t = f64::from(k) * 1e-3 + f64::from(k % 7) * 0.37;
+            let (a, b) = (three.sample(t), one_at_a_time(&three, t));
+            assert_eq!(
+                (bits(&a.0), bits(&a.1), bits(&a.2)),
+                (bits(&b.0), bits(&b.1), bits(&b.2)),
+                "t = {t}"
+            );
+            let (a, b) = (two.sample(t), one_at_a_time(&two, t));
+            assert_eq!(
+                (bits(&a.0), bits(&a.1), bits(&a.2)),
+                (bits(&b.0), bits(&b.1), bits(&b.2)),
+                "t = {t}"
+            );
+            let (a, b) = (odd.sample(t), one_at_a_time(&odd, t));
+            assert_eq!(
+                (bits(&a.0), bits(&a.1), bits(&a.2)),
+                (bits(&b.0), bits(&b.1), bits(&b.2)),
+                "t = {t}"
+            );
+        }
+    }
+}
