@@ -29,7 +29,7 @@
 //! > software is freely granted, provided that this notice
 //! > is preserved.
 
-use crate::lanes::F2;
+use crate::lanes::{F2, Lanes};
 use crate::math::Real;
 
 // sin kernel, |x| ≤ π/4: sin x ≈ x + S1 x³ + … + S6 x¹³ (error < 2^-58).
@@ -118,14 +118,7 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
     } else {
         rem_pio2_large(x)
     };
-    let s = sin_kernel(y0, y1);
-    let c = cos_kernel(y0, y1);
-    match n & 3 {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    }
+    in_quadrant(n, sin_kernel(y0, y1), cos_kernel(y0, y1))
 }
 
 /// [`sin_cos`] of two angles at once: `[(sin x₀, cos x₀), (sin x₁, cos x₁)]`,
@@ -148,15 +141,13 @@ pub fn sin_cos2(x: [Real; 2]) -> [(Real, Real); 2] {
     }
     let small = [ix[0] <= 0x3fe9_21fb, ix[1] <= 0x3fe9_21fb];
     let xs = F2::from_array(x);
-    // The first round of `rem_pio2_medium` in both lanes; a small lane
-    // takes f = 0, so r = x, w = 0 and y = (x, 0) exactly.
-    let f = xs * F2::splat(INV_PIO2) + F2::splat(TO_INT) - F2::splat(TO_INT);
+    // A small lane takes n = 0, so r = x, w = 0 and y = (x, 0) exactly.
+    let f = nearest_quadrant(xs);
     let f = F2::new(
         if small[0] { 0.0 } else { f.lo() },
         if small[1] { 0.0 } else { f.hi() },
     );
-    let r = xs - f * F2::splat(PIO2_1);
-    let w = f * F2::splat(PIO2_1T);
+    let (r, w) = first_round(xs, f);
     let y0 = r - w;
     let exponent = |v: Real| ((high_word(v) >> 20) & 0x7ff) as i32;
     let y0s = y0.to_array();
@@ -170,31 +161,16 @@ pub fn sin_cos2(x: [Real; 2]) -> [(Real, Real); 2] {
         }
     }
     let y1 = (r - y0) - w;
-    let z = y0 * y0;
-    let zw = z * z;
-    let sr = F2::splat(S2)
-        + z * (F2::splat(S3) + z * F2::splat(S4))
-        + z * zw * (F2::splat(S5) + z * F2::splat(S6));
-    let v = z * y0;
-    let exact = (y0 + v * (F2::splat(S1) + z * sr)).to_array();
-    let tail = (y0 - ((z * (F2::splat(0.5) * y1 - v * sr) - y1) - v * F2::splat(S1))).to_array();
-    let cr = z * (F2::splat(C1) + z * (F2::splat(C2) + z * F2::splat(C3)))
-        + zw * zw * (F2::splat(C4) + z * (F2::splat(C5) + z * F2::splat(C6)));
-    let hz = F2::splat(0.5) * z;
-    let cw = F2::splat(1.0) - hz;
-    let c = (cw + (((F2::splat(1.0) - cw) - hz) + (z * cr - y0 * y1))).to_array();
+    let exact = sin_kernel_exact(y0).to_array();
+    let tail = sin_kernel(y0, y1).to_array();
+    let c = cos_kernel(y0, y1).to_array();
     let n = f.to_array();
+    // |n| < 2^20 + 1: the conversion is exact.
     let pick = |j: usize| {
         if small[j] {
-            return (exact[j], c[j]);
-        }
-        let (s, c) = (tail[j], c[j]);
-        // |f| < 2^20 + 1: the conversion is exact.
-        match (n[j] as i32) & 3 {
-            0 => (s, c),
-            1 => (c, -s),
-            2 => (-s, -c),
-            _ => (-c, s),
+            (exact[j], c[j])
+        } else {
+            in_quadrant(n[j] as i32, tail[j], c[j])
         }
     };
     [pick(0), pick(1)]
@@ -205,35 +181,64 @@ fn high_word(x: Real) -> u32 {
     (x.to_bits() >> 32) as u32
 }
 
+// The kernels and the first reduction round are written once over
+// [`Lanes`]: on a scalar for `sin_cos`, in both lanes for `sin_cos2`.
+
 /// sin x for |x| ≤ π/4 given exactly.
 #[inline(always)]
-fn sin_kernel_exact(x: Real) -> Real {
+fn sin_kernel_exact<T: Lanes>(x: T) -> T {
+    let k = T::splat;
     let z = x * x;
     let w = z * z;
-    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
+    let r = k(S2) + z * (k(S3) + z * k(S4)) + z * w * (k(S5) + z * k(S6));
     let v = z * x;
-    x + v * (S1 + z * r)
+    x + v * (k(S1) + z * r)
 }
 
 /// sin(x + y) for |x| ≤ π/4 and the tail |y| ≤ ulp(x)/2.
 #[inline(always)]
-fn sin_kernel(x: Real, y: Real) -> Real {
+fn sin_kernel<T: Lanes>(x: T, y: T) -> T {
+    let k = T::splat;
     let z = x * x;
     let w = z * z;
-    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
+    let r = k(S2) + z * (k(S3) + z * k(S4)) + z * w * (k(S5) + z * k(S6));
     let v = z * x;
-    x - ((z * (0.5 * y - v * r) - y) - v * S1)
+    x - ((z * (k(0.5) * y - v * r) - y) - v * k(S1))
 }
 
 /// cos(x + y) for |x| ≤ π/4 and the tail |y| ≤ ulp(x)/2.
 #[inline(always)]
-fn cos_kernel(x: Real, y: Real) -> Real {
+fn cos_kernel<T: Lanes>(x: T, y: T) -> T {
+    let k = T::splat;
     let z = x * x;
     let w = z * z;
-    let r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
-    let hz = 0.5 * z;
-    let w = 1.0 - hz;
-    w + (((1.0 - w) - hz) + (z * r - x * y))
+    let r = z * (k(C1) + z * (k(C2) + z * k(C3))) + w * w * (k(C4) + z * (k(C5) + z * k(C6)));
+    let hz = k(0.5) * z;
+    let w = k(1.0) - hz;
+    w + (((k(1.0) - w) - hz) + (z * r - x * y))
+}
+
+/// `n`, the multiple of π/2 nearest `x`, as a float.
+#[inline(always)]
+fn nearest_quadrant<T: Lanes>(x: T) -> T {
+    x * T::splat(INV_PIO2) + T::splat(TO_INT) - T::splat(TO_INT)
+}
+
+/// The first reduction round's `(r, w)`: `x − n·π/2 ≈ r − w`.
+#[inline(always)]
+fn first_round<T: Lanes>(x: T, n: T) -> (T, T) {
+    (x - n * T::splat(PIO2_1), n * T::splat(PIO2_1T))
+}
+
+/// `(sin x, cos x)` from the kernels' `(s, c)` of `x − n·π/2`.
+#[inline(always)]
+fn in_quadrant(n: i32, s: Real, c: Real) -> (Real, Real) {
+    match n & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
 }
 
 /// `x = n·π/2 + y0 + y1`, |y0 + y1| ≤ π/4, for π/4 < |x| < 2^20·π/2
@@ -241,18 +246,15 @@ fn cos_kernel(x: Real, y: Real) -> Real {
 /// cancellation (fdlibm's three-round reduction).
 #[inline(always)]
 fn rem_pio2_medium(x: Real, ix: u32) -> (i32, Real, Real) {
-    let mut f = x * INV_PIO2 + TO_INT - TO_INT;
-    let mut r = x - f * PIO2_1;
-    let mut w = f * PIO2_1T;
+    let mut f = nearest_quadrant(x);
+    let (mut r, mut w) = first_round(x, f);
     // Only reachable under directed rounding; kept so |y0| ≤ π/4 always.
     if r - w < -PIO4 {
         f -= 1.0;
-        r = x - f * PIO2_1;
-        w = f * PIO2_1T;
+        (r, w) = first_round(x, f);
     } else if r - w > PIO4 {
         f += 1.0;
-        r = x - f * PIO2_1;
-        w = f * PIO2_1T;
+        (r, w) = first_round(x, f);
     }
     let mut y0 = r - w;
     let exponent = |v: Real| ((high_word(v) >> 20) & 0x7ff) as i32;
