@@ -171,6 +171,11 @@ impl Injection {
     }
 }
 
+/// Arms advanced side by side ([`Frames::advance_plants`]): two keep a
+/// two-link RK4 stage of each in the SSE registers; three spill them to
+/// memory and ran slower (BENCHMARKS.md).
+const SIDE_BY_SIDE: usize = 2;
+
 /// Plants sampled or advanced between two reads of a frame's clock: far
 /// less than [`STALL_THRESHOLD`] of work, so a longer gap is a stall.
 const GAP_READ_EVERY: usize = 8;
@@ -450,6 +455,8 @@ pub(crate) struct PlantJob<const N: usize> {
     held: Command,
     /// Whether this tick's command has been taken.
     done: bool,
+    /// The safety layer's decision of this tick ([`PlantJob::take`]).
+    guarded: Guarded<N>,
 }
 
 impl<const N: usize> PlantJob<N> {
@@ -466,20 +473,32 @@ impl<const N: usize> PlantJob<N> {
     }
 
     /// Holds `self.held` over the tick through the safety layer and
-    /// records the row's plant part. `taken`: the tick of the command
-    /// taken in this tick, `None` when none came (the last one is held).
+    /// records the row's plant part, then advances the arm and checks it:
+    /// [`PlantJob::take`], [`PlantTask::advance_side_by_side`] of this plant
+    /// alone, [`PlantJob::check`].
     fn apply_and_record(
         &mut self,
         k: u64,
         taken: Option<u64>,
         records: &impl Sink,
     ) -> Result<Guarded<N>, PlantError> {
-        let m = self.task.measure(k);
-        let mut applied = self.task.apply(k, taken.is_some(), &self.held);
+        self.take(k, taken, records);
+        PlantTask::advance_side_by_side([&mut self.task]);
+        self.check(k)
+    }
+
+    /// The safety layer's decision of tick `k` for `self.held`, kept until
+    /// the arm has moved ([`Frames::advance_plants`]), and the row's plant
+    /// part recorded. `taken`: the tick of the command taken in this tick,
+    /// `None` when none came (the last one is held).
+    #[inline]
+    fn take(&mut self, k: u64, taken: Option<u64>, records: &impl Sink) {
+        let mut applied = self.task.guard(k, taken.is_some(), &self.held);
         if let Some(c) = taken {
             applied.flags = applied.flags.with_command_lag(k.saturating_sub(c));
         }
         if records.enabled() {
+            let m = self.task.measure(k);
             records.record(Record::Plant {
                 tick: k,
                 arm: self.task.id,
@@ -489,9 +508,16 @@ impl<const N: usize> PlantJob<N> {
                 flags: applied.flags,
             });
         }
+        self.guarded = applied;
+    }
+
+    /// After the arm moved over tick `k`: an error if it diverged or its
+    /// safe stop lasted too long, else what its safety layer decided.
+    #[inline]
+    fn check(&self, k: u64) -> Result<Guarded<N>, PlantError> {
         self.task.check_finite(k)?;
         self.task.check_safe_stop(k)?;
-        Ok(applied)
+        Ok(self.guarded)
     }
 }
 
@@ -565,6 +591,9 @@ pub struct Frames<const N: usize> {
     /// they had their inputs (their output takes effect when the control
     /// frame is sent).
     computed: Vec<(TaskId, u64)>,
+    /// The plants in the order they took this tick's command (their arms
+    /// move after the last one took it, [`Frames::advance_plants`]).
+    taken: Vec<usize>,
     exchange: armada_agents::ExchangePolicy,
     samples_out: Option<FramePublisher<Slot>>,
     control_out: Option<FramePublisher<Slot>>,
@@ -913,6 +942,11 @@ pub fn build<const N: usize>(
                 ..Default::default()
             },
             done: false,
+            guarded: Guarded {
+                tau: armada_plant::math::Vector::zeros(),
+                flags: Default::default(),
+                event: None,
+            },
         });
     }
     let mut controls = Vec::new();
@@ -1001,6 +1035,7 @@ pub fn build<const N: usize>(
         control_prev: vec![empty; controls.len()],
         snapshots: vec![empty; snapshot_slots],
         computed: Vec::with_capacity(controls.len()),
+        taken: Vec::with_capacity(plants.len()),
         exchange: topo.exchange(),
         plants,
         controls,
@@ -1871,9 +1906,6 @@ impl<const N: usize> Frames<N> {
         for p in &mut self.plants {
             p.done = false;
         }
-        // A plant that stops the run does so after every plant took its
-        // tick: the tick is recorded whole, whatever order commands came in.
-        let mut failed = None;
         let until = self
             .plants
             .first()
@@ -1923,12 +1955,8 @@ impl<const N: usize> Frames<N> {
                     Arrival::In(tick, _) => Some(tick),
                     _ => None,
                 };
-                if let Err(e) = job.apply_and_record(k, taken, t.records) {
-                    failed.get_or_insert(e);
-                }
-                if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
-                    t.gc.now();
-                }
+                job.take(k, taken, t.records);
+                self.taken.push(p);
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -1969,16 +1997,39 @@ impl<const N: usize> Frames<N> {
                 last = ctx.now();
             }
             ctx.note_stall(job.monitor, t.gc.stalled_so_far());
-            if let Err(e) = job.apply_and_record(k, taken, t.records) {
-                failed.get_or_insert(e);
-            }
-            if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
-                t.gc.now();
-            }
+            job.take(k, taken, t.records);
+            self.taken.push(p);
         }
+        self.advance_plants(t.gc);
+        // A plant that stops the run does so after every plant took its
+        // tick: the tick is recorded whole, whatever order commands came in.
+        let failed = self
+            .taken
+            .drain(..)
+            .find_map(|p| self.plants[p].check(k).err());
         match failed {
             Some(e) => Err(e.into()),
             None => Ok(last),
+        }
+    }
+
+    /// Every plant's arm advanced over the tick under the torque its
+    /// safety layer decided ([`PlantJob::take`]), [`SIDE_BY_SIDE`] arms at a
+    /// time ([`PlantTask::advance_side_by_side`]): one arm's step is a chain
+    /// of dependent operations, the CPU overlaps a few arms' chains.
+    fn advance_plants(&mut self, gc: &GapClock<'_, impl Clock>) {
+        let mut chunks = self.plants.chunks_exact_mut(SIDE_BY_SIDE);
+        for (i, chunk) in (&mut chunks).enumerate() {
+            if let Ok(jobs) = <&mut [PlantJob<N>; SIDE_BY_SIDE]>::try_from(chunk) {
+                PlantTask::advance_side_by_side(jobs.each_mut().map(|j| &mut j.task));
+            }
+            // A read every few steps: a stall of this thread shows as a gap.
+            if (i + 1) * SIDE_BY_SIDE / GAP_READ_EVERY != i * SIDE_BY_SIDE / GAP_READ_EVERY {
+                gc.now();
+            }
+        }
+        for job in chunks.into_remainder() {
+            PlantTask::advance_side_by_side([&mut job.task]);
         }
     }
 

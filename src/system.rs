@@ -155,7 +155,20 @@ impl<const N: usize> PlantTask<N> {
     /// simulated plant that diverged cannot stand in for hardware, so the
     /// run stops and says so. So is a safe stop longer than allowed
     /// ([`PlantTask::check_safe_stop`]). Either way the tick is recorded.
+    ///
+    /// [`PlantTask::guard`], then [`PlantTask::advance_side_by_side`] of
+    /// this plant alone.
     pub fn apply(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
+        let g = self.guard(tick, fresh, command);
+        Self::advance_side_by_side([self]);
+        g
+    }
+
+    /// The first half of [`PlantTask::apply`]: the safety layer's decision
+    /// of tick `tick`, with the torque to hold over the tick within the
+    /// arm's torque limit. The arm has not moved yet:
+    /// [`PlantTask::advance_side_by_side`] moves it.
+    pub fn guard(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
         let s = *self.arm.state();
         let mut g = self.guard.apply(
             tick,
@@ -165,9 +178,25 @@ impl<const N: usize> PlantTask<N> {
             (&s.q, &s.dq),
             self.period,
         );
-        g.tau = self.arm.step(&g.tau, self.period);
+        g.tau = self.arm.limit(&g.tau);
         self.applied = g.tau;
         g
+    }
+
+    /// The second half of [`PlantTask::apply`] for `K` plants at once: each
+    /// arm advanced over its tick under the torque its last
+    /// [`PlantTask::guard`] decided ([`SimulatedArm::hold_side_by_side`]:
+    /// the bits of advancing them one by one).
+    pub fn advance_side_by_side<const K: usize>(plants: [&mut Self; K]) {
+        let period = plants.first().map_or(0.0, |p| p.period);
+        if plants.iter().any(|p| p.period != period) {
+            for p in plants {
+                p.arm.step(&p.applied, p.period);
+            }
+            return;
+        }
+        let (arms, tau) = split_plants(plants);
+        SimulatedArm::hold_side_by_side(arms, tau, period);
     }
 
     /// A plant whose host died and started again: the arm as the host's
@@ -594,6 +623,15 @@ impl<const N: usize> System<N> {
             input_bounds: input_bounds(s),
         })
     }
+}
+
+/// The arms and the torques they hold, of `K` plants.
+fn split_plants<const N: usize, const K: usize>(
+    plants: [&mut PlantTask<N>; K],
+) -> ([&mut SimulatedArm<N>; K], [&Vector<N>; K]) {
+    let arms = plants.map(|p| (&mut p.arm, &p.applied));
+    let tau = arms.each_ref().map(|(_, t)| *t);
+    (arms.map(|(a, _)| a), tau)
 }
 
 #[cfg(test)]
