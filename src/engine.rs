@@ -491,7 +491,7 @@ impl<const N: usize> PlantJob<N> {
     /// the arm has moved ([`Frames::advance_plants`]), and the row's plant
     /// part recorded. `taken`: the tick of the command taken in this tick,
     /// `None` when none came (the last one is held).
-    #[inline]
+    #[inline(always)]
     fn take(&mut self, k: u64, taken: Option<u64>, records: &impl Sink) {
         let mut applied = self.task.guard(k, taken.is_some(), &self.held);
         if let Some(c) = taken {
