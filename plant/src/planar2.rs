@@ -478,18 +478,12 @@ impl Model {
     /// [`rk4_side_by_side`]): each arm's result has the bits of its own
     /// [`Model::rk4_at`].
     #[inline]
-    #[allow(clippy::too_many_arguments)]
     pub fn rk4_at_side_by_side<const N: usize, const K: usize>(
         models: [&Self; K],
         trig: [&JointTrig<N>; K],
-        q: [[Real; 2]; K],
-        dq: [[Real; 2]; K],
-        tau: [[Real; 2]; K],
-        damping: [[Real; 2]; K],
-        dt: [Real; K],
+        steps: [Step; K],
     ) -> [Option<([Real; 2], [Real; 2])>; K] {
-        let a1 = trig.map(LaneAngles::of);
-        rk4_side_by_side(models, a1, q, dq, tau, damping, dt)
+        rk4_side_by_side(models, trig.map(LaneAngles::of), steps)
     }
 
     #[inline(always)]
@@ -502,7 +496,14 @@ impl Model {
         damping: [Real; 2],
         dt: Real,
     ) -> Option<([Real; 2], [Real; 2])> {
-        let [out] = rk4_side_by_side([self], [a1], [q], [dq], [tau], [damping], [dt]);
+        let step = Step {
+            q,
+            dq,
+            tau,
+            damping,
+            dt,
+        };
+        let [out] = rk4_side_by_side([self], [a1], [step]);
         out
     }
 
@@ -552,6 +553,17 @@ impl Model {
     }
 }
 
+/// One arm's RK4 step: its joint angles (rad) and velocities (rad/s), the
+/// torque held over the step (N·m), its viscous damping and the step (s).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Step {
+    pub q: [Real; 2],
+    pub dq: [Real; 2],
+    pub tau: [Real; 2],
+    pub damping: [Real; 2],
+    pub dt: Real,
+}
+
 /// [`Model::rk4`] of `K` arms at once, stage by stage: stage s of every
 /// arm before stage s + 1 of any, so the CPU overlaps the arms' chains of
 /// dependent operations (one arm's RK4 is one such chain). Each arm's
@@ -559,22 +571,18 @@ impl Model {
 /// its `q`'s sines and cosines); `None` for an arm whose M is not positive
 /// definite at some stage.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn rk4_side_by_side<const K: usize>(
     models: [&Model; K],
     a1: [LaneAngles; K],
-    q: [[Real; 2]; K],
-    dq: [[Real; 2]; K],
-    tau: [[Real; 2]; K],
-    damping: [[Real; 2]; K],
-    dt: [Real; K],
+    steps: [Step; K],
 ) -> [Option<([Real; 2], [Real; 2])>; K] {
     use core::array::from_fn;
+    let dt: [Real; K] = from_fn(|i| steps[i].dt);
     let h: [Real; K] = from_fn(|i| 0.5 * dt[i]);
-    let q: [F2; K] = from_fn(|i| F2::from_array(q[i]));
-    let dq: [F2; K] = from_fn(|i| F2::from_array(dq[i]));
-    let tau: [F2; K] = from_fn(|i| F2::from_array(tau[i]));
-    let damping: [F2; K] = from_fn(|i| F2::from_array(damping[i]));
+    let q: [F2; K] = from_fn(|i| F2::from_array(steps[i].q));
+    let dq: [F2; K] = from_fn(|i| F2::from_array(steps[i].dq));
+    let tau: [F2; K] = from_fn(|i| F2::from_array(steps[i].tau));
+    let damping: [F2; K] = from_fn(|i| F2::from_array(steps[i].damping));
     let mut ok = [true; K];
     let mut stage = |i: usize, a: &LaneAngles, v: F2| {
         let (acc, fine) = models[i].forward_lanes_or_flag(a, v, tau[i], damping[i]);

@@ -169,11 +169,13 @@ impl<const N: usize> SimulatedArm<N> {
                 (Some(two), Some(trig)) => planar2::Model::rk4_at_side_by_side(
                     two,
                     trig,
-                    arms.each_ref().map(|a| planar2::pair(&a.state.q)),
-                    arms.each_ref().map(|a| planar2::pair(&a.state.dq)),
-                    tau.map(planar2::pair),
-                    arms.each_ref().map(|a| planar2::pair(&a.damping)),
-                    [h; K],
+                    core::array::from_fn(|i| planar2::Step {
+                        q: planar2::pair(&arms[i].state.q),
+                        dq: planar2::pair(&arms[i].state.dq),
+                        tau: planar2::pair(tau[i]),
+                        damping: planar2::pair(&arms[i].damping),
+                        dt: h,
+                    }),
                 ),
                 _ => [None; K],
             };
