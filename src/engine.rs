@@ -1957,6 +1957,9 @@ impl<const N: usize> Frames<N> {
                 };
                 job.take(k, taken, t.records);
                 self.taken.push(p);
+                if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                    t.gc.now();
+                }
             }
             let now = t.gc.now();
             if left == 0 || now >= until || !t.gc.advances_while_polling() {
@@ -1999,6 +2002,9 @@ impl<const N: usize> Frames<N> {
             ctx.note_stall(job.monitor, t.gc.stalled_so_far());
             job.take(k, taken, t.records);
             self.taken.push(p);
+            if p % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
+                t.gc.now();
+            }
         }
         self.advance_plants(t.gc);
         // A plant that stops the run does so after every plant took its
