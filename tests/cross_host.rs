@@ -806,10 +806,12 @@ fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
             assert_eq!(events[i]["event"], what, "{events:?}");
             events[i]["tick"].as_u64().expect("tick")
         };
-        // The host's main thread crashes it once the tick is due, and
-        // starts it again no sooner than 300 ms later: when exactly is the
-        // thread's (normal priority) and the start's, so what follows is
-        // checked against the ticks recorded.
+        // The host's main thread crashes it once the executor is in the
+        // tick due, and starts it again once the executor has run 300 ticks
+        // more: when exactly is the thread's (normal priority, every 10
+        // ms), so what follows is checked against the ticks recorded, which
+        // are the executor's (a crash once the gateway stopped, a start as
+        // it begins).
         let crashed = tick_of(0, "gateway crashed (fault plan)");
         assert!(crashed >= due, "{events:?}");
         let restarted = tick_of(1, "gateway started again");

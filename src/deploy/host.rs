@@ -175,7 +175,7 @@ fn run<const N: usize>(
             .filter(|c| c.host == host.name)
             .map(|c| c.tick)
             .collect(),
-        restart: host.gateway_restart,
+        restart: (host.gateway_restart.as_nanos() as u64).div_ceil(period.as_nanos() as u64),
         running: Some(gateway),
         restart_at: None,
         stats: Vec::new(),
@@ -462,18 +462,27 @@ fn outcome_json(o: &GroupOutcome) -> Value {
     })
 }
 
-/// The host's gateway, started again `restart` after it ends: crashed by
-/// the fault plan, failed, or panicked. Off the real-time threads: the
-/// host's main thread tends it while the executor runs.
+/// The host's gateway, started again `restart` ticks after it ends:
+/// crashed by the fault plan, failed, or panicked. Off the real-time
+/// threads: the host's main thread tends it while the executor runs.
+///
+/// Its events are in the executor's ticks, not the wall clock's: after a
+/// host stall the executor catches up on ticks behind the wall clock, and
+/// which frames a gateway carried is a matter of the ticks the executor
+/// had reached. A crash is recorded once the gateway has stopped, so no
+/// frame of a later tick went through it; a start is recorded as it
+/// begins, so none of an earlier one goes through the new one.
 struct GatewayKeeper {
     session: zenoh::Session,
     topo: Topology,
     plan: Plan,
-    restart: Duration,
+    /// Ticks from a gateway's end to its start again.
+    restart: u64,
     /// Ticks of this host's gateway crashes still to come, ascending.
     crashes: Vec<u64>,
     running: Option<Gateway>,
-    restart_at: Option<Instant>,
+    /// The executor's tick from which the gateway is started again.
+    restart_at: Option<u64>,
     /// What the gateway's runs carried, per frame, summed.
     stats: Vec<FrameStats>,
     /// `{tick, event}` for `summary.json`.
@@ -481,45 +490,42 @@ struct GatewayKeeper {
 }
 
 impl GatewayKeeper {
-    /// When the next crash of the plan is due (CLOCK_MONOTONIC ns).
+    /// When the next crash of the plan is due by the wall clock
+    /// (CLOCK_MONOTONIC ns); it happens once the executor is there too.
     fn next_crash_ns(&self, t0: u64, period_ns: u64) -> Option<u64> {
         self.crashes.first().map(|&k| t0 + k * period_ns)
     }
 
-    /// Crashes the gateway if the plan says so by now, notices one that
-    /// ended, and starts it again when due. `now_tick` gives the tick each
-    /// event is recorded at (a start can take a while).
-    fn tend(&mut self, now_tick: &dyn Fn() -> u64) {
-        let tick = now_tick();
-        if self.crashes.first().is_some_and(|&k| tick >= k) {
+    /// Crashes the gateway once the executor has reached the plan's tick,
+    /// notices one that ended, and starts it again when due. `tick` gives
+    /// the tick the executor is on.
+    fn tend(&mut self, tick: &dyn Fn() -> u64) {
+        if self.crashes.first().is_some_and(|&k| tick() >= k) {
             self.crashes.remove(0);
             if let Some(g) = self.running.take() {
                 let r = g.stop();
-                self.ended(tick, "gateway crashed (fault plan)", r);
+                self.ended(tick(), "gateway crashed (fault plan)", r);
             }
         }
         if self.running.as_ref().is_some_and(Gateway::is_finished)
             && let Some(g) = self.running.take()
         {
             let r = g.stop();
-            self.ended(tick, "gateway ended", r);
+            self.ended(tick(), "gateway ended", r);
         }
-        if self.running.is_none() && self.restart_at.is_some_and(|t| Instant::now() >= t) {
-            let started =
-                Gateway::start(self.session.clone(), self.topo.clone(), self.plan.clone());
-            // The tick its ports exist from.
-            let tick = now_tick();
-            match started {
+        let now = tick();
+        if self.running.is_none() && self.restart_at.is_some_and(|t| now >= t) {
+            match Gateway::start(self.session.clone(), self.topo.clone(), self.plan.clone()) {
                 Ok(g) => {
                     self.running = Some(g);
                     self.restart_at = None;
                     self.events
-                        .push(json!({ "tick": tick, "event": "gateway started again" }));
+                        .push(json!({ "tick": now, "event": "gateway started again" }));
                 }
                 Err(e) => {
-                    self.restart_at = Some(Instant::now() + self.restart);
+                    self.restart_at = Some(tick() + self.restart);
                     self.events.push(
-                        json!({ "tick": tick, "event": "gateway did not start again", "error": e }),
+                        json!({ "tick": now, "event": "gateway did not start again", "error": e }),
                     );
                 }
             }
@@ -533,7 +539,7 @@ impl GatewayKeeper {
             Err(e) => event["error"] = json!(e),
         }
         self.events.push(event);
-        self.restart_at = Some(Instant::now() + self.restart);
+        self.restart_at = Some(tick + self.restart);
     }
 
     fn absorb(&mut self, stats: Vec<FrameStats>) {
@@ -588,6 +594,11 @@ fn supervise(
         {
             nap = nap.min(Duration::from_nanos(at.saturating_sub(monotonic_now_abs())));
         }
+        // Due by the wall clock, but the executor, behind after a stall,
+        // is not there yet.
+        if nap.is_zero() {
+            nap = Duration::from_millis(1);
+        }
         std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
         if crash.is_some_and(|k| now_tick >= k) {
@@ -598,7 +609,7 @@ fn supervise(
                 libc::kill(libc::getpid(), libc::SIGKILL);
             }
         }
-        gateway.tend(&|| crate::realtime::current_tick(t0, period));
+        gateway.tend(&|| live.tick.load(Ordering::Acquire));
         tick_clock.tend();
         if stop.load(Ordering::SeqCst) && !asked {
             asked = true;

@@ -261,6 +261,7 @@ pub fn run_group<const N: usize, S: Sink>(
             if super::stop_due(stop_at, k) {
                 return ControlFlow::Break(());
             }
+            live.tick.store(k, Ordering::Release);
             // Waits poll through `gc`, which notices if this thread stops running.
             let clock = *ctx.clock();
             let gc = GapClock::since(&clock, ctx.woke_at());

@@ -169,7 +169,9 @@ pub fn new_run_id() -> String {
 /// allocation) and the non-real-time side prints once per second.
 #[derive(Debug, Default)]
 pub struct LiveStats {
-    pub ticks: AtomicU64,
+    /// The tick the executor is on: stored as each of its frames begins, so
+    /// every frame of an earlier tick is published by then.
+    pub tick: AtomicU64,
     /// Task-ticks that missed, as each executor classified them (the final
     /// summary also attributes misses across executors and to host stalls).
     pub missed: AtomicU64,
