@@ -792,49 +792,16 @@ fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
     });
     let s = split.deploy_ok(5.0);
     let dep = &s["deployment"];
-    // (crash, restart) of host `h`'s gateway, due at tick `due`; and what
-    // its runs carried on its one frame.
-    let outage = |h: usize, name: &str, due: u64| {
-        let summary = &dep["hosts"][h]["summary"];
-        assert_eq!(dep["hosts"][h]["name"], name);
-        let events = summary["gateway_events"]
-            .as_array()
-            .expect("gateway events");
-        println!("cross_host: host {name} gateway events {events:?}");
-        assert_eq!(events.len(), 2, "one crash, one restart: {events:?}");
-        let tick_of = |i: usize, what: &str| {
-            assert_eq!(events[i]["event"], what, "{events:?}");
-            events[i]["tick"].as_u64().expect("tick")
-        };
-        // The host's main thread crashes it once the executor is in the
-        // tick due, and starts it again once the executor has run 300 ticks
-        // more: when exactly is the thread's (normal priority, every 10
-        // ms), so what follows is checked against the ticks recorded, which
-        // are the executor's (a crash once the gateway stopped, a start as
-        // it begins).
-        let crashed = tick_of(0, "gateway crashed (fault plan)");
-        assert!(crashed >= due, "{events:?}");
-        let restarted = tick_of(1, "gateway started again");
-        assert!(restarted >= crashed + 300, "{events:?}");
-        let carried = &summary["gateway"][0];
-        println!("cross_host: host {name} gateway {carried}");
-        let frames = carried["frames"].as_u64().expect("frames");
-        (crashed, restarted, frames)
-    };
-    let (b_crashed, b_restarted, b_frames) = outage(1, "b", 1500);
-    let (a_crashed, a_restarted, a_frames) = outage(0, "a", 3000);
-    // No gateway carries a frame while it is down (host a's misses host
-    // b's outage too); a gateway starved of the CPU (64 frames buffered)
-    // may lose some more.
+    let (b_crashed, b_restarted, b_frames) = gateway_outage(dep, 1, "b", 1500);
+    let (a_crashed, a_restarted, a_frames) = gateway_outage(dep, 0, "a", 3000);
     let (b_down, a_down) = (b_restarted - b_crashed, a_restarted - a_crashed);
-    let carried = |frames: u64, most: u64, what: &str| {
-        assert!(
-            frames <= most + 5 && frames * 10 >= most * 8,
-            "{what}: {frames} frames, at most {most} outside the outages"
-        );
-    };
-    carried(b_frames, 5000 - b_down, "host b sent");
-    carried(a_frames, 5000 - b_down - a_down, "host a received");
+    carried(b_frames, 5000 - b_down, SENT_SLACK, "host b sent");
+    carried(
+        a_frames,
+        5000 - b_down - a_down,
+        RECEIVED_SLACK,
+        "host a received",
+    );
     // Agent 1's inputs all come through both gateways: it freezes 10 ticks
     // after the last frame that came (of a tick no later than the crash),
     // withholds its command after input_loss_ms (100 ms), and commands
@@ -851,6 +818,93 @@ fn a_crashed_gateway_stops_the_arm_behind_it_and_its_restart_resumes_it() {
     assert_b_never_stopped(&s["safety"]);
     assert_tracks(&s, "the gateways' outages");
     assert_replays("cross_host gateway crash", &split.out);
+    split.finish();
+}
+
+/// (crash, restart) ticks of host `h`'s gateway (named `name`), whose
+/// crash was due in tick `due`, and the frames its runs carried on its one
+/// frame.
+fn gateway_outage(dep: &serde_json::Value, h: usize, name: &str, due: u64) -> (u64, u64, u64) {
+    let summary = &dep["hosts"][h]["summary"];
+    assert_eq!(dep["hosts"][h]["name"], name);
+    let events = summary["gateway_events"]
+        .as_array()
+        .expect("gateway events");
+    println!("cross_host: host {name} gateway events {events:?}");
+    assert_eq!(events.len(), 2, "one crash, one restart: {events:?}");
+    let tick_of = |i: usize, what: &str| {
+        assert_eq!(events[i]["event"], what, "{events:?}");
+        events[i]["tick"].as_u64().expect("tick")
+    };
+    // The host's main thread crashes it once the executor is in the tick
+    // due, and starts it again once the executor has run 300 ticks more:
+    // when exactly is the thread's (normal priority, every 10 ms), so what
+    // follows is checked against the ticks recorded, which are the
+    // executor's (a crash once the gateway stopped, a start as it begins).
+    let crashed = tick_of(0, "gateway crashed (fault plan)");
+    assert!(crashed >= due, "{events:?}");
+    let restarted = tick_of(1, "gateway started again");
+    assert!(restarted >= crashed + 300, "{events:?}");
+    let carried = &summary["gateway"][0];
+    println!("cross_host: host {name} gateway {carried}");
+    let frames = carried["frames"].as_u64().expect("frames");
+    (crashed, restarted, frames)
+}
+
+/// No gateway carries a frame of a tick inside its recorded outage but for
+/// one at either end: the frame of the tick its crash was recorded in, and
+/// the newest frame before its restart, which a frame service keeps for a
+/// subscriber that joins late.
+const SENT_SLACK: u64 = 2;
+
+/// The receiving side's outage is in its own executor's ticks, the frames'
+/// in the sender's: the two executors run up to a few ticks apart.
+const RECEIVED_SLACK: u64 = 5;
+
+/// `frames` carried of `most` outside the outages: no more than `slack`
+/// over, and a gateway starved of the CPU (64 frames buffered) may lose
+/// some.
+fn carried(frames: u64, most: u64, slack: u64, what: &str) {
+    assert!(
+        frames <= most + slack && frames * 10 >= most * 8,
+        "{what}: {frames} frames, at most {most} outside the outages"
+    );
+}
+
+#[test]
+fn a_host_stall_before_its_gateway_restart_leaves_the_outage_in_its_executor_ticks() {
+    // Host b's gateway crashes 1.5 s in and is due to start again 300 ticks
+    // later; host b's executor stalls for 40 ms from 1.79 s, so when the
+    // restart is due by the wall clock (about tick 1801) the executor is
+    // still in tick 1790. The restart waits for the executor's tick, and
+    // the frames of the ticks it catches up on do not count as carried
+    // outside the outage.
+    let split = Split::new("gwstall", 27_100, |text| {
+        text.replace(
+            "\nname = \"b\"\n",
+            "\nname = \"b\"\ngateway_restart_ms = 300.0\n",
+        ) + "\n[[gateway_crashes]]\nhost = \"b\"\nat_s = 1.5\n\
+               \n[[host_stalls]]\nhost = \"b\"\nat_s = 1.79\nms = 40.0\n"
+    });
+    let s = split.deploy_ok(5.0);
+    let dep = &s["deployment"];
+    let b = &dep["hosts"][1]["summary"];
+    assert_eq!(b["host_stall"]["tick"], 1790, "{}", b["host_stall"]);
+    println!("cross_host: host b executor {}", b["executor"]);
+    // The stalled controller's 40 ticks, 1790 to 1829, each late, each on
+    // its own evidence the host's (its thread stalled, or it woke late).
+    let preempted = b["executor"]["preempted"].as_u64().expect("preempted");
+    assert!(preempted >= 40, "{}", b["executor"]);
+    let (crashed, restarted, b_frames) = gateway_outage(dep, 1, "b", 1500);
+    let down = restarted - crashed;
+    carried(b_frames, 5000 - down, SENT_SLACK, "host b sent");
+    let a_frames = dep["hosts"][0]["summary"]["gateway"][0]["frames"]
+        .as_u64()
+        .expect("frames");
+    carried(a_frames, 5000 - down, RECEIVED_SLACK, "host a received");
+    assert_b_never_stopped(&s["safety"]);
+    assert_tracks(&s, "the gateway's outage and the host's stall");
+    assert_replays("cross_host gateway crash and host stall", &split.out);
     split.finish();
 }
 

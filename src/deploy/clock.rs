@@ -76,9 +76,9 @@ pub struct TickClock<'a> {
     /// again while the others run can join them ([`join`]).
     publisher: zenoh::pubsub::Publisher<'static>,
     sent: Option<Instant>,
-    /// This host's tick 0, CLOCK_MONOTONIC ns, and its executor's period.
-    t0: u64,
-    period_ns: u64,
+    /// This host's tick 0, CLOCK_MONOTONIC ns, and its executor's period,
+    /// ns, once the start is known.
+    start: Option<(u64, u64)>,
     steering: &'a Steering,
     steer: bool,
     skew_ppm: i64,
@@ -91,8 +91,7 @@ pub struct TickClock<'a> {
 impl std::fmt::Debug for TickClock<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TickClock")
-            .field("t0", &self.t0)
-            .field("period_ns", &self.period_ns)
+            .field("start", &self.start)
             .field("steer", &self.steer)
             .field("skew_ppm", &self.skew_ppm)
             .field("messages", &self.messages)
@@ -192,8 +191,7 @@ impl<'a> TickClock<'a> {
             role,
             publisher,
             sent: None,
-            t0: 0,
-            period_ns: 1,
+            start: None,
             steering,
             steer,
             skew_ppm,
@@ -205,8 +203,7 @@ impl<'a> TickClock<'a> {
 
     /// Once the start is known: this host's tick 0 and executor period.
     pub fn started(&mut self, t0: u64, period_ns: u64) {
-        self.t0 = t0;
-        self.period_ns = period_ns.max(1);
+        self.start = Some((t0, period_ns.max(1)));
     }
 
     /// Says where this host's schedule is when due and, on a host that
@@ -214,11 +211,10 @@ impl<'a> TickClock<'a> {
     /// threads, from the host's supervising loop.
     pub fn tend(&mut self) {
         let now = monotonic_now_abs();
-        if self.t0 == 0 || now < self.t0 {
+        let Some((t0, period)) = self.start.filter(|&(t0, _)| now >= t0) else {
             return;
-        }
+        };
         let applied = self.steering.applied_ns.load(Ordering::Relaxed);
-        let (t0, period) = (self.t0, self.period_ns);
         if self.sent.is_none_or(|s| s.elapsed() >= CLOCK_EVERY) {
             self.sent = Some(Instant::now());
             let since = (now as i64 - t0 as i64 - applied).max(0) as u64;

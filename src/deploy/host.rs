@@ -48,7 +48,8 @@ use zenoh::Wait;
 use super::clock::{self, TickClock};
 use super::gateway::{FrameStats, Gateway, Plan, tight_timer_slack};
 use super::{Deployment, zconf};
-use crate::realtime::{GroupOutcome, LiveStats, Timing, run_group};
+use crate::engine::{Injection, InjectionKind};
+use crate::realtime::{GroupOutcome, LiveStats, TaskRef, Timing, run_group};
 use crate::record::Record;
 use crate::scenario::Scenario;
 use crate::system::{DofVisitor, System, with_dof};
@@ -238,14 +239,31 @@ fn run<const N: usize>(
         )
     }
     .map_err(fail)?;
+    let spec = placement.executors[me.0].clone();
+    // The fault plan's stall of this host: its executor's thread sleeps as
+    // the first of its controllers begins its step.
+    let stall = d.host_stalls.iter().find(|st| st.host == host.name);
+    let inject = stall.and_then(|st| {
+        let task = spec
+            .tasks
+            .iter()
+            .copied()
+            .find(|t| !matches!(t, TaskRef::Plant(_)))?;
+        Some(Injection {
+            task,
+            tick: st.tick,
+            every: None,
+            busy: st.length,
+            kind: InjectionKind::Stall,
+        })
+    });
     let timing = Timing {
         period: Duration::from_nanos(period_ns),
         deadline: period.mul_f64(0.7),
         spin_margin: Duration::from_micros(150),
-        inject: None,
+        inject,
         steering: Some(&steering),
     };
-    let spec = placement.executors[me.0].clone();
     let (setup_tx, setup_rx) = mpsc::channel::<Result<String, String>>();
     let (t0_tx, t0_rx) = mpsc::channel::<Option<u64>>();
     let done = AtomicBool::new(false);
@@ -397,6 +415,9 @@ fn run<const N: usize>(
         "start": start_note,
         "memory_locked": locked.to_string(),
         "iceoryx2_domain": { "prefix": prefix, "root": root },
+        "host_stall": d.host_stalls.iter().find(|st| st.host == host.name).map(|st| json!({
+            "tick": st.tick, "ms": st.length.as_secs_f64() * 1e3,
+        })),
         "link_faults": d.link_faults.map(|f| json!({
             "seed": f.seed, "delay_ms": f.delay_ns as f64 / 1e6, "loss": f.loss,
             "stall": f.stall.map(|st| json!({ "first_tick": st.first, "ticks": st.ticks })),
@@ -585,7 +606,8 @@ fn supervise(
     let mut last = Instant::now();
     let mut asked = false;
     while !done.load(Ordering::SeqCst) {
-        // Every 10 ms, or at the plan's next gateway crash.
+        // Every 10 ms, or when the plan's next crash is due by the wall
+        // clock (it happens once the executor is in its tick).
         let mut nap = Duration::from_millis(10);
         let crash_ns = crash.map(|k| t0 + k * period_ns);
         for at in [gateway.next_crash_ns(t0, period_ns), crash_ns]
@@ -601,7 +623,9 @@ fn supervise(
         }
         std::thread::sleep(nap);
         let now_tick = crate::realtime::current_tick(t0, period);
-        if crash.is_some_and(|k| now_tick >= k) {
+        // In the executor's tick, as the gateway's crashes: after a host
+        // stall the wall clock's is ahead of it.
+        if crash.is_some_and(|k| live.tick.load(Ordering::Acquire) >= k) {
             // The fault plan's host crash: this process dies at once, as a
             // host that loses power does; nothing is flushed or removed.
             // SAFETY: kill(2) on this process's own pid with a valid signal.

@@ -103,6 +103,8 @@ struct RawDeployment {
     #[serde(default)]
     host_crashes: Vec<RawCrash>,
     #[serde(default)]
+    host_stalls: Vec<RawStall>,
+    #[serde(default)]
     edges: Vec<RawEdge>,
     #[serde(default)]
     hosts: Vec<RawHost>,
@@ -117,6 +119,30 @@ struct RawEdge {
     staleness_budget_ticks: Option<u64>,
     input_loss_ms: Option<f64>,
 }
+
+/// One `[[host_stalls]]` entry: host `host`'s executor does not run for
+/// `ms` from `at_s`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStall {
+    host: Option<String>,
+    at_s: Option<f64>,
+    ms: Option<f64>,
+}
+
+/// A stall of the fault plan: host `host`'s executor thread sleeps for
+/// `length` as it begins the first of its controllers' steps in tick
+/// `tick`, as when the hypervisor does not run the host. Its frames of
+/// that tick and after come late; it catches up on its ticks after.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Stall {
+    pub host: String,
+    pub tick: u64,
+    pub length: Duration,
+}
+
+/// Longest stall of the fault plan.
+pub const MAX_STALL_MS: f64 = 10_000.0;
 
 /// One `[[gateway_crashes]]` or `[[host_crashes]]` entry: host `host`'s
 /// gateway, or the host itself, ends at `at_s`.
@@ -288,6 +314,8 @@ pub struct Deployment {
     pub gateway_crashes: Vec<Crash>,
     /// Host crashes of the fault plan, by tick.
     pub host_crashes: Vec<Crash>,
+    /// Host stalls of the fault plan, at most one a host.
+    pub host_stalls: Vec<Stall>,
     /// Whether the hosts other than the leader's move their schedules to
     /// the leader's host's during the run (`steer_clock`, default true;
     /// see [`clock`]).
@@ -365,21 +393,72 @@ fn link_faults(r: RawLinkFaults, period_s: f64) -> Result<LinkFaults, DeployErro
     })
 }
 
+/// A fault-plan entry's `host` and `at_s` (as a tick), validated; `at`
+/// names a field of the entry.
+fn host_and_tick(
+    d: &Deployment,
+    host: Option<String>,
+    at_s: Option<f64>,
+    at: &dyn Fn(&str) -> String,
+) -> Result<(String, u64), DeployError> {
+    let host = host.ok_or_else(|| field(at("host"), "missing"))?;
+    if d.host(&host).is_err() {
+        let all: Vec<String> = d.hosts.iter().map(|h| format!("{:?}", h.name)).collect();
+        return Err(field(
+            at("host"),
+            format!("no host named {host:?} (the file names {})", all.join(", ")),
+        ));
+    }
+    let ticks = d.scenario.ticks();
+    let at_s = at_s.ok_or_else(|| field(at("at_s"), "missing"))?;
+    let tick = (at_s / d.scenario.period).round();
+    if !(at_s.is_finite() && at_s >= 0.0 && tick < ticks as f64) {
+        return Err(field(
+            at("at_s"),
+            format!(
+                "{at_s}: must be finite, >= 0 and within the scenario's {} s",
+                ticks as f64 * d.scenario.period
+            ),
+        ));
+    }
+    Ok((host, tick as u64))
+}
+
+/// The `[[host_stalls]]` entries, validated: at most one a host.
+fn stalls(d: &Deployment, raw: Vec<RawStall>) -> Result<Vec<Stall>, DeployError> {
+    let mut out: Vec<Stall> = Vec::with_capacity(raw.len());
+    for (i, st) in raw.into_iter().enumerate() {
+        let at = |f: &str| format!("host_stalls[{i}].{f}");
+        let (host, tick) = host_and_tick(d, st.host, st.at_s, &at)?;
+        if out.iter().any(|o| o.host == host) {
+            return Err(field(
+                at("host"),
+                format!("host {host:?} has a stall already (at most one a host)"),
+            ));
+        }
+        let ms = st.ms.ok_or_else(|| field(at("ms"), "missing"))?;
+        if !(ms.is_finite() && ms > 0.0 && ms <= MAX_STALL_MS) {
+            return Err(field(
+                at("ms"),
+                format!("{ms}: must be in (0, {MAX_STALL_MS}] ms"),
+            ));
+        }
+        out.push(Stall {
+            host,
+            tick,
+            length: Duration::from_secs_f64(ms * 1e-3),
+        });
+    }
+    Ok(out)
+}
+
 /// The `key` entries (`gateway_crashes`, `host_crashes`), validated; a
 /// gateway crash needs a host with a cross-host edge.
 fn crashes(d: &Deployment, raw: Vec<RawCrash>, key: &str) -> Result<Vec<Crash>, DeployError> {
-    let ticks = d.scenario.ticks();
     let mut out = Vec::with_capacity(raw.len());
     for (i, c) in raw.into_iter().enumerate() {
         let at = |f: &str| format!("{key}[{i}].{f}");
-        let host = c.host.ok_or_else(|| field(at("host"), "missing"))?;
-        if d.host(&host).is_err() {
-            let all: Vec<String> = d.hosts.iter().map(|h| format!("{:?}", h.name)).collect();
-            return Err(field(
-                at("host"),
-                format!("no host named {host:?} (the file names {})", all.join(", ")),
-            ));
-        }
+        let (host, tick) = host_and_tick(d, c.host, c.at_s, &at)?;
         if key == "gateway_crashes"
             && !d
                 .cross_edges
@@ -391,21 +470,7 @@ fn crashes(d: &Deployment, raw: Vec<RawCrash>, key: &str) -> Result<Vec<Crash>, 
                 format!("host {host:?} shares no edge with another host, so it has no gateway"),
             ));
         }
-        let at_s = c.at_s.ok_or_else(|| field(at("at_s"), "missing"))?;
-        let tick = (at_s / d.scenario.period).round();
-        if !(at_s.is_finite() && at_s >= 0.0 && tick < ticks as f64) {
-            return Err(field(
-                at("at_s"),
-                format!(
-                    "{at_s}: must be finite, >= 0 and within the scenario's {} s",
-                    ticks as f64 * d.scenario.period
-                ),
-            ));
-        }
-        out.push(Crash {
-            host,
-            tick: tick as u64,
-        });
+        out.push(Crash { host, tick });
     }
     out.sort_by_key(|c| c.tick);
     Ok(out)
@@ -473,6 +538,7 @@ impl Deployment {
         d.steer_clock = raw.steer_clock.unwrap_or(true);
         d.gateway_crashes = crashes(&d, raw.gateway_crashes, "gateway_crashes")?;
         d.host_crashes = crashes(&d, raw.host_crashes, "host_crashes")?;
+        d.host_stalls = stalls(&d, raw.host_stalls)?;
         d.edge_bounds = edge_bounds(&d, raw.edges)?;
         // Every host runs this scenario: refuse here what it would refuse.
         d.effective_scenario()?;
@@ -705,6 +771,7 @@ impl Deployment {
             link_faults: None,
             gateway_crashes: Vec::new(),
             host_crashes: Vec::new(),
+            host_stalls: Vec::new(),
             steer_clock: true,
         })
     }
@@ -1149,6 +1216,71 @@ connect = ["tcp/10.77.0.1:7447"]
             ));
             assert!(e.contains("hosts.b.gateway_restart_ms`"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn host_stalls_are_validated_naming_the_entry() {
+        let d = load(&format!(
+            "{GOOD}\n[[host_stalls]]\nhost = \"b\"\nat_s = 1.79\nms = 40.0\n\
+             [[host_stalls]]\nhost = \"a\"\nat_s = 0.5\nms = 2.5\n"
+        ))
+        .expect("valid");
+        assert_eq!(
+            d.host_stalls,
+            vec![
+                Stall {
+                    host: "b".into(),
+                    tick: 1790,
+                    length: Duration::from_millis(40)
+                },
+                Stall {
+                    host: "a".into(),
+                    tick: 500,
+                    length: Duration::from_micros(2500)
+                },
+            ]
+        );
+        let stall = |body: &str| err_of(&format!("{GOOD}\n[[host_stalls]]\n{body}\n"));
+        for (body, want) in [
+            (
+                "host = \"c\"\nat_s = 1.0\nms = 5.0",
+                "host_stalls[0].host`: no host named \"c\"",
+            ),
+            ("at_s = 1.0\nms = 5.0", "host_stalls[0].host`: missing"),
+            ("host = \"a\"\nms = 5.0", "host_stalls[0].at_s`: missing"),
+            (
+                "host = \"a\"\nat_s = 1e9\nms = 5.0",
+                "within the scenario's",
+            ),
+            ("host = \"a\"\nat_s = 1.0", "host_stalls[0].ms`: missing"),
+            (
+                "host = \"a\"\nat_s = 1.0\nms = 0.0",
+                "host_stalls[0].ms`: 0: must be in (0, 10000] ms",
+            ),
+            (
+                "host = \"a\"\nat_s = 1.0\nms = nan",
+                "host_stalls[0].ms`: NaN: must be",
+            ),
+            (
+                "host = \"a\"\nat_s = 1.0\nms = 10001.0",
+                "host_stalls[0].ms`: 10001: must be",
+            ),
+            (
+                "host = \"a\"\nat_s = 1.0\nms = 5.0\nevery_ms = 3",
+                "unknown field",
+            ),
+        ] {
+            let e = stall(body);
+            assert!(e.contains(want), "{body}: {e}");
+        }
+        let e = err_of(&format!(
+            "{GOOD}\n[[host_stalls]]\nhost = \"a\"\nat_s = 1.0\nms = 5.0\n\
+             [[host_stalls]]\nhost = \"a\"\nat_s = 2.0\nms = 5.0\n"
+        ));
+        assert!(
+            e.contains("host_stalls[1].host`: host \"a\" has a stall already"),
+            "{e}"
+        );
     }
 
     #[test]
