@@ -890,11 +890,31 @@ fn a_host_stall_before_its_gateway_restart_leaves_the_outage_in_its_executor_tic
     let dep = &s["deployment"];
     let b = &dep["hosts"][1]["summary"];
     assert_eq!(b["host_stall"]["tick"], 1790, "{}", b["host_stall"]);
-    println!("cross_host: host b executor {}", b["executor"]);
-    // The stalled controller's 40 ticks, 1790 to 1829, each late, each on
-    // its own evidence the host's (its thread stalled, or it woke late).
-    let preempted = b["executor"]["preempted"].as_u64().expect("preempted");
-    assert!(preempted >= 40, "{}", b["executor"]);
+    let deadline = &b["deadline"];
+    println!(
+        "cross_host: host b deadline: {} ticks missed, {} preempted, {} overruns, {} task misses",
+        deadline["missed"], deadline["preempted"], deadline["overruns"], deadline["task_misses"]
+    );
+    // The 40 stalled ticks, 1790 to 1829, each late. Every miss in them is
+    // the host's once joined across its tasks: the stalled controllers'
+    // own (their thread stalled, or woke late), their plants' through them.
+    let misses = deadline["misses"].as_array().expect("misses");
+    let stalled: Vec<&serde_json::Value> = misses
+        .iter()
+        .filter(|m| {
+            m["tick"]
+                .as_u64()
+                .is_some_and(|k| (1790..1830).contains(&k))
+        })
+        .collect();
+    let ticks: std::collections::BTreeSet<u64> =
+        stalled.iter().filter_map(|m| m["tick"].as_u64()).collect();
+    assert_eq!(ticks.len(), 40, "ticks missed in the stall: {ticks:?}");
+    let overruns: Vec<_> = stalled
+        .iter()
+        .filter(|m| m["class"] != "preempted")
+        .collect();
+    assert!(overruns.is_empty(), "overruns in the stall: {overruns:?}");
     let (crashed, restarted, b_frames) = gateway_outage(dep, 1, "b", 1500);
     let down = restarted - crashed;
     carried(b_frames, 5000 - down, SENT_SLACK, "host b sent");

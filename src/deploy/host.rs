@@ -50,10 +50,11 @@ use super::gateway::{FrameStats, Gateway, Plan, tight_timer_slack};
 use super::{Deployment, zconf};
 use crate::engine::{Injection, InjectionKind};
 use crate::realtime::{GroupOutcome, LiveStats, TaskRef, Timing, run_group};
-use crate::record::Record;
+use crate::record::{Record, TaskName};
 use crate::scenario::Scenario;
 use crate::system::{DofVisitor, System, with_dof};
 use crate::topology::{ExecutorId, Topology};
+use armada_runtime::Miss;
 
 /// Settings of one host's run.
 #[derive(Debug, Clone)]
@@ -195,9 +196,11 @@ fn run<const N: usize>(
     let (tx, rx) = telemetry::<Record>(capacity);
     let writer = std::thread::Builder::new()
         .name("armada-writer".into())
-        .spawn(move || -> std::io::Result<()> {
+        .spawn(move || -> std::io::Result<Vec<(TaskName, Miss)>> {
             tight_timer_slack();
             let mut w = BufWriter::with_capacity(1 << 20, file);
+            // For the host's deadline report, as `run`'s recorder keeps them.
+            let mut misses = Vec::new();
             while let Some(r) = rx.recv_napping(WRITER_NAP) {
                 match r {
                     // Output commit: the frame of that tick may leave the
@@ -206,10 +209,16 @@ fn run<const N: usize>(
                         w.flush()?;
                         written.through(tick);
                     }
-                    r => w.write_all(&r.encode())?,
+                    r => {
+                        if let Record::Miss { task, miss } = &r {
+                            misses.push((*task, *miss));
+                        }
+                        w.write_all(&r.encode())?;
+                    }
                 }
             }
-            w.flush()
+            w.flush()?;
+            Ok(misses)
         })
         .map_err(|e| fail(format!("writer thread: {e}")))?;
 
@@ -257,9 +266,10 @@ fn run<const N: usize>(
             kind: InjectionKind::Stall,
         })
     });
+    let frame_deadline = period.mul_f64(0.7);
     let timing = Timing {
         period: Duration::from_nanos(period_ns),
-        deadline: period.mul_f64(0.7),
+        deadline: frame_deadline,
         spin_margin: Duration::from_micros(150),
         inject,
         steering: Some(&steering),
@@ -438,6 +448,24 @@ fn run<const N: usize>(
     };
     if let Ok(o) = &outcome {
         summary["executor"] = outcome_json(o);
+        // Each miss as the executor classified it, then joined across the
+        // host's tasks (a plant late behind its stalled controller is the
+        // host's too); no baseline runs beside a deployment's host.
+        if let Ok(Ok(misses)) = &written {
+            let evidence = crate::realtime::report::HostEvidence {
+                baseline: None,
+                t0_abs,
+                period_ns,
+                deadline_ns: frame_deadline.as_nanos() as u64,
+            };
+            summary["deadline"] = crate::realtime::report::deadline_json(
+                &topo,
+                std::slice::from_ref(o),
+                misses,
+                &evidence,
+                &[],
+            );
+        }
     }
     if let Some(f) = &failed {
         summary["failed"] = json!(f);

@@ -688,7 +688,7 @@ pub(crate) fn finish(
     let misses = recorder.misses().to_vec();
     let mut summary = recorder.finish(s)?;
     let host = report::HostEvidence {
-        baseline,
+        baseline: Some(baseline),
         t0_abs,
         period_ns: cfg.period().as_nanos() as u64,
         deadline_ns: cfg.deadline.as_nanos() as u64,

@@ -70,7 +70,9 @@ fn core_ahead(topo: &Topology, task: TaskName) -> Vec<TaskName> {
 /// What the host baseline saw, and where the run's frames lay in time.
 #[derive(Debug)]
 pub struct HostEvidence<'a> {
-    pub baseline: &'a BaselineReport,
+    /// None where no baseline ran beside the tasks (a deployment's host):
+    /// no miss is then the host's by the baseline's evidence.
+    pub baseline: Option<&'a BaselineReport>,
     /// CLOCK_MONOTONIC ns of tick 0.
     pub t0_abs: u64,
     pub period_ns: u64,
@@ -108,7 +110,7 @@ pub fn joined_misses(
         let start = host.t0_abs + m.tick * host.period_ns;
         let end = start + host.deadline_ns + m.lateness_ns;
         host.baseline
-            .stalled_within(start.saturating_sub(host.period_ns), end, need)
+            .is_some_and(|b| b.stalled_within(start.saturating_sub(host.period_ns), end, need))
     };
     // An overrun of the task's own (not of its inputs) is the host's when
     // the baseline beside it was stalled at least as long as the part of
@@ -205,7 +207,6 @@ pub fn deadline_json(
     host: &HostEvidence<'_>,
     rt: &[String],
 ) -> Value {
-    let baseline = &host.baseline.wakeup;
     let (joined, t) = joined_misses(topo, groups, recorded, host);
     let mut tasks = serde_json::Map::new();
     let mut misses = Vec::new();
@@ -263,8 +264,8 @@ pub fn deadline_json(
         "held_inputs": groups.iter().map(|g| g.held_inputs).sum::<u64>(),
         "tasks": tasks,
         "frame_latency": frames,
-        "host_baseline": pct(baseline),
-        "host_stalls": host.baseline.stalls.len(),
+        "host_baseline": host.baseline.map(|b| pct(&b.wakeup)),
+        "host_stalls": host.baseline.map(|b| b.stalls.len()),
         "misses": misses,
         "rejected_inputs": violations,
         "rt": rt,
@@ -376,7 +377,7 @@ mod tests {
             stalls,
         };
         let host = HostEvidence {
-            baseline: &baseline,
+            baseline: Some(&baseline),
             t0_abs: 0,
             period_ns: MS,
             deadline_ns: 700_000,
