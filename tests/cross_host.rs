@@ -895,6 +895,13 @@ fn a_host_stall_before_its_gateway_restart_leaves_the_outage_in_its_executor_tic
         "cross_host: host b deadline: {} ticks missed, {} preempted, {} overruns, {} task misses",
         deadline["missed"], deadline["preempted"], deadline["overruns"], deadline["task_misses"]
     );
+    // The host baseline ran beside host b's executor; the stall was of the
+    // executor's thread alone, so the baseline need not have seen it.
+    println!(
+        "cross_host: host b baseline {} ({} stalls)",
+        deadline["host_baseline"], deadline["host_stalls"]
+    );
+    assert!(deadline["host_baseline"].is_object(), "{deadline}");
     // The 40 stalled ticks, 1790 to 1829, each late. Every miss in them is
     // the host's once joined across its tasks: the stalled controllers'
     // own (their thread stalled, or woke late), their plants' through them.

@@ -38,6 +38,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use armada_runtime::Steering;
+use armada_runtime::baseline::HostBaseline;
 use armada_runtime::bus::ipc::{IpcBus, cleanup_dead_nodes_until, remove_domain, set_domain};
 use armada_runtime::clock::monotonic_now_abs;
 use armada_runtime::rt::{RtMode, RtRequest, apply_to_current_thread, lock_memory};
@@ -278,7 +279,7 @@ fn run<const N: usize>(
     let (t0_tx, t0_rx) = mpsc::channel::<Option<u64>>();
     let done = AtomicBool::new(false);
     let mut start_note = json!(null);
-    let (outcome, t0_abs) = std::thread::scope(|scope| {
+    let (outcome, t0_abs, baseline) = std::thread::scope(|scope| {
         let (system, topo, tx, run_id, live, stop_at, done, restart) = (
             &system, &topo, &tx, &run_id, &live, &stop_at, &done, &restart,
         );
@@ -335,13 +336,13 @@ fn run<const N: usize>(
             });
         let exec = match exec {
             Ok(h) => h,
-            Err(e) => return (Err(format!("executor thread: {e}")), 0),
+            Err(e) => return (Err(format!("executor thread: {e}")), 0, None),
         };
         let granted = match setup_rx.recv_timeout(START_TIMEOUT) {
             Ok(Ok(g)) => g,
             Ok(Err(e)) => {
                 let _ = t0_tx.send(None);
-                return (exec.join().unwrap_or(Err(e.clone())).and(Err(e)), 0);
+                return (exec.join().unwrap_or(Err(e.clone())).and(Err(e)), 0, None);
             }
             Err(_) => {
                 let _ = t0_tx.send(None);
@@ -349,6 +350,7 @@ fn run<const N: usize>(
                 return (
                     Err("executor did not finish its set-up within 60 s".into()),
                     0,
+                    None,
                 );
             }
         };
@@ -381,10 +383,29 @@ fn run<const N: usize>(
             Err(e) => {
                 let _ = t0_tx.send(None);
                 let _ = exec.join();
-                return (Err(e), 0);
+                return (Err(e), 0, None);
             }
         };
         tick_clock.started(t0, period_ns);
+        // The host baseline beside the executor, as `run`'s: a bare sleep
+        // loop half a period off the frames, on the executor's CPU (CPU 0
+        // if it is not pinned), from the next tick on (a host that starts
+        // again joins ticks long begun).
+        let now = monotonic_now_abs();
+        let next = if now < t0 {
+            0
+        } else {
+            (now - t0) / period_ns + 1
+        };
+        let baseline = HostBaseline::spawn(
+            Duration::from_nanos(period_ns),
+            Some(t0 + next * period_ns + period_ns / 2),
+            cfg.rt,
+            RtRequest {
+                priority: crate::realtime::BASELINE_PRIORITY,
+                cpu: Some(spec.cpu.unwrap_or(0)),
+            },
+        );
         let crash = if cfg.resume.is_none() {
             d.host_crashes
                 .iter()
@@ -406,7 +427,10 @@ fn run<const N: usize>(
         let r = exec
             .join()
             .unwrap_or_else(|_| Err("executor thread panicked".into()));
-        (r, t0)
+        let baseline = baseline
+            .and_then(HostBaseline::stop)
+            .map_err(|e| e.to_string());
+        (r, t0, Some(baseline))
     });
     drop(tx);
     let (carried, gateway_events) = gateway.finish();
@@ -425,7 +449,7 @@ fn run<const N: usize>(
         "start": start_note,
         "memory_locked": locked.to_string(),
         "iceoryx2_domain": { "prefix": prefix, "root": root },
-        "host_stall": d.host_stalls.iter().find(|st| st.host == host.name).map(|st| json!({
+        "host_stall": stall.map(|st| json!({
             "tick": st.tick, "ms": st.length.as_secs_f64() * 1e3,
         })),
         "link_faults": d.link_faults.map(|f| json!({
@@ -450,10 +474,11 @@ fn run<const N: usize>(
         summary["executor"] = outcome_json(o);
         // Each miss as the executor classified it, then joined across the
         // host's tasks (a plant late behind its stalled controller is the
-        // host's too); no baseline runs beside a deployment's host.
+        // host's too) and against the host baseline, as `run` does.
         if let Ok(Ok(misses)) = &written {
+            let report = baseline.as_ref().and_then(|b| b.as_ref().ok());
             let evidence = crate::realtime::report::HostEvidence {
-                baseline: None,
+                baseline: report,
                 t0_abs,
                 period_ns,
                 deadline_ns: frame_deadline.as_nanos() as u64,
@@ -463,8 +488,14 @@ fn run<const N: usize>(
                 std::slice::from_ref(o),
                 misses,
                 &evidence,
-                &[],
+                &report
+                    .map(|b| format!("host baseline: {}", b.granted))
+                    .into_iter()
+                    .collect::<Vec<_>>(),
             );
+            if let Some(Err(e)) = &baseline {
+                summary["deadline"]["host_baseline_error"] = json!(e);
+            }
         }
     }
     if let Some(f) = &failed {
@@ -520,7 +551,9 @@ fn outcome_json(o: &GroupOutcome) -> Value {
 /// which frames a gateway carried is a matter of the ticks the executor
 /// had reached. A crash is recorded once the gateway has stopped, so no
 /// frame of a later tick went through it; a start is recorded as it
-/// begins, so none of an earlier one goes through the new one.
+/// begins, so of the frames of earlier ticks only the newest, which its
+/// frame service keeps for a subscriber that joins late, goes through the
+/// new one.
 struct GatewayKeeper {
     session: zenoh::Session,
     topo: Topology,

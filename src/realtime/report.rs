@@ -70,8 +70,9 @@ fn core_ahead(topo: &Topology, task: TaskName) -> Vec<TaskName> {
 /// What the host baseline saw, and where the run's frames lay in time.
 #[derive(Debug)]
 pub struct HostEvidence<'a> {
-    /// None where no baseline ran beside the tasks (a deployment's host):
-    /// no miss is then the host's by the baseline's evidence.
+    /// None where no baseline ran beside the tasks (a deployment's host
+    /// whose baseline did not start): no miss is then the host's by the
+    /// baseline's evidence.
     pub baseline: Option<&'a BaselineReport>,
     /// CLOCK_MONOTONIC ns of tick 0.
     pub t0_abs: u64,
