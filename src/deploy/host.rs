@@ -397,14 +397,12 @@ fn run<const N: usize>(
         } else {
             (now - t0) / period_ns + 1
         };
-        let baseline = HostBaseline::spawn(
+        let baseline = crate::realtime::baseline_beside(
             Duration::from_nanos(period_ns),
-            Some(t0 + next * period_ns + period_ns / 2),
+            t0,
+            next,
             cfg.rt,
-            RtRequest {
-                priority: crate::realtime::BASELINE_PRIORITY,
-                cpu: Some(spec.cpu.unwrap_or(0)),
-            },
+            spec.cpu.unwrap_or(0),
         );
         let crash = if cfg.resume.is_none() {
             d.host_crashes

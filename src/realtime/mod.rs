@@ -531,17 +531,29 @@ impl StartGate {
 /// The host baseline, waking half a period off the frames of a run that
 /// starts at `t0_abs`.
 pub(crate) fn spawn_baseline(cfg: &RunConfig, t0_abs: u64) -> Result<HostBaseline, RunError> {
-    let half = cfg.period().as_nanos() as u64 / 2;
+    baseline_beside(cfg.period(), t0_abs, 0, cfg.rt, 0).map_err(|e| RunError::Rt(e.to_string()))
+}
+
+/// The host baseline of frames of `period` from `t0_abs` on: a bare sleep
+/// loop at [`BASELINE_PRIORITY`] on `cpu`, waking half a period off the
+/// frames from tick `first_tick` on.
+pub(crate) fn baseline_beside(
+    period: Duration,
+    t0_abs: u64,
+    first_tick: u64,
+    rt: RtMode,
+    cpu: usize,
+) -> Result<HostBaseline, armada_runtime::baseline::BaselineError> {
+    let period_ns = period.as_nanos() as u64;
     HostBaseline::spawn(
-        cfg.period(),
-        Some(t0_abs + half),
-        cfg.rt,
+        period,
+        Some(t0_abs + first_tick * period_ns + period_ns / 2),
+        rt,
         RtRequest {
             priority: BASELINE_PRIORITY,
-            cpu: Some(0),
+            cpu: Some(cpu),
         },
     )
-    .map_err(|e| RunError::Rt(e.to_string()))
 }
 
 /// Ticks from a stop request to the tick every executor stops at.
