@@ -740,7 +740,6 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
         "cross_host: edge 2->1 over budget {over} ticks; graph health {}",
         dep["graph_health"]
     );
-    assert!((290..400).contains(&over), "the stall's ~295 ticks: {edge}");
     // The graph health sees the edge over its budget from the freeze to
     // the first frame within it.
     let health = dep["graph_health"]["events"]
@@ -759,6 +758,36 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
         back.and_then(|e| e["tick"].as_u64()),
         Some(resumed_adapting),
         "graph recovered when agent 1 resumes adapting: {health:?}"
+    );
+    // Every tick of the edge over its budget leaves agent 1 unreachable,
+    // so it lies in one of the graph's unhealthy spans: the stall's, tick
+    // 0's (no input yet), and those of frames a stalled host sent late.
+    // Each of the last must have a host's missed tick as its evidence
+    // (from 50 ticks before it: the frames went stale 5 ticks after the
+    // host stopped sending them).
+    let spans = unhealthy_spans(health, 4000);
+    let stall_span = resumed_adapting - frozen;
+    let others: Vec<(u64, u64)> = spans
+        .iter()
+        .copied()
+        .filter(|&(from, _)| from != 0 && from != frozen)
+        .collect();
+    let (missed, truncated) = hosts_missed_ticks(dep);
+    for &(from, to) in &others {
+        assert!(
+            truncated || missed.range(from.saturating_sub(50)..to).next().is_some(),
+            "edge 2->1 over budget in ticks {from}..{to} with no host's miss then: {health:?}"
+        );
+    }
+    let other_ticks: u64 = others.iter().map(|(from, to)| to - from).sum();
+    println!(
+        "cross_host: over budget {over} ticks: the stall's span {stall_span}, {} spans of late \
+         frames from stalled hosts ({other_ticks} ticks)",
+        others.len()
+    );
+    assert!(
+        over >= 290 && over <= stall_span + other_ticks + 1,
+        "the stall's ~295 ticks, {other_ticks} more in host stalls: {edge}"
     );
     assert_tracks(&s, "the stall");
     for a in s["agents"].as_array().expect("agents") {
@@ -922,6 +951,11 @@ fn a_host_stall_before_its_gateway_restart_leaves_the_outage_in_its_executor_tic
         .filter(|m| m["class"] != "preempted")
         .collect();
     assert!(overruns.is_empty(), "overruns in the stall: {overruns:?}");
+    assert_eq!(
+        assert_deployment_deadline(&s),
+        2,
+        "both hosts' runs counted"
+    );
     let (crashed, restarted, b_frames) = gateway_outage(dep, 1, "b", 1500);
     let down = restarted - crashed;
     carried(b_frames, 5000 - down, SENT_SLACK, "host b sent");
@@ -933,6 +967,94 @@ fn a_host_stall_before_its_gateway_restart_leaves_the_outage_in_its_executor_tic
     assert_tracks(&s, "the gateway's outage and the host's stall");
     assert_replays("cross_host gateway crash and host stall", &split.out);
     split.finish();
+}
+
+/// The graph's unhealthy spans `[from, to)` from its health events, the
+/// last one open until `ticks`.
+fn unhealthy_spans(events: &[serde_json::Value], ticks: u64) -> Vec<(u64, u64)> {
+    let mut spans = Vec::new();
+    let mut since = None;
+    for e in events {
+        let tick = e["tick"].as_u64().expect("event tick");
+        if e["event"] == "graph unhealthy" {
+            since.get_or_insert(tick);
+        } else if e["event"] == "graph recovered"
+            && let Some(from) = since.take()
+        {
+            spans.push((from, tick));
+        }
+    }
+    spans.extend(since.map(|from| (from, ticks)));
+    spans
+}
+
+/// Every tick some host missed, joined across its own tasks, and whether
+/// a host's list of misses was cut short.
+fn hosts_missed_ticks(dep: &serde_json::Value) -> (std::collections::BTreeSet<u64>, bool) {
+    let mut ticks = std::collections::BTreeSet::new();
+    let mut truncated = false;
+    for h in dep["hosts"].as_array().expect("hosts") {
+        let d = &h["summary"]["deadline"];
+        truncated |= d["misses_truncated"].as_bool().expect("misses_truncated");
+        for m in d["misses"].as_array().into_iter().flatten() {
+            ticks.extend(m["tick"].as_u64());
+        }
+    }
+    (ticks, truncated)
+}
+
+/// The merged report's `deadline` lists each run of each host (a host
+/// that started again has more than one) with the counts of that run's
+/// own `deadline` section, or none if it wrote none, and sums the counts;
+/// how many runs the sums cover.
+fn assert_deployment_deadline(s: &serde_json::Value) -> u64 {
+    let d = &s["deadline"];
+    let runs = d["runs"].as_array().expect("deadline runs");
+    let keys = [
+        ("ticks", "host_ticks"),
+        ("missed", "host_ticks_missed"),
+        ("preempted", "host_ticks_preempted"),
+        ("overruns", "host_ticks_overrun"),
+        ("task_misses", "task_misses"),
+    ];
+    let mut listed = Vec::new();
+    for host in s["deployment"]["hosts"].as_array().expect("hosts") {
+        let restarted = host["restarted_runs"].as_array().into_iter().flatten();
+        for (g, run) in std::iter::once(&host["summary"])
+            .chain(restarted)
+            .enumerate()
+        {
+            listed.push((&host["name"], g, &run["deadline"]));
+        }
+    }
+    assert_eq!(runs.len(), listed.len(), "{d}");
+    let (mut sums, mut counted) = ([0u64; 5], 0);
+    for (run, (name, g, own)) in runs.iter().zip(listed) {
+        assert_eq!(
+            (&run["host"], run["generation"].as_u64()),
+            (name, Some(g as u64))
+        );
+        if own["ticks"].is_null() {
+            assert!(run["counts"].is_null(), "{run}");
+            continue;
+        }
+        counted += 1;
+        for (sum, (key, _)) in sums.iter_mut().zip(keys) {
+            let v = run["counts"][key].as_u64().expect("count");
+            assert_eq!(Some(v), own[key].as_u64(), "{key} of {name} run {g}");
+            *sum += v;
+        }
+    }
+    assert_eq!(d["runs_counted"].as_u64(), Some(counted), "{d}");
+    for (sum, (_, total)) in sums.iter().zip(keys) {
+        assert_eq!(d[total].as_u64(), Some(*sum), "{total}: {d}");
+    }
+    println!(
+        "cross_host: deployment deadline: {} runs counted, {} host ticks, {} missed \
+         ({} preempted, {} overrun)",
+        counted, sums[0], sums[1], sums[2], sums[3]
+    );
+    counted
 }
 
 /// The column `name` of `trajectory.csv` text, by tick.
@@ -1068,6 +1190,8 @@ fn a_host_that_dies_starts_again_from_its_agents_snapshots_and_the_run_replays()
         b_first..=u64::MAX,
     );
     assert_tracks(&s, "both hosts' restarts");
+    // The runs that started again wrote their counts; a killed run may not.
+    assert!(assert_deployment_deadline(&s) >= 2);
     assert_replays("cross_host host restarts", &split.out);
     split.finish();
 }

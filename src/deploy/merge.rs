@@ -18,7 +18,9 @@
 //! own files plus its columns of the trajectory, `trajectory.csv`):
 //! - `trajectory.csv`, `dataflow.bin` and `scenario.toml` of the whole
 //!   team, from every host's records: what `armada replay` reads;
-//! - `summary.json`: the team's settle times and masses, `safety`, and a
+//! - `summary.json`: the team's settle times and masses, `safety`, a
+//!   `deadline` section (each host's runs' own deadline counts and their
+//!   sums, see [`deployment_deadline`]) and a
 //!   `deployment` section: each host's summary, the cross-host edges, the
 //!   staleness of every edge (age in ticks of the input used, as `armada
 //!   hil` records it) and graph health (ticks in which every agent is
@@ -377,6 +379,53 @@ fn host_safety(
     summary
 }
 
+/// The deployment's deadline figures: each host's run (and each run of a
+/// host that started again, `generation` 1, 2, …) as its own `deadline`
+/// section counts them, and their sums. A host's counts are of its
+/// executor's ticks, its misses joined across its own tasks; hosts run
+/// their own ticks on their own CPUs and their misses are not joined with
+/// one another, so a tick that two hosts missed counts once for each
+/// (`host_ticks_…`). A run whose summary has no counts (a host that died
+/// before it wrote one) is listed with `counts: null` and left out of the
+/// sums, which say how many runs they cover.
+fn deployment_deadline(hosts: &[Value]) -> Value {
+    const COUNTS: [&str; 5] = ["ticks", "missed", "preempted", "overruns", "task_misses"];
+    let mut runs = Vec::new();
+    let mut sums = [0u64; COUNTS.len()];
+    let mut counted = 0u64;
+    for h in hosts {
+        let restarted = h["restarted_runs"].as_array().into_iter().flatten();
+        for (generation, run) in std::iter::once(&h["summary"]).chain(restarted).enumerate() {
+            let d = &run["deadline"];
+            let counts: Option<Vec<u64>> = COUNTS.iter().map(|k| d[*k].as_u64()).collect();
+            let entry = match &counts {
+                Some(c) => {
+                    counted += 1;
+                    for (sum, v) in sums.iter_mut().zip(c) {
+                        *sum += v;
+                    }
+                    let fields = COUNTS
+                        .iter()
+                        .zip(c)
+                        .map(|(k, v)| ((*k).to_owned(), json!(v)));
+                    Value::Object(fields.collect())
+                }
+                None => Value::Null,
+            };
+            runs.push(json!({ "host": h["name"], "generation": generation, "counts": entry }));
+        }
+    }
+    json!({
+        "runs": runs,
+        "runs_counted": counted,
+        "host_ticks": sums[0],
+        "host_ticks_missed": sums[1],
+        "host_ticks_preempted": sums[2],
+        "host_ticks_overrun": sums[3],
+        "task_misses": sums[4],
+    })
+}
+
 /// Merges the hosts' run directories under `out/hosts/` into `out`.
 pub fn merge(
     d: &Deployment,
@@ -538,6 +587,7 @@ pub fn merge(
             )
         })
         .collect();
+    summary.deadline = Some(deployment_deadline(&hosts));
     summary.deployment = Some(json!({
         "name": d.name,
         "hosts": hosts,
@@ -713,5 +763,51 @@ mod tests {
         assert_eq!(column_owner("tauc2_1"), Some(2));
         assert_eq!(column_owner("eA1_2"), Some(1));
         assert_eq!(column_owner("held3"), Some(3));
+    }
+
+    #[test]
+    fn the_deadline_section_lists_every_run_and_sums_those_with_counts() {
+        let counts = |ticks: u64, missed: u64, preempted: u64| {
+            json!({ "deadline": { "ticks": ticks, "missed": missed, "preempted": preempted,
+                                  "overruns": missed - preempted, "task_misses": 3 * missed } })
+        };
+        let hosts = [
+            json!({ "name": "a", "summary": counts(5000, 7, 5) }),
+            // Killed before it wrote a summary, then started again twice.
+            json!({ "name": "b", "summary": Value::Null,
+                    "restarted_runs": [counts(1200, 40, 40), counts(2000, 1, 0)] }),
+            // A summary without a deadline section counts as none.
+            json!({ "name": "c", "summary": { "host_stall": null } }),
+        ];
+        let d = deployment_deadline(&hosts);
+        let runs = d["runs"].as_array().unwrap();
+        let listed: Vec<(&str, u64, bool)> = runs
+            .iter()
+            .map(|r| {
+                let host = r["host"].as_str().unwrap();
+                (
+                    host,
+                    r["generation"].as_u64().unwrap(),
+                    r["counts"].is_null(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            listed,
+            [
+                ("a", 0, false),
+                ("b", 0, true),
+                ("b", 1, false),
+                ("b", 2, false),
+                ("c", 0, true)
+            ]
+        );
+        assert_eq!(runs[2]["counts"]["preempted"], 40);
+        assert_eq!(d["runs_counted"], 3);
+        assert_eq!(d["host_ticks"], 8200);
+        assert_eq!(d["host_ticks_missed"], 48);
+        assert_eq!(d["host_ticks_preempted"], 45);
+        assert_eq!(d["host_ticks_overrun"], 3);
+        assert_eq!(d["task_misses"], 144);
     }
 }
