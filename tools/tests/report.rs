@@ -315,6 +315,39 @@ fn optional_inputs_absent_leave_their_parts_out() {
 }
 
 #[test]
+fn a_deployments_deadlines_are_a_row_per_host_run() {
+    let dir = fresh_dir("deployment");
+    let _cleanup = Cleanup(dir.clone());
+    fs::write(dir.join("trajectory.csv"), trajectory(50, 2, 2)).expect("write csv");
+    fs::write(
+        dir.join("summary.json"),
+        r#"{"scenario": "split", "agents": [], "deadline": {
+             "runs": [
+               {"host": "a", "generation": 0,
+                "counts": {"ticks": 5000, "missed": 3, "preempted": 3, "overruns": 0, "task_misses": 9}},
+               {"host": "b", "generation": 0, "counts": null},
+               {"host": "b", "generation": 1,
+                "counts": {"ticks": 3300, "missed": 41, "preempted": 40, "overruns": 1, "task_misses": 90}}
+             ],
+             "runs_counted": 2, "host_ticks": 8300, "host_ticks_missed": 44,
+             "host_ticks_preempted": 43, "host_ticks_overrun": 1, "task_misses": 99}}"#,
+    )
+    .expect("write summary");
+    let files = write_report(&dir).expect("report");
+    let md = fs::read_to_string(&files.markdown).expect("read report.md");
+    assert!(md.contains("## Deadlines, host by host"), "{md}");
+    for row in [
+        "| a | 0 | 5000 | 3 | 3 | 0 |",
+        "| b | 0 | no counts | — | — | — |",
+        "| b | 1 | 3300 | 41 | 40 | 1 |",
+    ] {
+        assert!(md.contains(row), "{row}: {md}");
+    }
+    // No team-wide row: hosts' misses are not joined with one another.
+    assert!(!md.contains("## Deadlines\n"), "{md}");
+}
+
+#[test]
 fn missing_trajectory_is_named() {
     let dir = fresh_dir("missing");
     let _cleanup = Cleanup(dir.clone());

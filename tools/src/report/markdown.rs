@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use super::summary::{Percentiles, Summary};
+use super::summary::{HostRun, Percentiles, Summary};
 use super::trajectory::Trajectory;
 
 /// Misses listed one by one; the rest are counted.
@@ -79,6 +79,10 @@ fn deadline_tables(out: &mut String, summary: &Summary) {
         return;
     };
     let count = |v: Option<u64>| v.map_or_else(|| "—".into(), |v| v.to_string());
+    if !d.runs.is_empty() {
+        host_runs_table(out, &d.runs);
+        return;
+    }
     out.push_str(
         "## Deadlines\n\n| ticks | missed | preempted | overruns |\n|---:|---:|---:|---:|\n",
     );
@@ -108,6 +112,31 @@ fn deadline_tables(out: &mut String, summary: &Summary) {
     }
     if let Some(p) = &d.host_baseline {
         percentiles_row(out, "host baseline", "wakeup", p);
+    }
+    out.push('\n');
+}
+
+/// A deployment's deadline counts: one row per run of each host, as that
+/// run counted its own ticks; hosts' misses are not joined with one
+/// another, so the table has no total row.
+fn host_runs_table(out: &mut String, runs: &[HostRun]) {
+    let count = |v: Option<u64>| v.map_or_else(|| "—".into(), |v| v.to_string());
+    out.push_str(
+        "## Deadlines, host by host\n\n| host | run | ticks | missed | preempted | overruns |\n\
+         |---|---:|---:|---:|---:|---:|\n",
+    );
+    for r in runs {
+        let c = r.counts.as_ref();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            r.host.as_deref().unwrap_or("?"),
+            count(r.generation),
+            c.map_or_else(|| "no counts".into(), |c| count(c.ticks)),
+            count(c.and_then(|c| c.missed)),
+            count(c.and_then(|c| c.preempted)),
+            count(c.and_then(|c| c.overruns)),
+        );
     }
     out.push('\n');
 }
