@@ -761,9 +761,9 @@ fn a_stalled_link_stops_the_arm_behind_it_until_frames_come_again_and_replays() 
     );
     // Every tick of the edge over its budget leaves agent 1 unreachable,
     // and the edge is agent 1's only input: the staleness histogram's
-    // over-budget ticks are the graph health's unhealthy ticks, counted
-    // apart in the merge (tick 0, before any input, is unhealthy with no
-    // age recorded). They are the stall's span, every tick of which is
+    // over-budget ticks are the graph health's unhealthy ticks, two tallies
+    // the merge keeps from the same ages (tick 0, before any input, is
+    // unhealthy with no age recorded). They are the stall's span, every tick of which is
     // over budget, and spans of frames that came late for the hosts' own
     // reasons: a host that stalled (its missed ticks show it) or a gateway
     // thread, off real time, that waited for the CPU (nothing records it

@@ -391,12 +391,9 @@ fn run<const N: usize>(
         // loop half a period off the frames, on the executor's CPU (CPU 0
         // if it is not pinned), from the next tick on (a host that starts
         // again joins ticks long begun).
-        let now = monotonic_now_abs();
-        let next = if now < t0 {
-            0
-        } else {
-            (now - t0) / period_ns + 1
-        };
+        let next = monotonic_now_abs()
+            .checked_sub(t0)
+            .map_or(0, |since| since / period_ns + 1);
         let baseline = crate::realtime::baseline_beside(
             Duration::from_nanos(period_ns),
             t0,

@@ -74,11 +74,15 @@ fn agents_table(out: &mut String, summary: &Summary) {
     );
 }
 
+/// A count, or a dash where there is none.
+fn count(v: Option<u64>) -> String {
+    v.map_or_else(|| "—".into(), |v| v.to_string())
+}
+
 fn deadline_tables(out: &mut String, summary: &Summary) {
     let Some(d) = &summary.deadline else {
         return;
     };
-    let count = |v: Option<u64>| v.map_or_else(|| "—".into(), |v| v.to_string());
     if !d.runs.is_empty() {
         host_runs_table(out, &d.runs);
         return;
@@ -120,7 +124,6 @@ fn deadline_tables(out: &mut String, summary: &Summary) {
 /// run counted its own ticks; hosts' misses are not joined with one
 /// another, so the table has no total row.
 fn host_runs_table(out: &mut String, runs: &[HostRun]) {
-    let count = |v: Option<u64>| v.map_or_else(|| "—".into(), |v| v.to_string());
     out.push_str(
         "## Deadlines, host by host\n\n| host | run | ticks | missed | preempted | overruns |\n\
          |---|---:|---:|---:|---:|---:|\n",

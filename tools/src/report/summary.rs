@@ -60,29 +60,18 @@ pub(crate) struct Deadline {
     /// Every classified miss of a real-time run.
     pub misses: Vec<Miss>,
     pub host_baseline: Option<Percentiles>,
-    /// A deployment's: each run of each host with its own counts (the
-    /// sums are left to the table).
+    /// A deployment's: each run of each host with its own counts.
     pub runs: Vec<HostRun>,
 }
 
 /// One run of one host of a deployment, with the counts of its own
-/// `deadline` section (`None`: it wrote none).
+/// `deadline` section (`None`: it wrote none; only the counts are there).
 #[derive(Debug, Default, Deserialize)]
 #[serde(default)]
 pub(crate) struct HostRun {
     pub host: Option<String>,
     pub generation: Option<u64>,
-    pub counts: Option<RunCounts>,
-}
-
-/// A host run's deadline counts.
-#[derive(Debug, Default, Deserialize)]
-#[serde(default)]
-pub(crate) struct RunCounts {
-    pub ticks: Option<u64>,
-    pub missed: Option<u64>,
-    pub preempted: Option<u64>,
-    pub overruns: Option<u64>,
+    pub counts: Option<Deadline>,
 }
 
 fn percentile_tasks<'de, D>(
