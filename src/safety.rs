@@ -264,20 +264,22 @@ impl PlantFlags {
 
     /// Joint `j`'s torque was clamped to its limit.
     pub fn saturated(self, j: usize) -> bool {
-        self.0 & (1 << (1 + j)) != 0
+        self.0 & (1 << Self::saturated_bit(j)) != 0
     }
 
     /// Joint `j`'s torque step was cut to its slew rate.
     pub fn slew_limited(self, j: usize) -> bool {
-        self.0 & (1 << (1 + MAX_DOF + j)) != 0
+        self.0 & (1 << Self::slew_bit(j)) != 0
     }
 
-    fn set_saturated(&mut self, j: usize) {
-        self.0 |= 1 << (1 + j);
+    /// The bit of [`PlantFlags::saturated`] for joint `j`.
+    const fn saturated_bit(j: usize) -> u32 {
+        1 + j as u32
     }
 
-    fn set_slew_limited(&mut self, j: usize) {
-        self.0 |= 1 << (1 + MAX_DOF + j);
+    /// The bit of [`PlantFlags::slew_limited`] for joint `j`.
+    const fn slew_bit(j: usize) -> u32 {
+        (1 + MAX_DOF + j) as u32
     }
 }
 
@@ -329,28 +331,24 @@ impl<const N: usize> Actuator<N> {
     pub fn limit(&mut self, tau: &Vector<N>, period_s: f64) -> (Vector<N>, PlantFlags) {
         let mut flags = PlantFlags::default();
         let mut out = *tau;
+        // Branch-free per joint (max/min rather than clamp: never panics, a
+        // NaN bound is ignored); a joint whose torque is NaN, or whose
+        // previous torque is not finite, is not slew-limited.
         if let (Some(slew), Some(prev)) = (&self.slew_rate, &self.previous) {
             for j in 0..N {
                 let (t, p) = (out[j], prev[j]);
-                if t.is_nan() || !p.is_finite() {
-                    continue;
-                }
-                // max/min rather than clamp: never panics, a NaN bound is ignored.
                 let d = slew[j] * period_s;
                 let cut = t.max(p - d).min(p + d);
-                if cut != t {
-                    flags.set_slew_limited(j);
-                }
-                out[j] = cut;
+                let applies = !t.is_nan() && p.is_finite();
+                flags.0 |= u32::from(applies && cut != t) << PlantFlags::slew_bit(j);
+                out[j] = if applies { cut } else { t };
             }
         }
         if let Some(limit) = &self.torque_limit {
             for j in 0..N {
                 let t = out[j];
                 let cut = t.max(-limit[j]).min(limit[j]);
-                if cut != t && !t.is_nan() {
-                    flags.set_saturated(j);
-                }
+                flags.0 |= u32::from(cut != t && !t.is_nan()) << PlantFlags::saturated_bit(j);
                 out[j] = cut;
             }
         }

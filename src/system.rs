@@ -169,7 +169,7 @@ impl<const N: usize> PlantTask<N> {
     /// arm's torque limit. The arm has not moved yet:
     /// [`PlantTask::advance_side_by_side`] moves it.
     pub fn guard(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
-        let s = *self.arm.state();
+        let s = self.arm.state();
         let mut g = self.guard.apply(
             tick,
             fresh,

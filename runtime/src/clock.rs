@@ -34,7 +34,10 @@ pub trait Clock {
 
     /// Whether time passes while a thread polls. `false` for [`SimClock`]: in a
     /// lockstep simulation nothing arrives while a task waits, so bounded
-    /// waits give up after one poll instead of spinning forever.
+    /// waits give up after one poll instead of spinning forever. A clock
+    /// that answers `false` keeps its time while it is only borrowed (it
+    /// moves by `sleep_until` alone), so [`GapClock`] sees no gaps on it
+    /// after its first read.
     fn advances_while_polling(&self) -> bool {
         true
     }
@@ -189,12 +192,18 @@ impl<'a, C: Clock> GapClock<'a, C> {
     /// Starts observing from `start` (e.g. the frame's wake-up), so a stall
     /// between then and the first read counts too.
     pub fn since(inner: &'a C, start: Nanos) -> Self {
-        Self {
+        let gc = Self {
             inner,
             last: std::cell::Cell::new(start),
             napped: std::cell::Cell::new(0),
             stalled: std::cell::Cell::new(0),
+        };
+        if !inner.advances_while_polling() {
+            // Its one gap is the one before the first read: every read
+            // after it returns the same time (see `Clock::now` below).
+            gc.observe();
         }
+        gc
     }
 
     /// The absolute CLOCK_MONOTONIC time of this clock's reading `t`, if
@@ -223,8 +232,9 @@ impl<'a, C: Clock> GapClock<'a, C> {
     }
 }
 
-impl<C: Clock> Clock for GapClock<'_, C> {
-    fn now(&self) -> Nanos {
+impl<C: Clock> GapClock<'_, C> {
+    /// Reads the wrapped clock and adds the gap since the last read.
+    fn observe(&self) -> Nanos {
         let now = self.inner.now();
         let gap = now
             .saturating_sub(self.last.get())
@@ -234,6 +244,17 @@ impl<C: Clock> Clock for GapClock<'_, C> {
         }
         self.last.set(now);
         now
+    }
+}
+
+impl<C: Clock> Clock for GapClock<'_, C> {
+    fn now(&self) -> Nanos {
+        if !self.inner.advances_while_polling() {
+            // Time does not pass while this view borrows the clock: no
+            // read after the first (taken in `GapClock::since`) sees a gap.
+            return self.inner.now();
+        }
+        self.observe()
     }
 
     fn sleep_until(&mut self, _deadline: Nanos) -> Wake {
