@@ -171,11 +171,6 @@ impl Injection {
     }
 }
 
-/// Arms advanced side by side ([`Frames::advance_plants`]): two keep a
-/// two-link RK4 stage of each in the SSE registers; three spill them to
-/// memory and ran slower (BENCHMARKS.md).
-const SIDE_BY_SIDE: usize = 2;
-
 /// Plants sampled or advanced between two reads of a frame's clock: far
 /// less than [`STALL_THRESHOLD`] of work, so a longer gap is a stall.
 const GAP_READ_EVERY: usize = 8;
@@ -474,8 +469,7 @@ impl<const N: usize> PlantJob<N> {
 
     /// Holds `self.held` over the tick through the safety layer and
     /// records the row's plant part, then advances the arm and checks it:
-    /// [`PlantJob::take`], [`PlantTask::advance_side_by_side`] of this plant
-    /// alone, [`PlantJob::check`].
+    /// [`PlantJob::take`], [`PlantTask::advance`], [`PlantJob::check`].
     fn apply_and_record(
         &mut self,
         k: u64,
@@ -483,7 +477,7 @@ impl<const N: usize> PlantJob<N> {
         records: &impl Sink,
     ) -> Result<Guarded<N>, PlantError> {
         self.take(k, taken, records);
-        PlantTask::advance_side_by_side([&mut self.task]);
+        self.task.advance();
         self.check(k)
     }
 
@@ -2020,22 +2014,14 @@ impl<const N: usize> Frames<N> {
     }
 
     /// Every plant's arm advanced over the tick under the torque its
-    /// safety layer decided ([`PlantJob::take`]), [`SIDE_BY_SIDE`] arms at a
-    /// time ([`PlantTask::advance_side_by_side`]): one arm's step is a chain
-    /// of dependent operations, the CPU overlaps a few arms' chains.
+    /// safety layer decided ([`PlantJob::take`], [`PlantTask::advance`]).
     fn advance_plants(&mut self, gc: &GapClock<'_, impl Clock>) {
-        let mut chunks = self.plants.chunks_exact_mut(SIDE_BY_SIDE);
-        for (i, chunk) in (&mut chunks).enumerate() {
-            if let Ok(jobs) = <&mut [PlantJob<N>; SIDE_BY_SIDE]>::try_from(chunk) {
-                PlantTask::advance_side_by_side(jobs.each_mut().map(|j| &mut j.task));
-            }
+        for (i, job) in self.plants.iter_mut().enumerate() {
+            job.task.advance();
             // A read every few steps: a stall of this thread shows as a gap.
-            if (i + 1) * SIDE_BY_SIDE / GAP_READ_EVERY != i * SIDE_BY_SIDE / GAP_READ_EVERY {
+            if i % GAP_READ_EVERY == GAP_READ_EVERY - 1 {
                 gc.now();
             }
-        }
-        for job in chunks.into_remainder() {
-            PlantTask::advance_side_by_side([&mut job.task]);
         }
     }
 

@@ -156,18 +156,17 @@ impl<const N: usize> PlantTask<N> {
     /// run stops and says so. So is a safe stop longer than allowed
     /// ([`PlantTask::check_safe_stop`]). Either way the tick is recorded.
     ///
-    /// [`PlantTask::guard`], then [`PlantTask::advance_side_by_side`] of
-    /// this plant alone.
+    /// [`PlantTask::guard`], then [`PlantTask::advance`].
     pub fn apply(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
         let g = self.guard(tick, fresh, command);
-        Self::advance_side_by_side([self]);
+        self.advance();
         g
     }
 
     /// The first half of [`PlantTask::apply`]: the safety layer's decision
     /// of tick `tick`, with the torque to hold over the tick within the
     /// arm's torque limit. The arm has not moved yet:
-    /// [`PlantTask::advance_side_by_side`] moves it.
+    /// [`PlantTask::advance`] moves it.
     pub fn guard(&mut self, tick: u64, fresh: bool, command: &Command) -> Guarded<N> {
         let s = self.arm.state();
         let mut g = self.guard.apply(
@@ -183,20 +182,11 @@ impl<const N: usize> PlantTask<N> {
         g
     }
 
-    /// The second half of [`PlantTask::apply`] for `K` plants at once: each
-    /// arm advanced over its tick under the torque its last
-    /// [`PlantTask::guard`] decided ([`SimulatedArm::hold_side_by_side`]:
-    /// the bits of advancing them one by one).
-    pub fn advance_side_by_side<const K: usize>(plants: [&mut Self; K]) {
-        let period = plants.first().map_or(0.0, |p| p.period);
-        if plants.iter().any(|p| p.period != period) {
-            for p in plants {
-                p.arm.step(&p.applied, p.period);
-            }
-            return;
-        }
-        let (arms, tau) = split_plants(plants);
-        SimulatedArm::hold_side_by_side(arms, tau, period);
+    /// The second half of [`PlantTask::apply`]: the arm advanced over its
+    /// tick under the torque its last [`PlantTask::guard`] decided.
+    #[inline]
+    pub fn advance(&mut self) {
+        self.arm.hold(&self.applied, self.period);
     }
 
     /// A plant whose host died and started again: the arm as the host's
@@ -623,15 +613,6 @@ impl<const N: usize> System<N> {
             input_bounds: input_bounds(s),
         })
     }
-}
-
-/// The arms and the torques they hold, of `K` plants.
-fn split_plants<const N: usize, const K: usize>(
-    plants: [&mut PlantTask<N>; K],
-) -> ([&mut SimulatedArm<N>; K], [&Vector<N>; K]) {
-    let arms = plants.map(|p| (&mut p.arm, &p.applied));
-    let tau = arms.each_ref().map(|(_, t)| *t);
-    (arms.map(|(a, _)| a), tau)
 }
 
 #[cfg(test)]

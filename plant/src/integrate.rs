@@ -47,6 +47,7 @@ pub fn rk4_step<const N: usize>(
 /// when `N == 2`), for a caller that steps the same model again and again,
 /// and optionally the sines and cosines of `state.q` (`trig` =
 /// [`JointTrig::of`] `state.q`, the same bits as without).
+#[inline(always)]
 pub(crate) fn rk4_step_with<const N: usize>(
     model: &ArmModel<N>,
     two: Option<&planar2::Model>,

@@ -474,18 +474,8 @@ impl Model {
         self.rk4_from(LaneAngles::of(trig), q, dq, tau, damping, dt)
     }
 
-    /// [`Model::rk4_at`] of `K` arms side by side (see
-    /// [`rk4_side_by_side`]): each arm's result has the bits of its own
-    /// [`Model::rk4_at`].
-    #[inline]
-    pub fn rk4_at_side_by_side<const N: usize, const K: usize>(
-        models: [&Self; K],
-        trig: [&JointTrig<N>; K],
-        steps: [Step; K],
-    ) -> [Option<([Real; 2], [Real; 2])>; K] {
-        rk4_side_by_side(models, trig.map(LaneAngles::of), steps)
-    }
-
+    /// The RK4 step from `q`'s sines and cosines `a1`: one chain of
+    /// dependent operations, the two joints in the two lanes.
     #[inline(always)]
     fn rk4_from(
         &self,
@@ -496,15 +486,35 @@ impl Model {
         damping: [Real; 2],
         dt: Real,
     ) -> Option<([Real; 2], [Real; 2])> {
-        let step = Step {
-            q,
-            dq,
-            tau,
-            damping,
-            dt,
+        let h = 0.5 * dt;
+        let (q, dq) = (F2::from_array(q), F2::from_array(dq));
+        let (tau, damping) = (F2::from_array(tau), F2::from_array(damping));
+        let mut ok = true;
+        let mut stage = |a: &LaneAngles, v: F2| {
+            let (acc, fine) = self.forward_lanes_or_flag(a, v, tau, damping);
+            ok &= fine;
+            acc
         };
-        let [out] = rk4_side_by_side([self], [a1], [step]);
-        out
+        let k1_q = dq;
+        let k1_v = stage(&a1, dq);
+        let k2_q = dq + k1_v * h;
+        let a2 = a1.advanced(q, k1_q * h);
+        let k2_v = stage(&a2, k2_q);
+        let k3_q = dq + k2_v * h;
+        let a3 = a1.advanced(q, k2_q * h);
+        let k3_v = stage(&a3, k3_q);
+        let k4_q = dq + k3_v * dt;
+        let a4 = a1.advanced(q, k3_q * dt);
+        let k4_v = stage(&a4, k4_q);
+        let sixth = dt / 6.0;
+        let combine =
+            |x: F2, k1: F2, k2: F2, k3: F2, k4: F2| x + (k1 + (k2 + k3) * 2.0 + k4) * sixth;
+        ok.then(|| {
+            (
+                combine(q, k1_q, k2_q, k3_q, k4_q).to_array(),
+                combine(dq, k1_v, k2_v, k3_v, k4_v).to_array(),
+            )
+        })
     }
 
     /// [`Model::forward`] with the joints in lanes and the configuration's
@@ -551,66 +561,6 @@ impl Model {
         let g12 = self.g12 * t.c12;
         (c, [self.g1 * t.c1 + g12, g12])
     }
-}
-
-/// One arm's RK4 step: its joint angles (rad) and velocities (rad/s), the
-/// torque held over the step (N·m), its viscous damping and the step (s).
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Step {
-    pub q: [Real; 2],
-    pub dq: [Real; 2],
-    pub tau: [Real; 2],
-    pub damping: [Real; 2],
-    pub dt: Real,
-}
-
-/// [`Model::rk4`] of `K` arms at once, stage by stage: stage s of every
-/// arm before stage s + 1 of any, so the CPU overlaps the arms' chains of
-/// dependent operations (one arm's RK4 is one such chain). Each arm's
-/// operations, and so its bits, are those of its own [`Model::rk4`] (`a1`
-/// its `q`'s sines and cosines); `None` for an arm whose M is not positive
-/// definite at some stage.
-#[inline(always)]
-fn rk4_side_by_side<const K: usize>(
-    models: [&Model; K],
-    a1: [LaneAngles; K],
-    steps: [Step; K],
-) -> [Option<([Real; 2], [Real; 2])>; K] {
-    use core::array::from_fn;
-    let dt: [Real; K] = from_fn(|i| steps[i].dt);
-    let h: [Real; K] = from_fn(|i| 0.5 * dt[i]);
-    let q: [F2; K] = from_fn(|i| F2::from_array(steps[i].q));
-    let dq: [F2; K] = from_fn(|i| F2::from_array(steps[i].dq));
-    let tau: [F2; K] = from_fn(|i| F2::from_array(steps[i].tau));
-    let damping: [F2; K] = from_fn(|i| F2::from_array(steps[i].damping));
-    let mut ok = [true; K];
-    let mut stage = |i: usize, a: &LaneAngles, v: F2| {
-        let (acc, fine) = models[i].forward_lanes_or_flag(a, v, tau[i], damping[i]);
-        ok[i] &= fine;
-        acc
-    };
-    let k1_q = dq;
-    let k1_v: [F2; K] = from_fn(|i| stage(i, &a1[i], dq[i]));
-    let k2_q: [F2; K] = from_fn(|i| dq[i] + k1_v[i] * h[i]);
-    let a2: [LaneAngles; K] = from_fn(|i| a1[i].advanced(q[i], k1_q[i] * h[i]));
-    let k2_v: [F2; K] = from_fn(|i| stage(i, &a2[i], k2_q[i]));
-    let k3_q: [F2; K] = from_fn(|i| dq[i] + k2_v[i] * h[i]);
-    let a3: [LaneAngles; K] = from_fn(|i| a1[i].advanced(q[i], k2_q[i] * h[i]));
-    let k3_v: [F2; K] = from_fn(|i| stage(i, &a3[i], k3_q[i]));
-    let k4_q: [F2; K] = from_fn(|i| dq[i] + k3_v[i] * dt[i]);
-    let a4: [LaneAngles; K] = from_fn(|i| a1[i].advanced(q[i], k3_q[i] * dt[i]));
-    let k4_v: [F2; K] = from_fn(|i| stage(i, &a4[i], k4_q[i]));
-    from_fn(|i| {
-        let sixth = dt[i] / 6.0;
-        let combine =
-            |x: F2, k1: F2, k2: F2, k3: F2, k4: F2| x + (k1 + (k2 + k3) * 2.0 + k4) * sixth;
-        ok[i].then(|| {
-            (
-                combine(q[i], k1_q[i], k2_q[i], k3_q[i], k4_q[i]).to_array(),
-                combine(dq[i], k1_v[i], k2_v[i], k3_v[i], k4_v[i]).to_array(),
-            )
-        })
-    })
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! A simulated arm: the plant integrated tick by tick.
 
-use crate::integrate::{ArmState, rk4_step_n_link, rk4_step_with};
+use crate::integrate::{ArmState, rk4_step_with};
 use crate::math::{JointTrig, Real, Vector};
 use crate::model::{ArmModel, ModelError};
 use crate::planar2;
@@ -121,7 +121,8 @@ impl<const N: usize> SimulatedArm<N> {
 
     /// Holds `tau` (N·m, within the torque limit: [`SimulatedArm::limit`]
     /// of something) for `dt` seconds.
-    fn hold(&mut self, tau: &Vector<N>, dt: Real) {
+    #[inline(always)]
+    pub fn hold(&mut self, tau: &Vector<N>, dt: Real) {
         let h = dt / Real::from(self.substeps);
         for _ in 0..self.substeps {
             self.state = rk4_step_with(
@@ -139,59 +140,6 @@ impl<const N: usize> SimulatedArm<N> {
         }
     }
 
-    /// `K` arms each holding its `tau[i]` (within its torque limit:
-    /// [`SimulatedArm::limit`] of something) for `dt` seconds, the arms'
-    /// RK4 stages interleaved when they all take the two-link path with the
-    /// same number of sub-steps: the CPU then overlaps the arms' chains of
-    /// dependent operations. Every arm ends in the state its own
-    /// [`SimulatedArm::step`] with that torque gives, bit for bit.
-    pub fn hold_side_by_side<const K: usize>(
-        mut arms: [&mut Self; K],
-        tau: [&Vector<N>; K],
-        dt: Real,
-    ) {
-        let substeps = arms.first().map_or(1, |a| a.substeps);
-        let together = arms
-            .iter()
-            .all(|a| a.two.is_some() && a.trig.is_some() && a.substeps == substeps);
-        if !together {
-            for (arm, tau) in arms.into_iter().zip(tau) {
-                arm.hold(tau, dt);
-            }
-            return;
-        }
-        let h = dt / Real::from(substeps);
-        for _ in 0..substeps {
-            let next = match (
-                all_some(arms.each_ref().map(|a| a.two.as_ref())),
-                all_some(arms.each_ref().map(|a| a.trig.as_ref())),
-            ) {
-                (Some(two), Some(trig)) => planar2::Model::rk4_at_side_by_side(
-                    two,
-                    trig,
-                    core::array::from_fn(|i| planar2::Step {
-                        q: planar2::pair(&arms[i].state.q),
-                        dq: planar2::pair(&arms[i].state.dq),
-                        tau: planar2::pair(tau[i]),
-                        damping: planar2::pair(&arms[i].damping),
-                        dt: h,
-                    }),
-                ),
-                _ => [None; K],
-            };
-            for ((arm, next), tau) in arms.iter_mut().zip(next).zip(tau) {
-                arm.state = match next {
-                    Some((q, dq)) => ArmState {
-                        q: planar2::vector(q),
-                        dq: planar2::vector(dq),
-                    },
-                    None => rk4_step_n_link(&arm.model, &arm.state, tau, &arm.damping, h),
-                };
-                arm.trig = Some(JointTrig::of(&arm.state.q));
-            }
-        }
-    }
-
     /// Holds `tau` (N·m), clamped to the torque limit, for `dt` seconds and
     /// returns the torque actually applied. A NaN component stays NaN.
     pub fn step(&mut self, tau: &Vector<N>, dt: Real) -> Vector<N> {
@@ -199,16 +147,6 @@ impl<const N: usize> SimulatedArm<N> {
         self.hold(&applied, dt);
         applied
     }
-}
-
-/// Every element of `x`, when none is `None`.
-fn all_some<T: Copy, const K: usize>(x: [Option<T>; K]) -> Option<[T; K]> {
-    let first = x.first().copied().flatten()?;
-    let mut out = [first; K];
-    for (o, v) in out.iter_mut().zip(x) {
-        *o = v?;
-    }
-    Some(out)
 }
 
 #[cfg(test)]
@@ -268,85 +206,6 @@ mod tests {
             "damping[0] must be finite and >= 0, got -1"
         );
         assert!(arm().with_damping(Vector::<2>::new(0.0, 0.5)).is_ok());
-    }
-
-    #[test]
-    fn arms_held_side_by_side_are_the_bits_of_arms_stepped_one_by_one() {
-        let bits = |s: &ArmState<2>| (s.q.map(Real::to_bits), s.dq.map(Real::to_bits));
-        let trig_bits = |t: Option<&JointTrig<2>>| {
-            t.map(|t| (t.sin.map(Real::to_bits), t.cos.map(Real::to_bits)))
-        };
-        let geo = |l: [Real; 2], a: [Real; 2], b: [Real; 2]| Geometry::new(l, a, b, 9.81).unwrap();
-        let at = |geo: Geometry<2>, m: [Real; 2], q: [Real; 2], dq: [Real; 2]| {
-            let model = ArmModel::new(geo, Vector::<2>::from(m)).unwrap();
-            SimulatedArm::new(
-                model,
-                ArmState {
-                    q: Vector::<2>::from(q),
-                    dq: Vector::<2>::from(dq),
-                },
-            )
-        };
-        let rods = geo([1.0, 0.8], [0.5, 0.5], [1.0 / 12.0, 1.0 / 12.0]);
-        // α = β = 0: M is singular, the closed form declines at the first
-        // stage and the n-link path decides (NaN).
-        let singular = geo([1.0, 1.0], [0.0, 0.0], [0.0, 0.0]);
-        let fast = at(rods, [1.0, 1.35], [-0.5, 1.0], [0.3, -2.0]);
-        // Large velocities: stage offsets beyond the angle-sum series.
-        let spinning = at(rods, [2.0, 0.5], [3.0, -2.5], [90.0, -120.0]);
-        let limited = fast
-            .clone()
-            .with_torque_limit(Vector::<2>::new(2.0, 1.0))
-            .unwrap()
-            .with_damping(Vector::<2>::new(0.2, 0.1))
-            .unwrap();
-        let cases: Vec<(&str, [SimulatedArm<2>; 2])> = vec![
-            ("two-link", [fast.clone(), spinning.clone()]),
-            ("limited and damped", [limited.clone(), fast.clone()]),
-            (
-                "one singular",
-                [
-                    fast.clone(),
-                    at(singular, [1.0, 1.0], [0.3, -0.2], [1.0, 2.0]),
-                ],
-            ),
-            (
-                "substeps differ",
-                [fast.clone().with_substeps(3).unwrap(), spinning.clone()],
-            ),
-            (
-                "both three substeps",
-                [
-                    limited.clone().with_substeps(3).unwrap(),
-                    spinning.clone().with_substeps(3).unwrap(),
-                ],
-            ),
-        ];
-        for (name, arms) in cases {
-            let [mut a, mut b] = arms.clone();
-            let [mut a1, mut b1] = arms;
-            for k in 0..300 {
-                let x = Real::from(k);
-                let ta = Vector::<2>::new(12.0 * (0.01 * x).sin(), -3.0 + 0.02 * x);
-                let tb = Vector::<2>::new(-5.0 + 0.05 * x, 4.0 * (0.03 * x).cos());
-                let (la, lb) = (a.limit(&ta), b.limit(&tb));
-                SimulatedArm::hold_side_by_side([&mut a, &mut b], [&la, &lb], 1e-3);
-                assert_eq!(la, a1.step(&ta, 1e-3), "{name}, tick {k}");
-                assert_eq!(lb, b1.step(&tb, 1e-3), "{name}, tick {k}");
-                assert_eq!(bits(a.state()), bits(a1.state()), "{name}, tick {k}");
-                assert_eq!(bits(b.state()), bits(b1.state()), "{name}, tick {k}");
-                assert_eq!(
-                    trig_bits(a.joint_trig()),
-                    trig_bits(a1.joint_trig()),
-                    "{name}, tick {k}"
-                );
-                assert_eq!(
-                    trig_bits(b.joint_trig()),
-                    trig_bits(b1.joint_trig()),
-                    "{name}, tick {k}"
-                );
-            }
-        }
     }
 
     #[test]
