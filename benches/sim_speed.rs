@@ -4,7 +4,10 @@
 //!
 //! Two host probes run with them (`host/…`): a guest's speed per
 //! instruction changes from day to day, and they tell a slower host from
-//! slower code when two days' figures are set side by side.
+//! slower code when two days' figures are set side by side. A third
+//! reference, `floor/paper_5s`, is the paper's closed loop with nothing but
+//! its arithmetic (`bare/mod.rs`, no frame engine): what the paper's 5 s
+//! would take if the engine cost nothing, on the same host in the same run.
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -14,6 +17,8 @@ use armada::scenario::{PAPER_TOML, Scenario};
 use armada::system::System;
 
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
+
+mod bare;
 
 const CHAIN8: &str = include_str!("../scenarios/chain8.toml");
 
@@ -63,6 +68,37 @@ fn benches(c: &mut Criterion) {
     bench(c, "tree64_6s/record_off", &tree64, false);
 }
 
+/// The paper's 5 s of arithmetic alone ([`bare::bare_loop`]).
+fn floor(c: &mut Criterion) {
+    let paper = scenario(PAPER_TOML);
+    let system = System::<2>::new(&paper).expect("system");
+    let start = bare::Bare::of(&system).expect("paper");
+    let ticks = paper.ticks();
+    // The same computation as the engine's: the same end states, bit for bit.
+    let (mut once, mut simulated) = (start.clone(), system);
+    bare::bare_loop(&mut once, ticks);
+    simulated.simulate(ticks, None, None).expect("simulate");
+    for ((q, dq), p) in once.states().zip(&simulated.plants) {
+        assert_eq!((*q, *dq), (p.arm().state().q, p.arm().state().dq));
+    }
+    let mut g = c.benchmark_group("floor");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(4))
+        .throughput(Throughput::Elements(ticks));
+    g.bench_function("paper_5s", |b| {
+        b.iter_batched(
+            || start.clone(),
+            |mut loop_| {
+                bare::bare_loop(&mut loop_, ticks);
+                loop_
+            },
+            BatchSize::PerIteration,
+        )
+    });
+    g.finish();
+}
+
 /// One dependent chain of f64 multiply-then-add (its latency: the clock the
 /// guest gets) and eight independent chains (their throughput: the share of
 /// the core it gets), 10^6 operations each.
@@ -98,5 +134,5 @@ fn host(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(sim, benches, host);
+criterion_group!(sim, benches, floor, host);
 criterion_main!(sim);
