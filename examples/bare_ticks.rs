@@ -13,20 +13,14 @@
 
 #[path = "../benches/bare/mod.rs"]
 mod bare;
+mod common;
 
 use armada::scenario::{PAPER_TOML, Scenario};
 use armada::system::System;
 use bare::{Bare, bare_loop};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let runs: usize = match std::env::args().nth(1) {
-        None => 1,
-        Some(n) => n
-            .parse()
-            .ok()
-            .filter(|&n| n > 0)
-            .ok_or(format!("runs: `{n}`, expected a positive integer"))?,
-    };
+    let runs = common::runs(std::env::args().nth(1))?;
     let s = Scenario::from_toml(PAPER_TOML)?;
     let system = System::<2>::new(&s)?;
     let start = Bare::of(&system)?;
@@ -57,13 +51,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "{} ticks, every arm's end state that of System::simulate",
         s.ticks()
     );
-    if runs > 1 {
-        walls.sort_by(f64::total_cmp);
-        println!(
-            "{runs} runs: fastest {:.3} ms, median {:.3} ms",
-            walls[0],
-            walls[runs / 2]
-        );
-    }
+    common::report(&mut walls);
     Ok(())
 }

@@ -19,6 +19,8 @@
 //! whose speed changes from second to second, the fastest of many short
 //! runs is the figure that least depends on what else the host ran.
 
+mod common;
+
 use armada::record::Recorder;
 use armada::scenario::{PAPER_TOML, Scenario};
 use armada::system::System;
@@ -34,14 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None | Some("paper") => PAPER_TOML.to_owned(),
         Some(path) => std::fs::read_to_string(path)?,
     };
-    let runs: usize = match args.next() {
-        None => 1,
-        Some(n) => n
-            .parse()
-            .ok()
-            .filter(|&n| n > 0)
-            .ok_or(format!("runs: `{n}`, expected a positive integer"))?,
-    };
+    let runs = common::runs(args.next())?;
     let s = Scenario::from_toml(&text)?;
     if s.dof != 2 {
         return Err(format!("dof = {}: this program runs 2-joint scenarios", s.dof).into());
@@ -58,13 +53,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         walls.push(t.elapsed().as_secs_f64() * 1e3);
     }
     println!("{} ticks", s.ticks());
-    if runs > 1 {
-        walls.sort_by(f64::total_cmp);
-        println!(
-            "{runs} runs: fastest {:.3} ms, median {:.3} ms",
-            walls[0],
-            walls[runs / 2]
-        );
-    }
+    common::report(&mut walls);
     Ok(())
 }
