@@ -406,6 +406,24 @@ mod tests {
     }
 
     #[test]
+    fn on_a_simulated_clock_only_the_gap_before_the_first_read_counts() {
+        let mut c = SimClock::new(0);
+        c.advance(500_000);
+        // Observed from 0: the 500 µs before the view was made are its gap.
+        let gc = GapClock::since(&c, 0);
+        assert_eq!(gc.stalled_so_far(), 500_000);
+        assert_eq!(gc.read(), (500_000, 500_000));
+        gc.pause(100_000);
+        assert_eq!(gc.read(), (500_000, 500_000));
+        // A view from the clock's own time has none.
+        let gc = GapClock::since(&c, c.now());
+        assert_eq!(gc.read(), (500_000, 0));
+        assert_eq!(gc.stalled(), 0);
+        // A start after the clock's time is no gap either (as on a real clock).
+        assert_eq!(GapClock::since(&c, 900_000).stalled(), 0);
+    }
+
+    #[test]
     fn thread_counters_read() {
         let t = thread_cpu_time();
         let mut x = 0u64;
